@@ -1,0 +1,151 @@
+"""Poses and clips: what every motion input produces.
+
+A pose is the root (hips) position in the world and one local rotation per
+bone, relative to the parent bone's frame, in the conventions of
+`pliant.shared.skeleton` (+X forward, +Y left, +Z up, bone frames
+world-aligned at the T pose, so the rest pose has every rotation identity).
+The hips rotation is the root's world orientation. Bones that a source does
+not drive are absent and mean identity.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from pliant.shared.errors import MotionError
+from pliant.shared.rotations import IDENTITY, quat_mul
+from pliant.shared.skeleton import BONE_NAMES, BONE_PARENTS
+
+Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Pose:
+    """root_position: (3,) [m]; rotations: bone name -> (4,) unit quaternion (w, x, y, z)."""
+
+    root_position: Array
+    rotations: Mapping[str, Array] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if np.shape(self.root_position) != (3,) or not np.all(np.isfinite(self.root_position)):
+            raise MotionError(f"root position must be 3 finite numbers, got {self.root_position!r}")
+        for bone, q in self.rotations.items():
+            if bone not in BONE_PARENTS:
+                raise MotionError(f"unknown joint {bone!r}: not a VRM humanoid bone name")
+            if np.shape(q) != (4,) or not np.all(np.isfinite(q)):
+                raise MotionError(f"rotation of {bone!r} must be 4 finite numbers, got {q!r}")
+            n = float(np.linalg.norm(q))
+            if abs(n - 1.0) > 1e-3:
+                raise MotionError(f"rotation of {bone!r} is not a unit quaternion (norm {n:.4f})")
+
+    def rotation(self, bone: str) -> Array:
+        return self.rotations.get(bone, IDENTITY)
+
+
+class MotionSource(Protocol):
+    """Anything that gives the performer's pose at a time [s] from its start."""
+
+    def pose_at(self, t: float) -> Pose: ...
+
+    @property
+    def duration(self) -> float:
+        """Length [s]; a looping or live source may return math.inf."""
+        ...
+
+
+def _slerp(a: Array, b: Array, u: float) -> Array:
+    d = float(np.dot(a, b))
+    if d < 0.0:
+        b, d = -b, -d
+    if d > 0.9995:
+        q = a + u * (b - a)
+        out: Array = q / np.linalg.norm(q)
+        return out
+    th = np.arccos(d)
+    res: Array = (np.sin((1 - u) * th) * a + np.sin(u * th) * b) / np.sin(th)
+    return res
+
+
+@dataclass(frozen=True)
+class Clip:
+    """A recorded motion, frames at a fixed rate.
+
+    Attributes:
+        bones: names of the driven bones, B of them.
+        root_positions: (F, 3) [m].
+        rotations: (F, B, 4) local quaternions (w, x, y, z).
+        frame_time: [s] between frames.
+        loop: whether pose_at wraps around past the end (else it holds the last frame).
+        source: where it came from, for messages.
+    """
+
+    bones: tuple[str, ...]
+    root_positions: Array
+    rotations: Array
+    frame_time: float
+    loop: bool = False
+    source: str = "<clip>"
+
+    def __post_init__(self) -> None:
+        f = self.root_positions.shape[0]
+        if f < 1:
+            raise MotionError("clip has no frames", self.source)
+        if self.root_positions.shape != (f, 3):
+            raise MotionError(f"root positions must be (F, 3), got {self.root_positions.shape}", self.source)
+        if self.rotations.shape != (f, len(self.bones), 4):
+            raise MotionError(
+                f"rotations must be ({f}, {len(self.bones)}, 4), got {self.rotations.shape}", self.source
+            )
+        if not (np.isfinite(self.frame_time) and self.frame_time > 0):
+            raise MotionError(f"frame time must be positive, got {self.frame_time}", self.source)
+        for b in self.bones:
+            if b not in BONE_PARENTS:
+                raise MotionError(f"unknown joint {b!r}: not a VRM humanoid bone name", self.source)
+        bad = ~np.isfinite(self.root_positions).all(axis=1) | ~np.isfinite(self.rotations).all(axis=(1, 2))
+        if bad.any():
+            raise MotionError(f"frame {int(np.argmax(bad))} has a non-finite value", self.source)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.root_positions.shape[0])
+
+    @property
+    def duration(self) -> float:
+        return (self.n_frames - 1) * self.frame_time
+
+    def pose_at(self, t: float) -> Pose:
+        """The pose at time t [s], interpolated between frames (slerp for rotations)."""
+        if self.n_frames == 1:
+            u, i = 0.0, 0
+        else:
+            x = t / self.frame_time
+            if self.loop:
+                x = x % (self.n_frames - 1)
+            x = min(max(x, 0.0), self.n_frames - 1.0)
+            i = min(int(x), self.n_frames - 2)
+            u = x - i
+        if u == 0.0 or self.n_frames == 1:
+            root = self.root_positions[i].copy()
+            rots = {b: self.rotations[i, k].copy() for k, b in enumerate(self.bones)}
+        else:
+            root = (1 - u) * self.root_positions[i] + u * self.root_positions[i + 1]
+            rots = {
+                b: _slerp(self.rotations[i, k], self.rotations[i + 1, k], u)
+                for k, b in enumerate(self.bones)
+            }
+        return Pose(root, rots)
+
+
+def compose_world(pose: Pose) -> dict[str, Array]:
+    """World orientation of every bone for this pose (absent bones count as identity)."""
+    world: dict[str, Array] = {}
+    for b in BONE_NAMES:
+        parent = BONE_PARENTS[b]
+        local = pose.rotation(b)
+        world[b] = local if parent is None else quat_mul(world[parent], local)
+    return world
