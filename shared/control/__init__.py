@@ -1,0 +1,1 @@
+"""Control laws: PD, the tracking simulation and the feedforward torque of PLIANT."""

@@ -1,0 +1,387 @@
+"""The avatar as a MuJoCo model: bodies per bone, hinge joints, primitive colliders, PD servos.
+
+`build_avatar(description)` turns an avatar description (a skeleton and a
+mass) into an `AvatarModel`: the MJCF text, its content hash, the DoF
+layout, the main simulation's gains and the per-DoF torque limits. The same
+description always gives the same bytes and hash on every machine (numbers
+are rounded before they enter the model), so server and client can compare
+hashes.
+
+Model choices:
+- the root (hips) has three slides and three hinges rather than a free
+  joint, so that its position/orientation servos are scalar and stay
+  implicit under the `discrete` integrator at the tracking gains;
+- every other DoF is a hinge with a human range of motion (joints.py);
+- colliders are capsules, a sphere (head) and boxes (hands, feet), sized
+  from the bones to stay inside a human outline;
+- masses follow de Leva (1996) (anthropometry.py), 50 kg by default;
+- every body carries gravity compensation (`gravcomp` 1): the controller
+  evaluates gravity at the main simulation's own state (see control/);
+  baselines that must not have it switch it off at run time;
+- bodies within two links of each other in the tree (parent, grandparent,
+  siblings) do not collide: those contacts only cost time.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+
+from pliant.shared.anthropometry import segment_masses
+from pliant.shared.config import GainConfig
+from pliant.shared.errors import ConfigError, SkeletonError
+from pliant.shared.gains import avatar_gains
+from pliant.shared.joints import AXES, ROOT_HINGES, ROOT_SLIDES, hinges_of, joint_name
+from pliant.shared.motion.pose import Pose
+from pliant.shared.rotations import euler_from_quat
+from pliant.shared.skeleton import Bone, Skeleton, default_skeleton
+
+Array = npt.NDArray[np.float64]
+
+TIMESTEP = 0.002  # [s] the paper-faithful default step
+_DIGITS = 6  # rounding of every number written into the model
+
+
+def _r(x: float) -> float:
+    return round(float(x), _DIGITS)
+
+
+def _rv(v: Array | tuple[float, ...] | list[float]) -> list[float]:
+    return [_r(x) for x in v]
+
+
+@dataclass(frozen=True)
+class AvatarDescription:
+    """What a client says its avatar is: a skeleton and a total mass [kg]."""
+
+    skeleton: Skeleton = field(default_factory=default_skeleton)
+    total_mass: float = 50.0
+    name: str = "avatar"
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.total_mass) and 1.0 <= self.total_mass <= 500.0):
+            raise ConfigError(f"total_mass = {self.total_mass!r} is out of range [1, 500] kg")
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-safe mapping (the form a hello message carries)."""
+        return {
+            "name": self.name,
+            "total_mass": _r(self.total_mass),
+            "height": _r(self.skeleton.height),
+            "bones": [
+                {"name": b.name, "parent": b.parent, "offset": _rv(b.offset), "tail": _rv(b.tail)}
+                for b in self.skeleton.bones
+            ],
+        }
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> AvatarDescription:
+        try:
+            bones = tuple(
+                Bone(
+                    str(b["name"]),
+                    None if b["parent"] is None else str(b["parent"]),
+                    tuple(float(x) for x in b["offset"]),  # type: ignore[arg-type]
+                    tuple(float(x) for x in b["tail"]),  # type: ignore[arg-type]
+                )
+                for b in d["bones"]
+            )
+            for b in bones:
+                if len(b.offset) != 3 or len(b.tail) != 3:
+                    raise SkeletonError(f"bone {b.name!r}: offset and tail need 3 numbers")
+            skel = Skeleton(bones, float(d["height"]), str(d.get("name", "avatar")))
+            return cls(skel, float(d["total_mass"]), str(d.get("name", "avatar")))
+        except (KeyError, TypeError, ValueError) as e:
+            if isinstance(e, SkeletonError | ConfigError):
+                raise
+            raise SkeletonError(f"bad avatar description: {e!r}") from None
+
+
+@dataclass(frozen=True)
+class Dof:
+    """One degree of freedom: joint name, bone, kind ("slide"/"hinge"), axis, range [rad or m]."""
+
+    name: str
+    bone: str
+    kind: str
+    axis: str
+    range: tuple[float, float] | None
+
+
+@dataclass(frozen=True)
+class AvatarModel:
+    """A built avatar.
+
+    Attributes:
+        description: what it was built from.
+        mjcf: the model as MJCF text (one avatar, a floor-less world).
+        hash: sha256 hex digest of the MJCF bytes.
+        dofs: (nv,) DoF layout, root first; joint i drives qpos[i] and qvel[i].
+        kp, kv: (nv,) main-simulation gains at k_stiff = 1.
+        inertia: (nv,) moved inertia per DoF at T pose [kg m^2] (root slides: total mass).
+        torque_limit: (nv,) bound on the feedforward torque a client may send.
+        bodies: names of the bodies (bones), in model order.
+        gains: the configuration the gains came from.
+    """
+
+    description: AvatarDescription
+    mjcf: str
+    hash: str
+    dofs: tuple[Dof, ...]
+    kp: Array
+    kv: Array
+    inertia: Array
+    torque_limit: Array
+    bodies: tuple[str, ...]
+    gains: GainConfig
+
+    @property
+    def nv(self) -> int:
+        return len(self.dofs)
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return tuple(d.name for d in self.dofs)
+
+    def compile(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        model = mujoco.MjModel.from_xml_string(self.mjcf)
+        return model, mujoco.MjData(model)
+
+    def spec(self) -> mujoco.MjSpec:
+        return mujoco.MjSpec.from_string(self.mjcf)
+
+    def pose_to_qpos(self, pose: Pose) -> Array:
+        """Joint targets (nv,) for a pose, clamped to the joint ranges."""
+        q = np.empty(self.nv)
+        q[:3] = pose.root_position
+        q[3:6] = euler_from_quat("".join(ROOT_HINGES), pose.rotation("hips"))
+        i = 6
+        for bone in self.description.skeleton.names[1:]:
+            hinges = hinges_of(bone)
+            axes = "".join(h.axis for h in hinges)
+            q[i : i + len(hinges)] = euler_from_quat(axes, pose.rotation(bone))
+            i += len(hinges)
+        return self.clamp(q)
+
+    def clamp(self, q: Array) -> Array:
+        lo = np.array([d.range[0] if d.range else -np.inf for d in self.dofs])
+        hi = np.array([d.range[1] if d.range else np.inf for d in self.dofs])
+        out: Array = np.clip(q, lo, hi)
+        return out
+
+    def rest_qpos(self) -> Array:
+        q = np.zeros(self.nv)
+        q[:3] = self.description.skeleton.bone("hips").offset
+        return q
+
+
+# --- geometry ---------------------------------------------------------------
+
+
+def _collider(bone: Bone, s: float) -> dict[str, Any]:
+    """Collider of a bone: MuJoCo geom attributes. s = height / 1.6 m."""
+    tail = np.asarray(bone.tail)
+    length = float(np.linalg.norm(tail))
+    u = tail / length if length > 0 else np.array([0.0, 0.0, 1.0])
+    n = bone.name
+    side = 1.0 if n.startswith("left") else -1.0
+
+    def capsule(r: float, a: float, b: float) -> dict[str, Any]:
+        return {"type": "capsule", "size": [r, 0, 0], "fromto": [*(u * a), *(u * b)]}
+
+    if n == "hips":
+        return {"type": "capsule", "size": [0.10 * s, 0, 0],
+                "fromto": [0, -0.07 * s, -0.01 * s, 0, 0.07 * s, -0.01 * s]}
+    if n in ("spine", "chest", "upperChest"):
+        r, half = {"spine": (0.09, 0.06), "chest": (0.095, 0.065), "upperChest": (0.10, 0.075)}[n]
+        z = 0.5 * length
+        return {"type": "capsule", "size": [r * s, 0, 0],
+                "fromto": [0, -half * s, z, 0, half * s, z]}
+    if n == "neck":
+        return capsule(0.05 * s, 0.1 * length, 0.9 * length)
+    if n == "head":
+        return {"type": "sphere", "size": [0.09 * s, 0, 0], "pos": [0.01 * s, 0, 0.075 * s]}
+    if n.endswith("Shoulder"):
+        return capsule(0.04 * s, 0.15 * length, 0.75 * length)
+    if n.endswith("UpperArm"):
+        return capsule(0.045 * s, 0.08 * length, 0.92 * length)
+    if n.endswith("LowerArm"):
+        return capsule(0.037 * s, 0.08 * length, 0.92 * length)
+    if n.endswith("Hand"):
+        return {"type": "box", "size": [0.045 * s, 0.5 * length, 0.016 * s],
+                "pos": [0, side * 0.5 * length, 0]}
+    if n.endswith("UpperLeg"):
+        return capsule(0.065 * s, 0.08 * length, 0.92 * length)
+    if n.endswith("LowerLeg"):
+        return capsule(0.05 * s, 0.06 * length, 0.92 * length)
+    if n.endswith("Foot"):
+        # sole on the ground at rest: the ankle's height is -tail z.
+        h = -float(tail[2])
+        ankle_z = 0.06 * s + h  # the ankle sits above the toe joint by h
+        fx0, fx1 = -0.05 * s, float(tail[0])
+        return {"type": "box", "size": [0.5 * (fx1 - fx0), 0.045 * s, 0.5 * min(ankle_z, 0.05 * s)],
+                "pos": [0.5 * (fx0 + fx1), 0, -ankle_z + 0.5 * min(ankle_z, 0.05 * s)]}
+    if n.endswith("Toes"):
+        return {"type": "box", "size": [0.5 * length, 0.04 * s, 0.012 * s],
+                "pos": [0.5 * length, 0, -0.008 * s]}
+    raise SkeletonError(f"no collider rule for bone {n!r}")  # pragma: no cover
+
+
+_GEOM_TYPES = {
+    "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE,
+    "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
+    "box": mujoco.mjtGeom.mjGEOM_BOX,
+}
+
+
+def _excluded_pairs(skeleton: Skeleton) -> list[tuple[str, str]]:
+    """Body pairs within two links of each other (parent-child pairs MuJoCo skips itself)."""
+    parent = {b.name: b.parent for b in skeleton.bones}
+    names = skeleton.names
+    pairs: list[tuple[str, str]] = []
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            pa, pb = parent[a], parent[b]
+            grand = (pa is not None and parent[pa] == b) or (pb is not None and parent[pb] == a)
+            sibling = pa is not None and pa == pb
+            if grand or sibling:
+                pairs.append((a, b))
+    return pairs
+
+
+def _build_spec(desc: AvatarDescription, kp: Array | None, kv: Array | None) -> tuple[
+    mujoco.MjSpec, list[Dof]
+]:
+    skel = desc.skeleton
+    s = skel.height / 1.6
+    masses = segment_masses(skel, desc.total_mass)
+    spec = mujoco.MjSpec()
+    spec.modelname = desc.name
+    spec.compiler.degree = False
+    spec.compiler.autolimits = True
+    spec.option.timestep = TIMESTEP
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_DISCRETE
+    spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
+
+    dofs: list[Dof] = []
+    bodies: dict[str, Any] = {}
+    for bone in skel.bones:
+        parent_body = spec.worldbody if bone.parent is None else bodies[bone.parent]
+        body = parent_body.add_body(name=bone.name, pos=_rv(bone.offset))
+        body.gravcomp = 1.0
+        bodies[bone.name] = body
+        if bone.parent is None:
+            for ax in ROOT_SLIDES:
+                name = f"hips_t{ax}"
+                body.add_joint(name=name, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=list(AXES[ax]))
+                dofs.append(Dof(name, bone.name, "slide", ax, None))
+            for ax in ROOT_HINGES:
+                name = joint_name("hips", ax)
+                body.add_joint(name=name, type=mujoco.mjtJoint.mjJNT_HINGE, axis=list(AXES[ax]))
+                dofs.append(Dof(name, bone.name, "hinge", ax, None))
+        else:
+            for h in hinges_of(bone.name):
+                name = joint_name(bone.name, h.axis)
+                rng = (_r(np.deg2rad(h.range_deg[0])), _r(np.deg2rad(h.range_deg[1])))
+                body.add_joint(
+                    name=name,
+                    type=mujoco.mjtJoint.mjJNT_HINGE,
+                    axis=list(AXES[h.axis]),
+                    range=list(rng),
+                )
+                dofs.append(Dof(name, bone.name, "hinge", h.axis, rng))
+        g = _collider(bone, s)
+        geom = body.add_geom(name=f"{bone.name}_geom", type=_GEOM_TYPES[g["type"]])
+        geom.size = _rv(g["size"])
+        if "fromto" in g:
+            geom.fromto = _rv(g["fromto"])
+        if "pos" in g:
+            geom.pos = _rv(g["pos"])
+        geom.mass = _r(masses[bone.name])
+        geom.friction = [0.8, 0.005, 0.0001]
+        geom.condim = 3
+        geom.rgba = [0.85, 0.62, 0.48, 1.0]
+
+    for a, b in _excluded_pairs(skel):
+        spec.add_exclude(bodyname1=a, bodyname2=b)
+
+    for i, d in enumerate(dofs):
+        act = spec.add_actuator(name=d.name, target=d.name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        p = 1.0 if kp is None else float(kp[i])
+        v = 0.0 if kv is None else float(kv[i])
+        act.set_to_position(kp=_r(p), kv=_r(v))
+    return spec, dofs
+
+
+def moved_inertia(model: mujoco.MjModel) -> Array:
+    """(nv,) moment of inertia about each DoF of everything it moves, at qpos0 [kg m^2].
+
+    For a hinge this is the diagonal of the joint-space inertia matrix (the
+    subtree's inertia about the axis); for a slide, the subtree's mass.
+    Armature is excluded.
+    """
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    full = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, full)
+    out: Array = np.diag(full).copy() - model.dof_armature
+    return out
+
+
+def _torque_limit(model: mujoco.MjModel, inertia: Array, total_mass: float) -> Array:
+    """A generous bound: 20000 rad/s^2 on the moved inertia plus the subtree's full weight lever."""
+    g = 9.81
+    lim = 20000.0 * inertia
+    lim[:3] = total_mass * (100.0 + g)  # root slides [N]
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    for j in range(3, model.nv):
+        body = model.dof_bodyid[j]
+        anchor = data.xanchor[model.dof_jntid[j]]
+        lever = 0.0
+        for b in range(body, model.nbody):
+            # bodies of the subtree follow their root in model order
+            if b != body and model.body_rootid[b] != model.body_rootid[body]:
+                break
+            if _is_descendant(model, b, body):
+                lever += model.body_mass[b] * float(np.linalg.norm(data.xipos[b] - anchor))
+        lim[j] += g * lever
+    return np.round(lim, 3)
+
+
+def _is_descendant(model: mujoco.MjModel, b: int, ancestor: int) -> bool:
+    while b > ancestor:
+        b = model.body_parentid[b]
+    return b == ancestor
+
+
+def build_avatar(
+    description: AvatarDescription | None = None, gains: GainConfig | None = None
+) -> AvatarModel:
+    """Build the avatar model (two compiles: inertias first, then the gains)."""
+    desc = description or AvatarDescription()
+    cfg = gains or GainConfig(total_mass=desc.total_mass)
+    spec, dofs = _build_spec(desc, None, None)
+    model = spec.compile()
+    inertia = moved_inertia(model)
+    kp, kv = avatar_gains(inertia, cfg)
+    kp, kv = np.round(kp, _DIGITS), np.round(kv, _DIGITS)
+    spec, dofs = _build_spec(desc, kp, kv)
+    mjcf = spec.to_xml()
+    model = mujoco.MjModel.from_xml_string(mjcf)
+    limit = _torque_limit(model, inertia, desc.total_mass)
+    bodies = tuple(model.body(i).name for i in range(1, model.nbody))
+    digest = hashlib.sha256(mjcf.encode()).hexdigest()
+    return AvatarModel(desc, mjcf, digest, tuple(dofs), kp, kv, inertia, limit, bodies, cfg)
+
+
+def description_hash(desc: AvatarDescription) -> str:
+    """sha256 of the canonical JSON of a description (cheap identity before building)."""
+    return hashlib.sha256(json.dumps(desc.to_dict(), sort_keys=True).encode()).hexdigest()

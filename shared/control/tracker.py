@@ -1,0 +1,69 @@
+"""The performer's side of PLIANT: tracking simulation plus feedforward, one record per step.
+
+A client owns a `PliantTracker`; each step it turns the performer's target
+into a `TrackingRecord` (targets, feedforward torque, k_stiff) for the main
+simulation, which may run elsewhere (the room server).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from pliant.shared.avatar import AvatarModel
+from pliant.shared.config import check_k_stiff
+from pliant.shared.control.feedforward import FeedforwardSolver
+from pliant.shared.control.tracking import TrackingSimulation
+
+Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class TrackingRecord:
+    """What the main simulation needs for one step of one avatar.
+
+    Attributes:
+        step: the tracking simulation's step index.
+        target: (nv,) servo targets [rad | m], root first.
+        torque: (nv,) feedforward torque [N m | N].
+        k_stiff: gain multiplier in [1, 9].
+        q: (nv,) the tracking simulation's state before the step (what the
+            main simulation reproduces in free space).
+    """
+
+    step: int
+    target: Array
+    torque: Array
+    k_stiff: float
+    q: Array
+
+
+class PliantTracker:
+    """Tracking simulation + feedforward solver for one avatar."""
+
+    def __init__(self, avatar: AvatarModel, *, use_target_velocity: bool = False) -> None:
+        self.avatar = avatar
+        self.tracking = TrackingSimulation(avatar, use_target_velocity=use_target_velocity)
+        self.solver = FeedforwardSolver(avatar)
+        self.step_index = 0
+
+    @property
+    def timestep(self) -> float:
+        return self.tracking.timestep
+
+    def reset(self, q: Array, v: Array | None = None) -> None:
+        self.tracking.reset(q, v)
+
+    def step(
+        self, target: Array, k_stiff: float = 1.0, target_velocity: Array | None = None
+    ) -> TrackingRecord:
+        """Advance the tracking simulation one step and return the main simulation's record."""
+        k = check_k_stiff(k_stiff)
+        target = np.asarray(target, dtype=np.float64)
+        ts = self.tracking.step(target, target_velocity)
+        tau = self.solver.torque(ts.q, ts.v, ts.v_next, target, k)
+        rec = TrackingRecord(self.step_index, target.copy(), tau, k, ts.q)
+        self.step_index += 1
+        return rec
