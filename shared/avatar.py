@@ -124,6 +124,8 @@ class AvatarModel:
         mjcf: the model as MJCF text (one avatar, a floor-less world).
         hash: sha256 hex digest of the MJCF bytes.
         dofs: (nv,) DoF layout, root first; joint i drives qpos[i] and qvel[i].
+            qpos = 0 is the T pose; the root slides hold the hips' displacement
+            from their rest position.
         kp, kv: (nv,) main-simulation gains at k_stiff = 1.
         inertia: (nv,) moved inertia per DoF at T pose [kg m^2] (root slides: total mass).
         torque_limit: (nv,) bound on the feedforward torque a client may send.
@@ -160,7 +162,7 @@ class AvatarModel:
     def pose_to_qpos(self, pose: Pose) -> Array:
         """Joint targets (nv,) for a pose, clamped to the joint ranges."""
         q = np.empty(self.nv)
-        q[:3] = pose.root_position
+        q[:3] = pose.root_position - np.asarray(self.description.skeleton.bone("hips").offset)
         q[3:6] = euler_from_quat("".join(ROOT_HINGES), pose.rotation("hips"))
         i = 6
         for bone in self.description.skeleton.names[1:]:
@@ -177,16 +179,23 @@ class AvatarModel:
         return out
 
     def rest_qpos(self) -> Array:
-        q = np.zeros(self.nv)
-        q[:3] = self.description.skeleton.bone("hips").offset
-        return q
+        """qpos of the T pose: zero (the root slides measure the hips' displacement from rest)."""
+        return np.zeros(self.nv)
+
+    def root_rest_position(self) -> Array:
+        """World position of the hips at rest [m] (the avatar's own frame)."""
+        return np.asarray(self.description.skeleton.bone("hips").offset, dtype=np.float64)
 
 
 # --- geometry ---------------------------------------------------------------
 
 
-def _collider(bone: Bone, s: float) -> dict[str, Any]:
-    """Collider of a bone: MuJoCo geom attributes. s = height / 1.6 m."""
+def _collider(bone: Bone, s: float, joint_z: float) -> dict[str, Any]:
+    """Collider of a bone: MuJoCo geom attributes.
+
+    s = height / 1.6 m; joint_z: the bone's joint height above the floor at rest [m]
+    (feet and toes are placed to rest flat on the floor).
+    """
     tail = np.asarray(bone.tail)
     length = float(np.linalg.norm(tail))
     u = tail / length if length > 0 else np.array([0.0, 0.0, 1.0])
@@ -222,15 +231,15 @@ def _collider(bone: Bone, s: float) -> dict[str, Any]:
     if n.endswith("LowerLeg"):
         return capsule(0.05 * s, 0.06 * length, 0.92 * length)
     if n.endswith("Foot"):
-        # sole on the ground at rest: the ankle's height is -tail z.
-        h = -float(tail[2])
-        ankle_z = 0.06 * s + h  # the ankle sits above the toe joint by h
+        # a box from the heel to the toe joint, its sole on the floor at rest
+        half_h = 0.5 * min(max(joint_z, 0.02 * s), 0.05 * s)
         fx0, fx1 = -0.05 * s, float(tail[0])
-        return {"type": "box", "size": [0.5 * (fx1 - fx0), 0.045 * s, 0.5 * min(ankle_z, 0.05 * s)],
-                "pos": [0.5 * (fx0 + fx1), 0, -ankle_z + 0.5 * min(ankle_z, 0.05 * s)]}
+        return {"type": "box", "size": [0.5 * (fx1 - fx0), 0.045 * s, half_h],
+                "pos": [0.5 * (fx0 + fx1), 0, -joint_z + half_h]}
     if n.endswith("Toes"):
-        return {"type": "box", "size": [0.5 * length, 0.04 * s, 0.012 * s],
-                "pos": [0.5 * length, 0, -0.008 * s]}
+        half_h = 0.5 * min(max(joint_z, 0.01 * s), 0.025 * s)
+        return {"type": "box", "size": [0.5 * length, 0.04 * s, half_h],
+                "pos": [0.5 * length, 0, -joint_z + half_h]}
     raise SkeletonError(f"no collider rule for bone {n!r}")  # pragma: no cover
 
 
@@ -270,6 +279,7 @@ def _build_spec(desc: AvatarDescription, kp: Array | None, kv: Array | None) -> 
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_DISCRETE
     spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
 
+    rest_z = {name: float(p[2]) for name, p in skel.rest_positions().items()}
     dofs: list[Dof] = []
     bodies: dict[str, Any] = {}
     for bone in skel.bones:
@@ -297,7 +307,7 @@ def _build_spec(desc: AvatarDescription, kp: Array | None, kv: Array | None) -> 
                     range=list(rng),
                 )
                 dofs.append(Dof(name, bone.name, "hinge", h.axis, rng))
-        g = _collider(bone, s)
+        g = _collider(bone, s, rest_z[bone.name])
         geom = body.add_geom(name=f"{bone.name}_geom", type=_GEOM_TYPES[g["type"]])
         geom.size = _rv(g["size"])
         if "fromto" in g:

@@ -1,0 +1,52 @@
+"""Turning a motion source into per-step servo targets and target velocities."""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from pliant.shared.avatar import AvatarModel
+from pliant.shared.motion.pose import MotionSource
+
+Array = npt.NDArray[np.float64]
+
+
+def _wrap(x: Array) -> Array:
+    out: Array = (x + np.pi) % (2 * np.pi) - np.pi
+    return out
+
+
+class TargetStream:
+    """Samples a MotionSource at a fixed step into joint targets (nv,) and velocities (nv,).
+
+    Unlimited hinges (the root's yaw, pitch, roll) are unwrapped so that a
+    turn through +/-180 deg does not make the servo spin the other way round.
+    Velocities are central differences over one step.
+    """
+
+    def __init__(self, source: MotionSource, avatar: AvatarModel, timestep: float, t0: float = 0.0):
+        self.source = source
+        self.avatar = avatar
+        self.timestep = timestep
+        self.t0 = t0
+        self._unlimited = np.array([d.kind == "hinge" and d.range is None for d in avatar.dofs])
+        self._last: Array | None = None
+
+    def _sample(self, t: float, near: Array | None) -> Array:
+        q = self.avatar.pose_to_qpos(self.source.pose_at(t))
+        if near is not None:
+            u = self._unlimited
+            q[u] = near[u] + _wrap(q[u] - near[u])
+        return q
+
+    def at(self, t: float) -> tuple[Array, Array]:
+        """Target and target velocity at time t [s] (relative to the stream's start)."""
+        h = self.timestep
+        q = self._sample(self.t0 + t, self._last)
+        qa = self._sample(self.t0 + t - h, q)
+        qb = self._sample(self.t0 + t + h, q)
+        self._last = q
+        return q, (qb - qa) / (2 * h)
+
+    def at_step(self, k: int) -> tuple[Array, Array]:
+        return self.at(k * self.timestep)
