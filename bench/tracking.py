@@ -45,12 +45,18 @@ VARIANTS = (
 
 
 def run_variant(
-    avatar: AvatarModel, variant: Variant, source: MotionSource, seconds: float, timestep: float = TIMESTEP
+    avatar: AvatarModel,
+    variant: Variant,
+    source: MotionSource,
+    seconds: float,
+    timestep: float = TIMESTEP,
 ) -> tuple[Array, Array, Array]:
     """Input and output angle of JOINT per step (and the full output qpos)."""
     sim = MainSimulation(Scene(), timestep)
     sim.add_avatar(AvatarEntry(1, avatar, variant.method))
-    drv = MethodDriver(avatar, variant.method, source, timestep, use_target_velocity=variant.use_target_velocity)
+    drv = MethodDriver(
+        avatar, variant.method, source, timestep, use_target_velocity=variant.use_target_velocity
+    )
     j = avatar.joint_names.index(JOINT)
     n = round(seconds / timestep)
     inp, out = np.empty(n), np.empty(n)
@@ -94,8 +100,13 @@ def run(out_dir: Path, hand_speed: float = 5.0) -> dict[str, Any]:
     return report
 
 
-def _plot(path: Path, curves: dict[str, tuple[Array, Array]], h: float, sweep: ShoulderSweep,
-          results: dict[str, Any]) -> None:
+def _plot(
+    path: Path,
+    curves: dict[str, tuple[Array, Array]],
+    h: float,
+    sweep: ShoulderSweep,
+    results: dict[str, Any],
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")

@@ -25,6 +25,7 @@ from typing import Any
 
 import mujoco
 
+from pliant.shared.avatar import CONTACT_SOLIMP, CONTACT_SOLREF
 from pliant.shared.errors import ConfigError
 
 SHAPES = {
@@ -78,8 +79,18 @@ class Prop:
         quat = _vec(name, "quat", d.get("quat", (1, 0, 0, 0)), 4)
         vel = _vec(name, "vel", d.get("vel", (0, 0, 0)), 3)
         rgba = _vec(name, "rgba", d.get("rgba", (0.4, 0.6, 0.8, 1.0)), 4)
-        return cls(name, shape, size, pos, mass, bool(d.get("free", True)), quat, vel, rgba,  # type: ignore[arg-type]
-                   float(d.get("friction", 0.8)))
+        return cls(
+            name,
+            shape,
+            size,
+            (pos[0], pos[1], pos[2]),
+            mass,
+            bool(d.get("free", True)),
+            (quat[0], quat[1], quat[2], quat[3]),
+            (vel[0], vel[1], vel[2]),
+            (rgba[0], rgba[1], rgba[2], rgba[3]),
+            float(d.get("friction", 0.8)),
+        )
 
 
 @dataclass(frozen=True)
@@ -113,7 +124,9 @@ class Scene:
         files = resources.files("pliant.server") / "scenes"
         f = files / f"{name}.json"
         if not f.is_file():
-            known = sorted(x.name.removesuffix(".json") for x in files.iterdir() if x.name.endswith(".json"))
+            known = sorted(
+                x.name.removesuffix(".json") for x in files.iterdir() if x.name.endswith(".json")
+            )
             raise ConfigError(f"unknown scene {name!r}; built-in scenes: {known}")
         return cls.from_dict(json.loads(f.read_text()))
 
@@ -124,10 +137,33 @@ class Scene:
 def add_scene(spec: mujoco.MjSpec, scene: Scene) -> None:
     """Add the floor, a light and the scene's props to a spec (props named `prop/NAME`)."""
     world = spec.worldbody
-    floor = world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05])
+    sky = spec.add_texture(
+        name="sky",
+        type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+        width=64,
+        height=64,
+    )
+    sky.rgb1, sky.rgb2 = [0.75, 0.82, 0.9], [0.3, 0.35, 0.42]
+    grid = spec.add_texture(
+        name="grid",
+        type=mujoco.mjtTexture.mjTEXTURE_2D,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+        width=256,
+        height=256,
+    )
+    grid.rgb1, grid.rgb2 = [0.55, 0.57, 0.6], [0.48, 0.5, 0.53]
+    mat = spec.add_material(name="floor")
+    mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "grid"
+    mat.texrepeat = [8, 8]
+    floor = world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[5, 5, 0.05])
+    floor.material = "floor"
     floor.rgba = [0.55, 0.57, 0.6, 1.0]
     floor.friction = [1.0, 0.005, 0.0001]
-    world.add_light(name="sun", pos=[0, 0, 4], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+    floor.solref, floor.solimp = list(CONTACT_SOLREF), list(CONTACT_SOLIMP)
+    world.add_light(
+        name="sun", pos=[0, 0, 4], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
+    )
     for p in scene.props:
         gtype = SHAPES[p.shape][0]
         size = list(p.size) + [0.0] * (3 - len(p.size))
@@ -136,6 +172,9 @@ def add_scene(spec: mujoco.MjSpec, scene: Scene) -> None:
             body.add_freejoint(name=f"prop/{p.name}")
             geom = body.add_geom(name=f"prop/{p.name}", type=gtype, size=size, mass=p.mass)
         else:
-            geom = world.add_geom(name=f"prop/{p.name}", type=gtype, size=size, pos=list(p.pos), quat=list(p.quat))
+            geom = world.add_geom(
+                name=f"prop/{p.name}", type=gtype, size=size, pos=list(p.pos), quat=list(p.quat)
+            )
         geom.rgba = list(p.rgba)
         geom.friction = [p.friction, 0.005, 0.0001]
+        geom.solref, geom.solimp = list(CONTACT_SOLREF), list(CONTACT_SOLIMP)

@@ -40,6 +40,16 @@ Array = npt.NDArray[np.float64]
 
 MAX_SPEED = 100.0  # [m/s or rad/s] beyond this an avatar counts as diverged
 
+#: Avatar colours by join order (the paper's actor was red-haired, the other white).
+PALETTE = (
+    (0.85, 0.35, 0.30, 1.0),
+    (0.92, 0.92, 0.90, 1.0),
+    (0.35, 0.55, 0.85, 1.0),
+    (0.45, 0.75, 0.45, 1.0),
+    (0.85, 0.70, 0.35, 1.0),
+    (0.65, 0.45, 0.80, 1.0),
+)
+
 
 @dataclass(frozen=True)
 class Placement:
@@ -97,7 +107,9 @@ class Command:
     target_velocity: Array | None = None
 
 
-def compile_room(scene: Scene, entries: Iterable[AvatarEntry], timestep: float = TIMESTEP) -> RoomModel:
+def compile_room(
+    scene: Scene, entries: Iterable[AvatarEntry], timestep: float = TIMESTEP
+) -> RoomModel:
     """Build and compile a room model. Pure: safe to call from any thread."""
     if not (math.isfinite(timestep) and 1e-4 <= timestep <= 0.01):
         raise ConfigError(f"timestep = {timestep!r} s is out of range [0.0001, 0.01]")
@@ -122,7 +134,7 @@ def compile_room(scene: Scene, entries: Iterable[AvatarEntry], timestep: float =
     model = spec.compile()
     avatars: dict[int, AvatarIndex] = {}
     geom_player = np.full(model.ngeom, -1, dtype=np.int64)
-    for e in entries:
+    for n, e in enumerate(entries):
         first = model.joint(e.prefix + e.avatar.dofs[0].name)
         adr = int(model.jnt_qposadr[first.id])
         vadr = int(model.jnt_dofadr[first.id])
@@ -131,8 +143,9 @@ def compile_room(scene: Scene, entries: Iterable[AvatarEntry], timestep: float =
         geoms = [g for g in range(model.ngeom) if body0 <= model.geom_bodyid[g] < body0 + nb]
         gs = slice(min(geoms), max(geoms) + 1)
         geom_player[gs] = e.player_id
+        model.geom_rgba[gs] = PALETTE[n % len(PALETTE)]
         cfg = gains_for_method(e.method, e.avatar.gains)
-        kp, kv = avatar_gains(e.avatar.inertia, cfg)
+        kp, kv = avatar_gains(e.avatar.inertia, cfg, [d.bone for d in e.avatar.dofs])
         if e.method is Method.ONEWAY:
             kp, kv = np.zeros_like(kp), np.zeros_like(kv)
         a0 = int(model.actuator(e.prefix + e.avatar.dofs[0].name).id)
@@ -264,7 +277,9 @@ class MainSimulation:
             target_velocity = np.asarray(target_velocity, dtype=np.float64)
             if target_velocity.shape != (av.nv,) or not np.all(np.isfinite(target_velocity)):
                 raise ConfigError(f"target velocity must be {av.nv} finite numbers")
-        self.commands[player_id] = Command(av.clamp(target), torque, check_k_stiff(k_stiff), target_velocity)
+        self.commands[player_id] = Command(
+            av.clamp(target), torque, check_k_stiff(k_stiff), target_velocity
+        )
 
     def _apply(self) -> None:
         m, d = self.room.model, self.data
@@ -311,19 +326,27 @@ class MainSimulation:
         out = []
         for pid, idx in self.room.avatars.items():
             q, v = d.qpos[idx.qpos], d.qvel[idx.dofs]
-            if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))) or np.abs(v).max() > MAX_SPEED:
+            if (
+                not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)))
+                or np.abs(v).max() > MAX_SPEED
+            ):
                 out.append(pid)
         return out
 
-    def reset_avatar(self, player_id: int) -> None:
-        """Put one avatar on its target (or rest) with zero velocity."""
+    def reset_avatar(self, player_id: int, qpos: Array | None = None) -> None:
+        """Put one avatar at qpos (default: its target, else rest) with zero velocity."""
         idx = self.index(player_id)
         cmd = self.commands.get(player_id)
-        q = cmd.target if cmd is not None else idx.entry.avatar.rest_qpos()
+        if qpos is not None:
+            q = np.asarray(qpos, dtype=np.float64)
+        else:
+            q = cmd.target if cmd is not None else idx.entry.avatar.rest_qpos()
         self.data.qpos[idx.qpos] = q
         self.data.qvel[idx.dofs] = 0.0
         self.data.qacc_warmstart[idx.dofs] = 0.0
-        self.resets[player_id] = self.resets.get(player_id, 0) + 1
+        mujoco.mj_kinematics(self.room.model, self.data)
+        if qpos is None:
+            self.resets[player_id] = self.resets.get(player_id, 0) + 1
 
     # --- reading ------------------------------------------------------------
 

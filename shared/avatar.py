@@ -24,6 +24,7 @@ Model choices:
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from collections.abc import Mapping
@@ -40,12 +41,16 @@ from pliant.shared.errors import ConfigError, SkeletonError
 from pliant.shared.gains import avatar_gains
 from pliant.shared.joints import AXES, ROOT_HINGES, ROOT_SLIDES, hinges_of, joint_name
 from pliant.shared.motion.pose import Pose
-from pliant.shared.rotations import euler_from_quat
+from pliant.shared.rotations import EulerBatch
 from pliant.shared.skeleton import Bone, Skeleton, default_skeleton
 
 Array = npt.NDArray[np.float64]
 
 TIMESTEP = 0.002  # [s] the paper-faithful default step
+#: Contact softness of every collider: a time constant of two steps (MuJoCo's
+#: stiffest stable choice) keeps interpenetration of a 5 m/s hit to millimetres.
+CONTACT_SOLREF = (0.004, 1.0)
+CONTACT_SOLIMP = (0.95, 0.99, 0.001, 0.5, 2.0)
 _DIGITS = 6  # rounding of every number written into the model
 
 
@@ -161,20 +166,28 @@ class AvatarModel:
 
     def pose_to_qpos(self, pose: Pose) -> Array:
         """Joint targets (nv,) for a pose, clamped to the joint ranges."""
+        bones = self.description.skeleton.names
+        quats = np.array([pose.rotation(b) for b in bones])
         q = np.empty(self.nv)
         q[:3] = pose.root_position - np.asarray(self.description.skeleton.bone("hips").offset)
-        q[3:6] = euler_from_quat("".join(ROOT_HINGES), pose.rotation("hips"))
-        i = 6
-        for bone in self.description.skeleton.names[1:]:
-            hinges = hinges_of(bone)
-            axes = "".join(h.axis for h in hinges)
-            q[i : i + len(hinges)] = euler_from_quat(axes, pose.rotation(bone))
-            i += len(hinges)
+        q[3:] = self._euler(quats)
         return self.clamp(q)
 
-    def clamp(self, q: Array) -> Array:
+    @functools.cached_property
+    def _euler(self) -> EulerBatch:
+        bones = self.description.skeleton.names
+        axes = ["".join(ROOT_HINGES)] + ["".join(h.axis for h in hinges_of(b)) for b in bones[1:]]
+        return EulerBatch(axes)
+
+    @functools.cached_property
+    def limits(self) -> tuple[Array, Array]:
+        """(nv,) lower and upper joint limits (infinite for the root)."""
         lo = np.array([d.range[0] if d.range else -np.inf for d in self.dofs])
         hi = np.array([d.range[1] if d.range else np.inf for d in self.dofs])
+        return lo, hi
+
+    def clamp(self, q: Array) -> Array:
+        lo, hi = self.limits
         out: Array = np.clip(q, lo, hi)
         return out
 
@@ -206,13 +219,19 @@ def _collider(bone: Bone, s: float, joint_z: float) -> dict[str, Any]:
         return {"type": "capsule", "size": [r, 0, 0], "fromto": [*(u * a), *(u * b)]}
 
     if n == "hips":
-        return {"type": "capsule", "size": [0.10 * s, 0, 0],
-                "fromto": [0, -0.07 * s, -0.01 * s, 0, 0.07 * s, -0.01 * s]}
+        return {
+            "type": "capsule",
+            "size": [0.10 * s, 0, 0],
+            "fromto": [0, -0.07 * s, -0.01 * s, 0, 0.07 * s, -0.01 * s],
+        }
     if n in ("spine", "chest", "upperChest"):
         r, half = {"spine": (0.09, 0.06), "chest": (0.095, 0.065), "upperChest": (0.10, 0.075)}[n]
         z = 0.5 * length
-        return {"type": "capsule", "size": [r * s, 0, 0],
-                "fromto": [0, -half * s, z, 0, half * s, z]}
+        return {
+            "type": "capsule",
+            "size": [r * s, 0, 0],
+            "fromto": [0, -half * s, z, 0, half * s, z],
+        }
     if n == "neck":
         return capsule(0.05 * s, 0.1 * length, 0.9 * length)
     if n == "head":
@@ -224,8 +243,11 @@ def _collider(bone: Bone, s: float, joint_z: float) -> dict[str, Any]:
     if n.endswith("LowerArm"):
         return capsule(0.037 * s, 0.08 * length, 0.92 * length)
     if n.endswith("Hand"):
-        return {"type": "box", "size": [0.045 * s, 0.5 * length, 0.016 * s],
-                "pos": [0, side * 0.5 * length, 0]}
+        return {
+            "type": "box",
+            "size": [0.045 * s, 0.5 * length, 0.016 * s],
+            "pos": [0, side * 0.5 * length, 0],
+        }
     if n.endswith("UpperLeg"):
         return capsule(0.065 * s, 0.08 * length, 0.92 * length)
     if n.endswith("LowerLeg"):
@@ -234,12 +256,18 @@ def _collider(bone: Bone, s: float, joint_z: float) -> dict[str, Any]:
         # a box from the heel to the toe joint, its sole on the floor at rest
         half_h = 0.5 * min(max(joint_z, 0.02 * s), 0.05 * s)
         fx0, fx1 = -0.05 * s, float(tail[0])
-        return {"type": "box", "size": [0.5 * (fx1 - fx0), 0.045 * s, half_h],
-                "pos": [0.5 * (fx0 + fx1), 0, -joint_z + half_h]}
+        return {
+            "type": "box",
+            "size": [0.5 * (fx1 - fx0), 0.045 * s, half_h],
+            "pos": [0.5 * (fx0 + fx1), 0, -joint_z + half_h],
+        }
     if n.endswith("Toes"):
         half_h = 0.5 * min(max(joint_z, 0.01 * s), 0.025 * s)
-        return {"type": "box", "size": [0.5 * length, 0.04 * s, half_h],
-                "pos": [0.5 * length, 0, -joint_z + half_h]}
+        return {
+            "type": "box",
+            "size": [0.5 * length, 0.04 * s, half_h],
+            "pos": [0.5 * length, 0, -joint_z + half_h],
+        }
     raise SkeletonError(f"no collider rule for bone {n!r}")  # pragma: no cover
 
 
@@ -265,9 +293,9 @@ def _excluded_pairs(skeleton: Skeleton) -> list[tuple[str, str]]:
     return pairs
 
 
-def _build_spec(desc: AvatarDescription, kp: Array | None, kv: Array | None) -> tuple[
-    mujoco.MjSpec, list[Dof]
-]:
+def _build_spec(
+    desc: AvatarDescription, kp: Array | None, kv: Array | None
+) -> tuple[mujoco.MjSpec, list[Dof]]:
     skel = desc.skeleton
     s = skel.height / 1.6
     masses = segment_masses(skel, desc.total_mass)
@@ -317,6 +345,8 @@ def _build_spec(desc: AvatarDescription, kp: Array | None, kv: Array | None) -> 
         geom.mass = _r(masses[bone.name])
         geom.friction = [0.8, 0.005, 0.0001]
         geom.condim = 3
+        geom.solref = list(CONTACT_SOLREF)
+        geom.solimp = list(CONTACT_SOLIMP)
         geom.rgba = [0.85, 0.62, 0.48, 1.0]
 
     for a, b in _excluded_pairs(skel):
@@ -381,7 +411,7 @@ def build_avatar(
     spec, dofs = _build_spec(desc, None, None)
     model = spec.compile()
     inertia = moved_inertia(model)
-    kp, kv = avatar_gains(inertia, cfg)
+    kp, kv = avatar_gains(inertia, cfg, [d.bone for d in dofs])
     kp, kv = np.round(kp, _DIGITS), np.round(kv, _DIGITS)
     spec, dofs = _build_spec(desc, kp, kv)
     mjcf = spec.to_xml()

@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from enum import Enum
+from enum import StrEnum
 
 from pliant.shared.errors import ConfigError
 
 
-class Method(str, Enum):
+class Method(StrEnum):
     """How an avatar follows its performer (the paper's section 6)."""
 
     ONEWAY = "ONEWAY"  # kinematic: contact does not move the avatar

@@ -2,9 +2,13 @@
 
 P_i = max(P_ratio * I_i, P_min) and D_i = 2 sqrt(P_i I_i) (critical
 damping of a joint that moves inertia I_i), after section 4 of the paper.
+I_i is the moment of inertia, at T pose, of everything joint i moves; for a
+ball joint built from hinges, the largest over its axes (joint_inertia).
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -33,21 +37,47 @@ def joint_gains(inertia: Array, p_ratio: float, p_min: float) -> tuple[Array, Ar
 
 
 def root_gains(cfg: GainConfig) -> tuple[Array, Array]:
-    """(6,) kp, kv of the root: three slides [N/m, N s/m], then three hinges [N m/rad, N m s/rad]."""
+    """(6,) kp, kv of the root.
+
+    Three slides [N/m, N s/m], then three hinges [N m/rad, N m s/rad].
+    """
     kp = np.array([cfg.root_kp_pos] * 3 + [cfg.root_kp_rot] * 3)
     kv = np.array([cfg.root_kd_pos] * 3 + [cfg.root_kd_rot] * 3)
     return kp, kv
 
 
-def avatar_gains(inertia: Array, cfg: GainConfig) -> tuple[Array, Array]:
+def joint_inertia(inertia: Array, groups: Sequence[str]) -> Array:
+    """One moved inertia per anatomical joint, shared by all of its hinges.
+
+    A ball joint is modelled as two or three hinges whose axes move with the
+    pose: the hinge that twists the upper arm at T pose swings it once the
+    arm points forward. Each hinge of a joint therefore gets the joint's
+    largest moved inertia (its swing inertia), so that whichever hinge ends up
+    swinging the limb has the gain and damping for that load.
+
+    Args:
+        inertia: (n,) moved inertia about each hinge axis at T pose [kg m^2].
+        groups: (n,) the joint (bone) each hinge belongs to.
+    """
+    inertia = np.asarray(inertia, dtype=np.float64)
+    out = inertia.copy()
+    for g in set(groups):
+        idx = [i for i, x in enumerate(groups) if x == g]
+        out[idx] = inertia[idx].max()
+    return out
+
+
+def avatar_gains(inertia: Array, cfg: GainConfig, groups: Sequence[str]) -> tuple[Array, Array]:
     """kp, kv for every DoF of an avatar, root first.
 
     Args:
         inertia: (nv,) moved inertia per DoF at T pose; the first ROOT_DOFS
             entries (the root) are ignored: the root has its own gains.
+        groups: (nv,) the bone of each DoF (see joint_inertia).
     """
     rkp, rkv = root_gains(cfg)
-    jkp, jkv = joint_gains(inertia[ROOT_DOFS:], cfg.p_ratio, cfg.p_min)
+    shared = joint_inertia(inertia[ROOT_DOFS:], list(groups)[ROOT_DOFS:])
+    jkp, jkv = joint_gains(shared, cfg.p_ratio, cfg.p_min)
     return np.concatenate([rkp, jkp]), np.concatenate([rkv, jkv])
 
 

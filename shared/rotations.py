@@ -64,18 +64,27 @@ def mat_to_quat(m: Array) -> Array:
     tr = m[0, 0] + m[1, 1] + m[2, 2]
     if tr > 0:
         s = 2.0 * np.sqrt(tr + 1.0)
-        q = np.array([0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s])
+        q = np.array(
+            [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+        )
     elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
         s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = np.array([(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s])
+        q = np.array(
+            [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
+        )
     elif m[1, 1] > m[2, 2]:
         s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = np.array([(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s])
+        q = np.array(
+            [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+        )
     else:
         s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = np.array([(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s])
+        q = np.array(
+            [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+        )
     q = q / np.linalg.norm(q)
-    return q if q[0] >= 0 else -q
+    out: Array = q if q[0] >= 0 else -q
+    return out
 
 
 def quat_rotate(q: Array, v: Array) -> Array:
@@ -117,3 +126,79 @@ def euler_from_quat(axes: str, q: Array) -> Array:
     a = np.arctan2(-e * r[j, k], r[k, k])
     c = np.arctan2(-e * r[i, j], r[i, i])
     return np.array([a, b, c])[: len(axes)]
+
+
+def quats_to_mats(q: Array) -> Array:
+    """(B, 3, 3) rotation matrices of (B, 4) unit quaternions."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    out = np.empty((q.shape[0], 3, 3))
+    out[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    out[:, 0, 1] = 2 * (x * y - w * z)
+    out[:, 0, 2] = 2 * (x * z + w * y)
+    out[:, 1, 0] = 2 * (x * y + w * z)
+    out[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    out[:, 1, 2] = 2 * (y * z - w * x)
+    out[:, 2, 0] = 2 * (x * z - w * y)
+    out[:, 2, 1] = 2 * (y * z + w * x)
+    out[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return out
+
+
+class EulerBatch:
+    """euler_from_quat for many bones at once, each with its own axes (vectorised).
+
+    Args:
+        axes: per bone, the axes string as for euler_from_quat.
+    The output of `__call__` concatenates every bone's angles in order.
+    """
+
+    def __init__(self, axes: list[str]) -> None:
+        self.axes = axes
+        rows_i, rows_j, rows_k, sign, pick, bone_of = [], [], [], [], [], []
+        twist_bones, twist_comp, twist_pos = [], [], []
+        pos = 0
+        for b, ax in enumerate(axes):
+            euler_from_quat(ax, IDENTITY)  # validates
+            if len(ax) == 1:
+                twist_bones.append(b)
+                twist_comp.append(1 + _AXIS_INDEX[ax])
+                twist_pos.append(pos)
+                pos += 1
+                continue
+            full = ax if len(ax) == 3 else ax + (set("xyz") - set(ax)).pop()
+            i, j, k = (_AXIS_INDEX[a] for a in full)
+            e = 1.0 if (i, j, k) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)) else -1.0
+            for n in range(len(ax)):
+                rows_i.append(i)
+                rows_j.append(j)
+                rows_k.append(k)
+                sign.append(e)
+                pick.append((n, pos))
+                bone_of.append(b)
+                pos += 1
+        self.size = pos
+        self._i, self._j, self._k = np.array(rows_i), np.array(rows_j), np.array(rows_k)
+        self._e = np.array(sign)
+        self._which = np.array([p[0] for p in pick])
+        self._pos = np.array([p[1] for p in pick], dtype=np.int64)
+        self._bone = np.array(bone_of, dtype=np.int64)
+        self._tb = np.array(twist_bones, dtype=np.int64)
+        self._tc = np.array(twist_comp, dtype=np.int64)
+        self._tp = np.array(twist_pos, dtype=np.int64)
+
+    def __call__(self, quats: Array) -> Array:
+        """quats (B, 4) -> angles (size,) [rad]."""
+        out = np.empty(self.size)
+        if self._bone.size:
+            r = quats_to_mats(quats[self._bone])
+            n = np.arange(self._bone.size)
+            e = self._e
+            a = np.arctan2(-e * r[n, self._j, self._k], r[n, self._k, self._k])
+            b = np.arcsin(np.clip(e * r[n, self._i, self._k], -1.0, 1.0))
+            c = np.arctan2(-e * r[n, self._i, self._j], r[n, self._i, self._i])
+            out[self._pos] = np.choose(self._which, [a, b, c])
+        if self._tb.size:
+            q = quats[self._tb]
+            ang = 2.0 * np.arctan2(q[np.arange(self._tb.size), self._tc], q[:, 0])
+            out[self._tp] = (ang + np.pi) % (2 * np.pi) - np.pi
+        return out

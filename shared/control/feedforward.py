@@ -62,7 +62,9 @@ class FeedforwardSolver:
             set_servo_gains(self.model, slice(None), self.kp, self.kv)
             self._k_stiff = k
 
-    def torque(self, q: Array, v: Array, v_next: Array, target: Array, k_stiff: float = 1.0) -> Array:
+    def torque(
+        self, q: Array, v: Array, v_next: Array, target: Array, k_stiff: float = 1.0
+    ) -> Array:
         """The feedforward torque tau (nv,) for one tracking step (see module doc).
 
         Args:

@@ -22,7 +22,7 @@ Array = npt.NDArray[np.float64]
 
 @dataclass(frozen=True)
 class TrackingStep:
-    """One step of the tracking simulation: state before (q, v) and velocity after (v_next), (nv,) each."""
+    """One tracking step: state before (q, v), state after (q_next, v_next), (nv,) each."""
 
     q: Array
     v: Array

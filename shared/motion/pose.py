@@ -96,17 +96,22 @@ class Clip:
         if f < 1:
             raise MotionError("clip has no frames", self.source)
         if self.root_positions.shape != (f, 3):
-            raise MotionError(f"root positions must be (F, 3), got {self.root_positions.shape}", self.source)
+            raise MotionError(
+                f"root positions must be (F, 3), got {self.root_positions.shape}", self.source
+            )
         if self.rotations.shape != (f, len(self.bones), 4):
             raise MotionError(
-                f"rotations must be ({f}, {len(self.bones)}, 4), got {self.rotations.shape}", self.source
+                f"rotations must be ({f}, {len(self.bones)}, 4), got {self.rotations.shape}",
+                self.source,
             )
         if not (np.isfinite(self.frame_time) and self.frame_time > 0):
             raise MotionError(f"frame time must be positive, got {self.frame_time}", self.source)
         for b in self.bones:
             if b not in BONE_PARENTS:
                 raise MotionError(f"unknown joint {b!r}: not a VRM humanoid bone name", self.source)
-        bad = ~np.isfinite(self.root_positions).all(axis=1) | ~np.isfinite(self.rotations).all(axis=(1, 2))
+        bad = ~np.isfinite(self.root_positions).all(axis=1) | ~np.isfinite(self.rotations).all(
+            axis=(1, 2)
+        )
         if bad.any():
             raise MotionError(f"frame {int(np.argmax(bad))} has a non-finite value", self.source)
 

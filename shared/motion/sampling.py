@@ -31,9 +31,16 @@ class TargetStream:
         self.t0 = t0
         self._unlimited = np.array([d.kind == "hinge" and d.range is None for d in avatar.dofs])
         self._last: Array | None = None
+        self._cache: dict[float, Array] = {}
 
     def _sample(self, t: float, near: Array | None) -> Array:
-        q = self.avatar.pose_to_qpos(self.source.pose_at(t))
+        q = self._cache.get(t)
+        if q is None:
+            q = self.avatar.pose_to_qpos(self.source.pose_at(t))
+            if len(self._cache) > 4:
+                self._cache.pop(next(iter(self._cache)))
+            self._cache[t] = q
+        q = q.copy()
         if near is not None:
             u = self._unlimited
             q[u] = near[u] + _wrap(q[u] - near[u])

@@ -5,6 +5,7 @@ Each is a MotionSource (pose_at(t), duration) in the avatar's own frame.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -115,7 +116,7 @@ class KeyframeMotion:
         if not self.keyframes:
             raise MotionError("no keyframes", self.name)
         times = [k.t for k in self.keyframes]
-        if any(b <= a for a, b in zip(times, times[1:], strict=False)) or times[0] != 0.0:
+        if any(b <= a for a, b in itertools.pairwise(times)) or times[0] != 0.0:
             raise MotionError("keyframe times must start at 0 and increase", self.name)
         root = np.asarray(self.skeleton.bone("hips").offset, dtype=np.float64)
         poses = []
@@ -124,7 +125,10 @@ class KeyframeMotion:
             for bone, ang in k.angles.items():
                 axes = _euler_axes(bone)
                 if len(ang) != len(axes):
-                    raise MotionError(f"bone {bone!r} needs {len(axes)} angles ({axes}), got {len(ang)}", self.name)
+                    raise MotionError(
+                        f"bone {bone!r} needs {len(axes)} angles ({axes}), got {len(ang)}",
+                        self.name,
+                    )
                 rots[bone] = quat_from_euler(axes, np.radians(np.asarray(ang, dtype=np.float64)))
             poses.append(Pose(root + np.asarray(k.root_offset), rots))
         object.__setattr__(self, "_poses", tuple(poses))

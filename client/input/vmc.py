@@ -1,0 +1,423 @@
+"""The VMC protocol (OSC over UDP), as VSeeFace, Warudo and Virtual Motion Capture speak it.
+
+Messages used (https://protocol.vmc.info, "Marionette" specification):
+
+- ``/VMC/Ext/Root/Pos (s)name (f)px py pz (f)qx qy qz qw [(f)sx sy sz ox oy oz]``: the
+  avatar root's pose (name "root"; v2.1 appends a scale and offset for MR, ignored here);
+- ``/VMC/Ext/Bone/Pos (s)name (f)px py pz (f)qx qy qz qw``: one bone's pose local to its
+  parent, the name a Unity ``HumanBodyBones`` name ("Hips", "LeftUpperArm", ...);
+- ``/VMC/Ext/OK (i)loaded [(i)calibration state (i)calibration mode [(i)tracking]]``;
+- ``/VMC/Ext/T (f)time``: the sender's clock [s].
+
+Frames. Unity is left-handed with +X right, +Y up, +Z forward; Pliant is right-handed with
++X forward, +Y left, +Z up (metres both). A Unity vector (x, y, z) is the Pliant vector
+M (x, y, z) = (z, -x, y). M is a reflection (det M = -1), so a rotation R expressed in
+Unity coordinates is R' = M R M^T in Pliant ones. For R = rotation by angle a about unit
+axis u, M R M^T = rotation by a about (det M) M u = -M u (a reflection flips the sense
+of rotation about its image axis). With the quaternion (w, v): Unity (qx, qy, qz, qw)
+becomes Pliant (w, x, y, z) = (qw, -qz, qx, -qy), and back qx = y, qy = -z, qz = -x.
+Check: +90 deg about Unity +Y (turning +Z forward towards +X right, a right turn seen
+from above) becomes (cos 45, 0, 0, -sin 45): -90 deg about Pliant +Z, which turns +X
+(forward) towards -Y (right).
+
+VMC bone rotations are Unity localRotations of a normalised VRM humanoid, whose rest is a
+T pose with bone frames aligned with the world, so after the change of axes they are
+Pliant's local rotations (`pliant.shared.motion.pose`). Pliant's pose holds the hips'
+world pose: Root/Pos composed with the Hips' local pose. Other bones' local positions are
+skeleton offsets, not pose, and are not read.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from pythonosc.dispatcher import Dispatcher
+from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
+from pythonosc.osc_message import OscMessage
+from pythonosc.osc_message_builder import OscMessageBuilder
+from pythonosc.osc_packet import OscPacket
+from pythonosc.osc_server import BlockingOSCUDPServer
+
+from pliant.shared.motion.pose import Pose
+from pliant.shared.rotations import IDENTITY, quat_mul, quat_rotate
+from pliant.shared.skeleton import BONE_NAMES, Skeleton, default_skeleton
+
+Array = npt.NDArray[np.float64]
+
+#: The port a VMC "Marionette" (renderer) listens on by convention.
+VMC_PORT = 39539
+
+ROOT_POS = "/VMC/Ext/Root/Pos"
+BONE_POS = "/VMC/Ext/Bone/Pos"
+OK = "/VMC/Ext/OK"
+TIME = "/VMC/Ext/T"
+
+#: Unity HumanBodyBones name -> VRM humanoid bone name (the same words, lowerCamelCase).
+UNITY_TO_VRM: Mapping[str, str] = {b[0].upper() + b[1:]: b for b in BONE_NAMES}
+VRM_TO_UNITY: Mapping[str, str] = {v: k for k, v in UNITY_TO_VRM.items()}
+
+
+def unity_to_pliant_position(p: Sequence[float] | Array) -> Array:
+    """(x, y, z) in Unity axes (right, up, forward) -> Pliant axes (forward, left, up)."""
+    return np.array([p[2], -p[0], p[1]], dtype=np.float64)
+
+
+def pliant_to_unity_position(p: Sequence[float] | Array) -> Array:
+    """Inverse of `unity_to_pliant_position`."""
+    return np.array([-p[1], p[2], p[0]], dtype=np.float64)
+
+
+def unity_to_pliant_quat(q_xyzw: Sequence[float] | Array) -> Array:
+    """Unity quaternion (x, y, z, w) -> Pliant quaternion (w, x, y, z), normalised."""
+    x, y, z, w = (float(v) for v in q_xyzw)
+    q = np.array([w, -z, x, -y], dtype=np.float64)
+    n = float(np.linalg.norm(q))
+    if not (math.isfinite(n) and n > 1e-6):
+        raise ValueError(f"quaternion {tuple(q_xyzw)} has no direction")
+    out: Array = q / n
+    return out
+
+
+def pliant_to_unity_quat(q_wxyz: Sequence[float] | Array) -> tuple[float, float, float, float]:
+    """Pliant quaternion (w, x, y, z) -> Unity quaternion (x, y, z, w)."""
+    w, x, y, z = (float(v) for v in q_wxyz)
+    return (y, -z, -x, w)
+
+
+@dataclass(frozen=True)
+class VmcStats:
+    """Counters of a receiver since it started.
+
+    messages: OSC messages read; bones: bone poses applied; unknown_bones: Bone/Pos
+    messages naming a bone Pliant has not (fingers, eyes, jaw), ignored; malformed:
+    datagrams or messages dropped for a wrong argument count or type, a non-finite value,
+    or bytes that are not OSC; ignored: other addresses (blend shapes, cameras, ...);
+    frames: /VMC/Ext/T messages.
+    """
+
+    messages: int = 0
+    bones: int = 0
+    unknown_bones: int = 0
+    malformed: int = 0
+    ignored: int = 0
+    frames: int = 0
+
+
+class _Malformed(Exception):
+    pass
+
+
+def _number(v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise _Malformed(f"expected a number, got {v!r}")
+    f = float(v)
+    if not math.isfinite(f):
+        raise _Malformed(f"non-finite value {v!r}")
+    return f
+
+
+def _transform(args: Sequence[Any]) -> tuple[str, Array, Array]:
+    """(name, Pliant position (3,), Pliant quaternion (4,) w x y z) of a Root or Bone message."""
+    if not isinstance(args[0], str):
+        raise _Malformed(f"expected a bone name, got {args[0]!r}")
+    values = [_number(v) for v in args[1:8]]
+    try:
+        q = unity_to_pliant_quat(values[3:7])
+    except ValueError as e:
+        raise _Malformed(str(e)) from None
+    return args[0], unity_to_pliant_position(values[0:3]), q
+
+
+class _VmcDispatcher(Dispatcher):
+    """Hands every datagram to the receiver, which parses and counts it; never raises."""
+
+    def __init__(self, receiver: VmcReceiver) -> None:
+        super().__init__(strict_timing=False)
+        self._receiver = receiver
+
+    def call_handlers_for_packet(self, data: bytes, client_address: tuple[str, int]) -> list[Any]:
+        self._receiver.handle_datagram(data)
+        return []
+
+
+class _VmcServer(BlockingOSCUDPServer):
+    def verify_request(self, request: Any, client_address: Any) -> bool:
+        return True  # let the dispatcher count datagrams that are not OSC
+
+
+class VmcReceiver:
+    """Listens for VMC on UDP (host, port) in a background thread; port 0 picks a free one.
+
+    The socket is bound on construction; `start()` (or entering the context) starts the
+    thread and `close()` stops it. `latest_pose()` combines the latest message of each bone.
+    """
+
+    def __init__(self, host: str = "127.0.0.1", port: int = VMC_PORT) -> None:
+        self._lock = threading.Lock()
+        self._frame = threading.Condition(self._lock)
+        self._stats = VmcStats()
+        self._root_pos: Array | None = None
+        self._root_rot: Array | None = None
+        self._hips_pos: Array | None = None
+        self._rotations: dict[str, Array] = {}
+        self._loaded: int | None = None
+        self._time: float | None = None
+        self._server = _VmcServer((host, port), _VmcDispatcher(self))
+        self._thread: threading.Thread | None = None
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The bound (host, port)."""
+        host, port = self._server.server_address[:2]
+        return str(host), int(port)
+
+    def start(self) -> VmcReceiver:
+        if self._thread is None:
+            self._thread = threading.Thread(
+                target=self._server.serve_forever,
+                kwargs={"poll_interval": 0.05},
+                name=f"vmc-receiver:{self.address[1]}",
+                daemon=True,
+            )
+            self._thread.start()
+        return self
+
+    def close(self) -> None:
+        if self._thread is not None:
+            self._server.shutdown()
+            self._thread.join()
+            self._thread = None
+        self._server.server_close()
+
+    def __enter__(self) -> VmcReceiver:
+        return self.start()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------- state
+
+    @property
+    def stats(self) -> VmcStats:
+        with self._lock:
+            return self._stats
+
+    @property
+    def sender_time(self) -> float | None:
+        """The last /VMC/Ext/T value [s], if any."""
+        with self._lock:
+            return self._time
+
+    @property
+    def loaded(self) -> bool | None:
+        """The last /VMC/Ext/OK 'loaded' flag, if any."""
+        with self._lock:
+            return None if self._loaded is None else self._loaded != 0
+
+    def wait_for_frames(self, count: int, timeout_s: float) -> bool:
+        """Block until `count` /VMC/Ext/T messages have arrived in all, or timeout_s [s]."""
+        with self._frame:
+            return self._frame.wait_for(lambda: self._stats.frames >= count, timeout_s)
+
+    def latest_pose(self) -> Pose | None:
+        """The performer's pose from the latest messages (None before any Root or Bone).
+
+        root_position is the hips' world position, rotations["hips"] their world
+        orientation (root composed with the hips' local pose); bones never received are
+        absent (identity).
+        """
+        with self._lock:
+            if self._root_pos is None and self._root_rot is None and not self._rotations:
+                return None
+            root_rot = IDENTITY if self._root_rot is None else self._root_rot
+            root_pos = np.zeros(3) if self._root_pos is None else self._root_pos
+            hips_local = np.zeros(3) if self._hips_pos is None else self._hips_pos
+            rotations = dict(self._rotations)
+        rotations["hips"] = quat_mul(root_rot, rotations.get("hips", IDENTITY))
+        return Pose(root_pos + quat_rotate(root_rot, hips_local), rotations)
+
+    # ---------------------------------------------------------------- messages
+
+    def _count(self, **increments: int) -> None:
+        s = self._stats
+        self._stats = replace(s, **{k: getattr(s, k) + n for k, n in increments.items()})
+
+    def handle_datagram(self, data: bytes) -> None:
+        """Apply one UDP datagram (an OSC message or bundle); bad input is counted, not raised."""
+        try:
+            messages = [m.message for m in OscPacket(data).messages]
+        except Exception:  # python-osc raises ParseError, or worse on odd bytes
+            with self._lock:
+                self._count(malformed=1)
+            return
+        for message in messages:
+            try:
+                self._handle(message.address, list(message.params))
+            except Exception:
+                with self._lock:
+                    self._count(messages=1, malformed=1)
+
+    def _handle(self, address: str, args: list[Any]) -> None:
+        try:
+            if address == BONE_POS:
+                self._bone(args)
+            elif address == ROOT_POS:
+                self._root(args)
+            elif address == OK:
+                if not args or isinstance(args[0], bool) or not isinstance(args[0], int):
+                    raise _Malformed("OK needs an int")
+                with self._lock:
+                    self._loaded = args[0]
+                    self._count(messages=1)
+            elif address == TIME:
+                if len(args) != 1:
+                    raise _Malformed("T needs one float")
+                t = _number(args[0])
+                with self._lock:
+                    self._time = t
+                    self._count(messages=1, frames=1)
+                    self._frame.notify_all()
+            else:
+                with self._lock:
+                    self._count(messages=1, ignored=1)
+        except _Malformed:
+            with self._lock:
+                self._count(messages=1, malformed=1)
+
+    def _bone(self, args: list[Any]) -> None:
+        if len(args) != 8:
+            raise _Malformed(f"Bone/Pos needs 8 arguments, got {len(args)}")
+        name, pos, rot = _transform(args)
+        bone = UNITY_TO_VRM.get(name)
+        with self._lock:
+            if bone is None:
+                self._count(messages=1, unknown_bones=1)
+                return
+            self._rotations[bone] = rot
+            if bone == "hips":
+                self._hips_pos = pos
+            self._count(messages=1, bones=1)
+
+    def _root(self, args: list[Any]) -> None:
+        if len(args) not in (8, 14):
+            raise _Malformed(f"Root/Pos needs 8 or 14 arguments, got {len(args)}")
+        _, pos, rot = _transform(args)
+        with self._lock:
+            self._root_pos, self._root_rot = pos, rot
+            self._count(messages=1)
+
+
+def _message(address: str, *args: str | float | int) -> OscMessage:
+    b = OscMessageBuilder(address=address)
+    for a in args:
+        if isinstance(a, str):
+            b.add_arg(a, OscMessageBuilder.ARG_TYPE_STRING)
+        elif isinstance(a, int) and not isinstance(a, bool):
+            b.add_arg(a, OscMessageBuilder.ARG_TYPE_INT)
+        else:
+            b.add_arg(float(a), OscMessageBuilder.ARG_TYPE_FLOAT)
+    return b.build()
+
+
+def _transform_message(address: str, name: str, pos_p: Array, rot_p: Array) -> OscMessage:
+    return _message(address, name, *pliant_to_unity_position(pos_p), *pliant_to_unity_quat(rot_p))
+
+
+def pose_messages(pose: Pose, t: float, skeleton: Skeleton) -> list[OscMessage]:
+    """One VMC frame for a pose: Root/Pos, Bone/Pos of every Pliant bone, OK, T.
+
+    The root is the hips' ground projection (no rotation); the Hips bone carries the
+    height above it and the hips' world rotation. Other bones carry their skeleton offset
+    as local position (receivers that apply bone positions keep the avatar's shape) and
+    their local rotation, identity for bones the pose does not drive.
+    """
+    hips = np.asarray(pose.root_position, dtype=np.float64)
+    out = [
+        _transform_message(ROOT_POS, "root", np.array([hips[0], hips[1], 0.0]), IDENTITY),
+        _transform_message(BONE_POS, "Hips", np.array([0.0, 0.0, hips[2]]), pose.rotation("hips")),
+    ]
+    for bone in BONE_NAMES[1:]:
+        offset = np.asarray(skeleton.bone(bone).offset) if bone in skeleton else np.zeros(3)
+        out.append(_transform_message(BONE_POS, VRM_TO_UNITY[bone], offset, pose.rotation(bone)))
+    # loaded, calibration state 3 (calibrated), mode 0 (normal), tracking 1 (good)
+    out.append(_message(OK, 1, 3, 0, 1))
+    out.append(_message(TIME, float(t)))
+    return out
+
+
+def bundle_datagrams(messages: Sequence[OscMessage], max_bytes: int = 1400) -> list[bytes]:
+    """Messages packed in order into OSC bundles of at most max_bytes each (one per message
+    at least), to stay under a typical network MTU."""
+    out: list[bytes] = []
+    batch: list[OscMessage] = []
+    size = 16  # "#bundle\0" + time tag
+
+    def flush() -> None:
+        if batch:
+            b = OscBundleBuilder(IMMEDIATELY)
+            for m in batch:
+                b.add_content(m)  # type: ignore[arg-type]
+            out.append(b.build().dgram)
+
+    for m in messages:
+        if batch and size + 4 + m.size > max_bytes:
+            flush()
+            batch, size = [], 16
+        batch.append(m)
+        size += 4 + m.size
+    flush()
+    return out
+
+
+class VmcSender:
+    """Sends Pliant poses as VMC frames to (host, port), e.g. a VTuber renderer.
+
+    skeleton: whose bone offsets go out as bone local positions (default: the default
+    1.6 m skeleton).
+    """
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        port: int = VMC_PORT,
+        *,
+        skeleton: Skeleton | None = None,
+        max_datagram_bytes: int = 1400,
+    ) -> None:
+        family, kind, proto, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+        self._sock = socket.socket(family, kind, proto)
+        self._target = address
+        self._skeleton = skeleton or default_skeleton()
+        self._max = max_datagram_bytes
+
+    def send_pose(self, pose: Pose, t: float) -> None:
+        """Send one frame: Root/Pos, Bone/Pos per bone, /VMC/Ext/OK and /VMC/Ext/T (t [s])."""
+        for datagram in bundle_datagrams(pose_messages(pose, t, self._skeleton), self._max):
+            self._sock.sendto(datagram, self._target)
+
+    def close(self) -> None:
+        self._sock.close()
+
+    def __enter__(self) -> VmcSender:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
