@@ -1,22 +1,54 @@
-"""The `pliant` command: one entry point for the benchmarks, the server, the clients."""
+"""The `pliant` command: one entry point for the benchmarks, the server and the clients.
+
+Subcommands live in their own modules and are imported only when used, so
+that `pliant --help` is quick and a server without a display never loads
+client code.
+"""
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
+from pliant.shared.errors import PliantError
+
+
+def _setup_gl() -> None:
+    # MuJoCo picks its GL backend at import: offscreen unless a display exists.
+    if not os.environ.get("DISPLAY"):
+        os.environ.setdefault("MUJOCO_GL", "osmesa")
+        os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="pliant", description=__doc__)
-    parser.add_subparsers(dest="command", required=True)
+    from pliant.cli import bench
+
+    parser = argparse.ArgumentParser(prog="pliant", description="Pliant: physically responsive avatars.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    bench.register(sub)
+    for name in ("server", "client", "bot", "demo"):
+        try:
+            module = __import__(f"pliant.cli.{name}", fromlist=["register"])
+        except ModuleNotFoundError:
+            continue
+        module.register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    print(args, file=sys.stderr)
-    return 0
+    _setup_gl()
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        result: int = args.run(args)
+        return result
+    except PliantError as e:
+        print(f"pliant: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
 
 
 if __name__ == "__main__":

@@ -305,21 +305,39 @@ class MainSimulation:
             d.qfrc_applied[idx.dofs] = cmd.torque if use_ff else 0.0
 
     def step(self, n: int = 1) -> None:
-        """Advance n steps; a diverged avatar is reset alone."""
+        """Advance n steps; a diverged avatar is put back on its target alone.
+
+        MuJoCo resets the whole simulation when an acceleration blows up; the
+        state before the step is restored instead, the avatar that owns the
+        offending DoF is reset, and the step is taken again.
+        """
         m = self.room.model
+        warn = self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC]
         for _ in range(n):
             self._apply()
+            for pid in self._diverged():
+                self.reset_avatar(pid)
             d = self.data
-            q0, v0, t0 = d.qpos.copy(), d.qvel.copy(), d.time
-            w0 = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
+            q0, v0, w0, t0 = d.qpos.copy(), d.qvel.copy(), d.qacc_warmstart.copy(), d.time
+            count = warn.number
             mujoco.mj_step(m, d)
             bad = self._diverged()
-            if bad or d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number != w0:
-                d.qpos[:], d.qvel[:], d.time = q0, v0, t0
-                for pid in bad or list(self.room.avatars):
+            if warn.number != count:
+                d.qpos[:], d.qvel[:], d.qacc_warmstart[:], d.time = q0, v0, w0, t0
+                bad = bad or self._owner_of_dof(int(warn.lastinfo))
+            if bad:
+                if warn.number == count:
+                    d.qpos[:], d.qvel[:], d.qacc_warmstart[:], d.time = q0, v0, w0, t0
+                for pid in bad:
                     self.reset_avatar(pid)
                 mujoco.mj_step(m, d)
             self.tick += 1
+
+    def _owner_of_dof(self, dof: int) -> list[int]:
+        for pid, idx in self.room.avatars.items():
+            if idx.dofs.start <= dof < idx.dofs.stop:
+                return [pid]
+        return []
 
     def _diverged(self) -> list[int]:
         d = self.data
@@ -366,6 +384,12 @@ class MainSimulation:
     def prop_pose(self, name: str) -> tuple[Array, Array]:
         b = self.room.props[name]
         return self.data.xpos[b].copy(), self.data.xquat[b].copy()
+
+    def prop_state(self, name: str) -> tuple[Array, Array]:
+        """A free prop's qpos (7,) and qvel (6,)."""
+        j = self.room.model.body_jntadr[self.room.props[name]]
+        qa, va = self.room.model.jnt_qposadr[j], self.room.model.jnt_dofadr[j]
+        return self.data.qpos[qa : qa + 7].copy(), self.data.qvel[va : va + 6].copy()
 
     def prop_velocity(self, name: str) -> Array:
         j = self.room.model.body_jntadr[self.room.props[name]]

@@ -164,13 +164,21 @@ class AvatarModel:
     def spec(self) -> mujoco.MjSpec:
         return mujoco.MjSpec.from_string(self.mjcf)
 
-    def pose_to_qpos(self, pose: Pose) -> Array:
-        """Joint targets (nv,) for a pose, clamped to the joint ranges."""
+    def pose_to_qpos(self, pose: Pose, near: Array | None = None) -> Array:
+        """Joint targets (nv,) for a pose, clamped to the joint ranges.
+
+        near: the previous targets (nv,), when following a motion: each
+        bone's Euler angles then stay on the branch closest to them, and the
+        unlimited root hinges unwrap instead of jumping by 2 pi.
+        """
         bones = self.description.skeleton.names
         quats = np.array([pose.rotation(b) for b in bones])
         q = np.empty(self.nv)
         q[:3] = pose.root_position - np.asarray(self.description.skeleton.bone("hips").offset)
-        q[3:] = self._euler(quats)
+        angles = self._euler(quats)
+        if near is not None:
+            angles = self._euler.closest(angles, near[3:])
+        q[3:] = angles
         return self.clamp(q)
 
     @functools.cached_property
@@ -379,7 +387,7 @@ def _torque_limit(model: mujoco.MjModel, inertia: Array, total_mass: float) -> A
     """A generous bound: 20000 rad/s^2 on the moved inertia plus the subtree's full weight lever."""
     g = 9.81
     lim = 20000.0 * inertia
-    lim[:3] = total_mass * (100.0 + g)  # root slides [N]
+    lim[:3] = total_mass * (300.0 + g)  # root slides [N]
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     for j in range(3, model.nv):

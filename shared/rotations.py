@@ -144,6 +144,11 @@ def quats_to_mats(q: Array) -> Array:
     return out
 
 
+def _wrap(x: Array) -> Array:
+    out: Array = (x + np.pi) % (2 * np.pi) - np.pi
+    return out
+
+
 class EulerBatch:
     """euler_from_quat for many bones at once, each with its own axes (vectorised).
 
@@ -155,10 +160,12 @@ class EulerBatch:
     def __init__(self, axes: list[str]) -> None:
         self.axes = axes
         rows_i, rows_j, rows_k, sign, pick, bone_of = [], [], [], [], [], []
-        twist_bones, twist_comp, twist_pos = [], [], []
+        twist_bones, twist_comp, twist_pos, triples = [], [], [], []
         pos = 0
         for b, ax in enumerate(axes):
             euler_from_quat(ax, IDENTITY)  # validates
+            if len(ax) == 3:
+                triples.append(pos)
             if len(ax) == 1:
                 twist_bones.append(b)
                 twist_comp.append(1 + _AXIS_INDEX[ax])
@@ -177,6 +184,7 @@ class EulerBatch:
                 bone_of.append(b)
                 pos += 1
         self.size = pos
+        self._triples = np.array(triples, dtype=np.int64)  # first output index of 3-angle bones
         self._i, self._j, self._k = np.array(rows_i), np.array(rows_j), np.array(rows_k)
         self._e = np.array(sign)
         self._which = np.array([p[0] for p in pick])
@@ -185,6 +193,27 @@ class EulerBatch:
         self._tb = np.array(twist_bones, dtype=np.int64)
         self._tc = np.array(twist_comp, dtype=np.int64)
         self._tp = np.array(twist_pos, dtype=np.int64)
+
+    def closest(self, angles: Array, near: Array) -> Array:
+        """Pick, per three-angle bone, the Euler branch closest to `near`; wrap every angle to near.
+
+        A rotation has two Tait-Bryan decompositions, (a, b, c) and
+        (a + pi, pi - b, c + pi); following a motion means staying on one.
+        """
+        out = angles.copy()
+        t = self._triples
+        if t.size:
+            a, b, c = angles[t], angles[t + 1], angles[t + 2]
+            alt = np.stack([a + np.pi, np.pi - b, c + np.pi], axis=1)
+            cur = np.stack([a, b, c], axis=1)
+            ref = np.stack([near[t], near[t + 1], near[t + 2]], axis=1)
+            d_cur = np.abs(_wrap(cur - ref)).sum(axis=1)
+            d_alt = np.abs(_wrap(alt - ref)).sum(axis=1)
+            use = d_alt < d_cur
+            chosen = np.where(use[:, None], alt, cur)
+            out[t], out[t + 1], out[t + 2] = chosen[:, 0], chosen[:, 1], chosen[:, 2]
+        result: Array = near + _wrap(out - near)
+        return result
 
     def __call__(self, quats: Array) -> Array:
         """quats (B, 4) -> angles (size,) [rad]."""

@@ -124,7 +124,14 @@ class Clip:
         return (self.n_frames - 1) * self.frame_time
 
     def pose_at(self, t: float) -> Pose:
-        """The pose at time t [s], interpolated between frames (slerp for rotations)."""
+        """The pose at time t [s], interpolated between frames.
+
+        Catmull-Rom splines through the frames (quaternions aligned to one
+        hemisphere, then renormalised): velocities stay continuous at frame
+        boundaries, so a high-gain tracker sees no acceleration spikes there.
+        A looping clip carries its horizontal root displacement on from one
+        cycle to the next instead of jumping back.
+        """
         if self.n_frames == 1:
             u, i = 0.0, 0
         else:
@@ -134,16 +141,32 @@ class Clip:
             x = min(max(x, 0.0), self.n_frames - 1.0)
             i = min(int(x), self.n_frames - 2)
             u = x - i
+        cycle = 0.0
+        if self.loop and self.n_frames > 1:
+            cycle = float(np.floor(t / self.frame_time / (self.n_frames - 1)))
         if u == 0.0 or self.n_frames == 1:
             root = self.root_positions[i].copy()
             rots = {b: self.rotations[i, k].copy() for k, b in enumerate(self.bones)}
         else:
-            root = (1 - u) * self.root_positions[i] + u * self.root_positions[i + 1]
-            rots = {
-                b: _slerp(self.rotations[i, k], self.rotations[i + 1, k], u)
-                for k, b in enumerate(self.bones)
-            }
+            idx = [max(i - 1, 0), i, i + 1, min(i + 2, self.n_frames - 1)]
+            w = _catmull_rom(u)
+            root = w @ self.root_positions[idx]
+            quats = self.rotations[idx]  # (4, B, 4)
+            signs = np.sign(np.einsum("kbj,bj->kb", quats, quats[1]))
+            signs[signs == 0] = 1.0
+            blended = np.einsum("k,kb,kbj->bj", w, signs, quats)
+            blended /= np.linalg.norm(blended, axis=1, keepdims=True)
+            rots = {b: blended[k] for k, b in enumerate(self.bones)}
+        if cycle:
+            drift = self.root_positions[-1] - self.root_positions[0]
+            root = root + cycle * np.array([drift[0], drift[1], 0.0])
         return Pose(root, rots)
+
+
+def _catmull_rom(u: float) -> Array:
+    """Weights of the four control points of a uniform Catmull-Rom segment at u in [0, 1]."""
+    u2, u3 = u * u, u * u * u
+    return 0.5 * np.array([-u3 + 2 * u2 - u, 3 * u3 - 5 * u2 + 2, -3 * u3 + 4 * u2 + u, u3 - u2])
 
 
 def compose_world(pose: Pose) -> dict[str, Array]:

@@ -11,16 +11,12 @@ from pliant.shared.motion.pose import MotionSource
 Array = npt.NDArray[np.float64]
 
 
-def _wrap(x: Array) -> Array:
-    out: Array = (x + np.pi) % (2 * np.pi) - np.pi
-    return out
-
-
 class TargetStream:
     """Samples a MotionSource at a fixed step into joint targets (nv,) and velocities (nv,).
 
-    Unlimited hinges (the root's yaw, pitch, roll) are unwrapped so that a
-    turn through +/-180 deg does not make the servo spin the other way round.
+    Each sample stays on the Euler branch nearest the previous one, and
+    unlimited hinges (the root's yaw, pitch, roll) unwrap, so that a turn
+    through +/-180 deg does not make the servo spin the other way round.
     Velocities are central differences over one step.
     """
 
@@ -29,22 +25,18 @@ class TargetStream:
         self.avatar = avatar
         self.timestep = timestep
         self.t0 = t0
-        self._unlimited = np.array([d.kind == "hinge" and d.range is None for d in avatar.dofs])
         self._last: Array | None = None
-        self._cache: dict[float, Array] = {}
+        self._cache: dict[tuple[float, bytes | None], Array] = {}
 
     def _sample(self, t: float, near: Array | None) -> Array:
-        q = self._cache.get(t)
+        key = (t, None if near is None else near.tobytes())
+        q = self._cache.get(key)
         if q is None:
-            q = self.avatar.pose_to_qpos(self.source.pose_at(t))
-            if len(self._cache) > 4:
+            q = self.avatar.pose_to_qpos(self.source.pose_at(t), near)
+            if len(self._cache) > 6:
                 self._cache.pop(next(iter(self._cache)))
-            self._cache[t] = q
-        q = q.copy()
-        if near is not None:
-            u = self._unlimited
-            q[u] = near[u] + _wrap(q[u] - near[u])
-        return q
+            self._cache[key] = q
+        return q.copy()
 
     def at(self, t: float) -> tuple[Array, Array]:
         """Target and target velocity at time t [s] (relative to the stream's start)."""

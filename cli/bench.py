@@ -1,0 +1,68 @@
+"""`pliant bench ...`: the benchmarks; each writes JSON and a plot into --out."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("bench", help="run a benchmark (writes JSON and PNG)")
+    bs = p.add_subparsers(dest="bench", required=True)
+
+    t = bs.add_parser("tracking", help="the paper's Fig. 3: right shoulder on the 5 m/s sweep")
+    t.add_argument("--out", type=Path, default=Path("out/tracking"))
+    t.add_argument("--hand-speed", type=float, default=5.0, help="[m/s]")
+    t.set_defaults(run=_tracking)
+
+    c = bs.add_parser("contact", help="the paper's contact situations under the four methods")
+    c.add_argument("--out", type=Path, default=Path("out/contact"))
+    c.add_argument("--situations", nargs="*", default=None, help="subset, e.g. hit hug")
+    c.add_argument("--no-frames", action="store_true", help="skip the rendered pictures")
+    c.set_defaults(run=_contact)
+
+    for name in ("server", "room"):
+        try:
+            module = __import__(f"pliant.bench.{name}_cli", fromlist=["register"])
+        except ModuleNotFoundError:
+            continue
+        module.register(bs)
+
+
+def _tracking(args: argparse.Namespace) -> int:
+    from pliant.bench.tracking import run
+
+    report = run(args.out, args.hand_speed)
+    _table(report["methods"], ["lag_ms", "overshoot_deg", "settle_s", "rms_deg"])
+    print(f"wrote {args.out / 'tracking.json'} and {args.out / 'tracking.png'}")
+    return 0
+
+
+def _contact(args: argparse.Namespace) -> int:
+    from pliant.bench.contact import run
+    from pliant.bench.situations import SITUATIONS
+    from pliant.shared.errors import ConfigError
+
+    names = args.situations
+    for n in names or []:
+        if n not in SITUATIONS:
+            raise ConfigError(f"unknown situation {n!r}; choose from {sorted(SITUATIONS)}")
+    report = run(args.out, names, frames=not args.no_frames)
+    for name, methods in report["situations"].items():
+        print(f"\n{name}")
+        _table(methods, ["max_penetration_mm", "deflection_mm", "recovery_s", "object_peak_speed"])
+    print(f"\nwrote {args.out / 'contact.json'}")
+    return 0
+
+
+def _table(rows: dict[str, dict[str, Any]], cols: list[str]) -> None:
+    cols = [c for c in cols if any(c in r for r in rows.values())]
+    print(f"{'method':<12}" + "".join(f"{c:>20}" for c in cols))
+    for name, r in rows.items():
+        cells = []
+        for c in cols:
+            v = r.get(c)
+            cells.append(f"{'-' if v is None else (f'{v:.3g}' if isinstance(v, float) else json.dumps(v)):>20}")
+        print(f"{name:<12}" + "".join(cells))

@@ -1,0 +1,53 @@
+"""From joint coordinates back to a Pose: the inverse of `AvatarModel.pose_to_qpos`.
+
+Every bone's local rotation is the intrinsic composition of its hinges in
+the order of joints.py, R = R(a1, q1) R(a2, q2) ...; the root's rotation is
+that of its hinges z, y, x, and its position is the hips' rest position
+plus the three slides. `avatar.pose_to_qpos(qpos_to_pose(avatar, q))`
+gives q back for q inside the joint ranges as long as every bone's middle
+Euler angle stays away from +/-90 deg (root included).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from pliant.shared.avatar import AvatarModel
+from pliant.shared.errors import MotionError
+from pliant.shared.motion.pose import Pose
+from pliant.shared.rotations import quat_from_euler
+
+Array = npt.NDArray[np.float64]
+
+
+def bone_hinges(avatar: AvatarModel) -> list[tuple[str, str, list[int]]]:
+    """Per bone in model order: (bone name, hinge axes such as "zyx", qpos indices of the hinges).
+
+    The root ("hips") lists its three hinges; its slides are q[0:3].
+    """
+    out: list[tuple[str, str, list[int]]] = []
+    for i, d in enumerate(avatar.dofs):
+        if d.kind != "hinge":
+            continue
+        if not out or out[-1][0] != d.bone:
+            out.append((d.bone, "", []))
+        bone, axes, idx = out[-1]
+        out[-1] = (bone, axes + d.axis, [*idx, i])
+    return out
+
+
+def qpos_to_pose(avatar: AvatarModel, q: Array) -> Pose:
+    """The Pose (root position [m], local bone quaternions w,x,y,z) of joint coordinates q (nv,).
+
+    Raises:
+        MotionError: q has the wrong shape or a non-finite entry.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape != (avatar.nv,):
+        raise MotionError(f"qpos must have shape ({avatar.nv},), got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise MotionError(f"qpos entry {int(np.argmax(~np.isfinite(q)))} is not finite")
+    root = avatar.root_rest_position() + q[:3]
+    rotations = {bone: quat_from_euler(axes, q[idx]) for bone, axes, idx in bone_hinges(avatar)}
+    return Pose(root, rotations)

@@ -1,0 +1,320 @@
+"""Three-point VR input (headset and two controllers) to joint targets by inverse kinematics.
+
+The paper's VR avatars follow a headset and two hand controllers through
+Final IK; here mink (differential IK on MuJoCo, QP solved by daqp) does the
+same. Device poses are in the avatar's own frame (+X forward, +Y left, +Z
+up, metres, quaternions w,x,y,z). The headset pose is the eyes, a site on
+the head bone `eye_offset` from the head joint; a controller pose is the grip,
+a site in the middle of the palm. Both sites are world-aligned at the T pose,
+like the bone frames, so a device orientation is its bone's world orientation.
+
+The legs are not tracked: they stay at the standing pose (frozen exactly as
+an equality constraint). The hips keep under the head horizontally, turn
+with the head's yaw and stay upright; they go down only when the eyes drop
+more than `crouch_slack` below standing height (bending explains the first
+part of a drop, crouching the rest).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import mink
+import mujoco
+import numpy as np
+import numpy.typing as npt
+
+from pliant.shared.avatar import AvatarModel
+from pliant.shared.errors import MotionError
+from pliant.shared.motion.pose import Pose
+from pliant.shared.motion.qpos_pose import qpos_to_pose
+from pliant.shared.rotations import mat_to_quat, quat_from_axis_angle, quat_mul, quat_to_mat
+
+if TYPE_CHECKING:
+    from pliant.shared.motion.threepoint_tracks import ScriptedThreePoint
+
+Array = npt.NDArray[np.float64]
+
+SITES = ("head_eye", "left_palm", "right_palm")
+DEVICES = ("headset", "left controller", "right controller")
+LEG_BONES = ("UpperLeg", "LowerLeg", "Foot", "Toes")
+
+
+@dataclass(frozen=True)
+class ThreePointSample:
+    """One reading of the three devices: positions (3,) [m], unit quaternions (4,) (w, x, y, z).
+
+    Quaternions are normalised on construction; a non-finite value or a norm
+    off 1 by more than 1 % raises MotionError naming the device.
+    """
+
+    head_pos: Array
+    head_quat: Array
+    left_pos: Array
+    left_quat: Array
+    right_pos: Array
+    right_quat: Array
+
+    def __post_init__(self) -> None:
+        for dev, side in zip(DEVICES, ("head", "left", "right"), strict=True):
+            for kind, n in (("position", 3), ("quaternion", 4)):
+                attr = f"{side}_{'pos' if n == 3 else 'quat'}"
+                v = np.asarray(getattr(self, attr), dtype=np.float64)
+                if v.shape != (n,):
+                    raise MotionError(f"{dev} {kind} must have shape ({n},), got {v.shape}")
+                if not np.all(np.isfinite(v)):
+                    raise MotionError(f"{dev} {kind} is not finite")
+                if n == 4:
+                    norm = float(np.linalg.norm(v))
+                    if abs(norm - 1.0) > 0.01:
+                        raise MotionError(f"{dev} quaternion is not unit length (norm {norm:.4f})")
+                    v = v / norm
+                object.__setattr__(self, attr, v)
+
+    def site_targets(self) -> list[tuple[Array, Array]]:
+        """(position, quaternion) of head_eye, left_palm, right_palm."""
+        return [
+            (self.head_pos, self.head_quat),
+            (self.left_pos, self.left_quat),
+            (self.right_pos, self.right_quat),
+        ]
+
+
+def site_model(
+    avatar: AvatarModel,
+    eye_offset: tuple[float, float, float] = (0.08, 0.0, 0.10),
+    palm_fraction: float = 0.35,
+) -> mujoco.MjModel:
+    """The avatar's model with the three device sites added (world-aligned at the T pose).
+
+    eye_offset: eyes relative to the head joint [m]; palm_fraction: the grip's
+    distance from the wrist as a fraction of the hand bone (wrist to finger tips).
+    """
+    spec = avatar.spec()
+    spec.body("head").add_site(name="head_eye", pos=list(eye_offset))
+    for side in ("left", "right"):
+        tail = np.asarray(avatar.description.skeleton.bone(f"{side}Hand").tail)
+        spec.body(f"{side}Hand").add_site(name=f"{side}_palm", pos=list(palm_fraction * tail))
+    return spec.compile()
+
+
+def sites_sample(model: mujoco.MjModel, data: mujoco.MjData, q: Array) -> ThreePointSample:
+    """The device sample that the pose q (nv,) produces (forward kinematics of the sites)."""
+    data.qpos[:] = q
+    mujoco.mj_kinematics(model, data)
+    poses: list[Array] = []
+    for name in SITES:
+        s = model.site(name).id
+        poses += [data.site_xpos[s].copy(), mat_to_quat(data.site_xmat[s].reshape(3, 3))]
+    return ThreePointSample(*poses)
+
+
+def standing_qpos(
+    avatar: AvatarModel, arm_down_deg: float = 70.0, elbow_deg: float = 30.0
+) -> Array:
+    """A relaxed standing pose (nv,): legs straight, arms lowered, elbows a little bent forward."""
+    q = avatar.rest_qpos()
+    names = avatar.joint_names
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        q[names.index(f"{side}UpperArm_rx")] = -sign * math.radians(arm_down_deg)
+        q[names.index(f"{side}LowerArm_rz")] = -sign * math.radians(elbow_deg)
+    return avatar.clamp(q)
+
+
+@dataclass(frozen=True)
+class IKCosts:
+    """Task weights (1 m of position error weighs like 1 rad of orientation error)."""
+
+    head_position: float = 1.0
+    head_orientation: float = 0.5
+    hand_position: float = 1.0
+    hand_orientation: float = 0.3
+    root_position: tuple[float, float, float] = (0.2, 0.2, 0.2)  # hips x, y, z
+    root_orientation: tuple[float, float, float] = (2.0, 2.0, 0.1)  # roll, pitch, yaw
+    posture: float = 0.005  # toward the standing pose, per rad
+    lm_damping: float = 0.5  # hand tasks, tames unreachable targets
+
+
+class ThreePointIK:
+    """Differential IK from three device poses to joint targets (nv,), warm-started.
+
+    Args:
+        avatar: the avatar; the IK owns its own MjModel/MjData with device sites.
+        eye_offset, palm_fraction: where the devices sit on the body (see `site_model`).
+        rate: device sample rate [Hz]; one solve per sample.
+        iterations: IK steps per solve.
+        max_speed: joint speed limit [rad/s] of every tracked hinge (root slides: 1/5 of it, m/s).
+        crouch_slack: eye drop below standing [m] absorbed by bending before the hips go down.
+        costs: task weights.
+    """
+
+    def __init__(
+        self,
+        avatar: AvatarModel,
+        *,
+        eye_offset: tuple[float, float, float] = (0.08, 0.0, 0.10),
+        palm_fraction: float = 0.35,
+        rate: float = 60.0,
+        iterations: int = 3,
+        max_speed: float = 15.0,
+        crouch_slack: float = 0.12,
+        costs: IKCosts | None = None,
+        standing: Array | None = None,
+    ) -> None:
+        c = costs or IKCosts()
+        self.avatar = avatar
+        self.model = site_model(avatar, eye_offset, palm_fraction)
+        self.configuration = mink.Configuration(self.model)
+        self.data = self.configuration.data
+        self.iterations = iterations
+        self.dt = 1.0 / (rate * iterations)
+        self.crouch_slack = crouch_slack
+        self.legs = np.array([d.bone.endswith(LEG_BONES) for d in avatar.dofs])
+        self.head = mink.FrameTask("head_eye", "site", c.head_position, c.head_orientation)
+        self.hands = [
+            mink.FrameTask(n, "site", c.hand_position, c.hand_orientation, lm_damping=c.lm_damping)
+            for n in SITES[1:]
+        ]
+        self.root = mink.FrameTask("hips", "body", c.root_position, c.root_orientation)
+        weights = np.where(self.legs, 0.0, c.posture)
+        weights[:6] = 0.0
+        self.posture = mink.PostureTask(self.model, cost=weights)
+        self.standing = standing_qpos(avatar) if standing is None else standing
+        self.posture.set_target(self.standing)
+        self.tasks = [self.head, *self.hands, self.root, self.posture]
+        self.freeze = mink.DofFreezingTask(self.model, [int(i) for i in np.flatnonzero(self.legs)])
+        speeds = {
+            d.name: max_speed / 5.0 if d.kind == "slide" else max_speed
+            for d, leg in zip(avatar.dofs, self.legs, strict=True)
+            if not leg
+        }
+        self.limits = [mink.ConfigurationLimit(self.model), mink.VelocityLimit(self.model, speeds)]
+        # standing: the eyes' rest position relative to the hips, at T pose
+        rest = sites_sample(self.model, mujoco.MjData(self.model), avatar.rest_qpos())
+        self._eye_from_hips = rest.head_pos - avatar.root_rest_position()
+        self.reset()
+
+    @property
+    def q(self) -> Array:
+        """The current solution (nv,): joint targets, clamped to the joint ranges."""
+        return np.asarray(self.data.qpos, dtype=np.float64).copy()
+
+    def reset(self, q: Array | None = None) -> None:
+        """Restart from q (nv,), default the T pose."""
+        q0 = self.standing if q is None else np.asarray(q, dtype=np.float64)
+        self.configuration.update(self.avatar.clamp(q0))
+
+    def root_target(self, sample: ThreePointSample) -> tuple[Array, float]:
+        """Hips target for a sample: world position (3,) [m] and yaw [rad]."""
+        r = quat_to_mat(sample.head_quat)
+        fwd = r[:, 0] + r[:, 2]  # forward, robust to looking down
+        yaw = math.atan2(fwd[1], fwd[0])
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        off = self._eye_from_hips
+        pos = sample.head_pos - np.array([cy * off[0] - sy * off[1], sy * off[0] + cy * off[1], 0])
+        rest = self.avatar.root_rest_position()
+        drop = rest[2] + off[2] - sample.head_pos[2]
+        pos[2] = rest[2] - max(0.0, drop - self.crouch_slack)
+        return pos, yaw
+
+    def solve(self, sample: ThreePointSample) -> Array:
+        """Joint targets (nv,) for one sample: `iterations` IK steps from the last solution."""
+        for task, (p, quat) in zip([self.head, *self.hands], sample.site_targets(), strict=True):
+            task.set_target(mink.SE3(np.concatenate([quat, p])))
+        pos, yaw = self.root_target(sample)
+        self.root.set_target(mink.SE3(np.concatenate([quat_from_axis_angle((0, 0, 1), yaw), pos])))
+        for _ in range(self.iterations):
+            v = mink.solve_ik(
+                self.configuration,
+                self.tasks,
+                self.dt,
+                solver="daqp",
+                damping=1e-4,
+                limits=self.limits,
+                constraints=[self.freeze],
+            )
+            q = self.avatar.clamp(self.configuration.integrate(v, self.dt))
+            q[self.legs] = 0.0
+            self.configuration.update(q)
+        return self.q
+
+    def site_poses(self) -> ThreePointSample:
+        """The devices' poses that the current solution reaches."""
+        return sites_sample(self.model, self.data, self.q)
+
+    def pose_error(self, sample: ThreePointSample) -> Array:
+        """(3,) distance [m] of head_eye, left_palm, right_palm from the sample's positions."""
+        reached = self.site_poses().site_targets()
+        return np.array(
+            [np.linalg.norm(a[0] - b[0]) for a, b in zip(reached, sample.site_targets())]
+        )
+
+    def orientation_error(self, sample: ThreePointSample) -> Array:
+        """(3,) rotation angle [rad] between the reached and the sampled device orientations."""
+        reached = self.site_poses().site_targets()
+        out = []
+        for (_, qa), (_, qb) in zip(reached, sample.site_targets(), strict=True):
+            w = abs(quat_mul(np.array([qa[0], *(-qa[1:])]), qb)[0])
+            out.append(2.0 * math.acos(min(1.0, w)))
+        return np.array(out)
+
+
+class ThreePointMotion:
+    """Joint targets from a three-point track: one IK solve per device tick, linear in between.
+
+    samples: t [s] -> ThreePointSample. Times are sampled on the grid k / rate;
+    the recent ticks are cached, so a monotonic reader solves each tick once.
+    `pose_at` makes it a MotionSource for `TargetStream`.
+    """
+
+    def __init__(
+        self,
+        samples: Callable[[float], ThreePointSample],
+        avatar: AvatarModel,
+        ik: ThreePointIK | None = None,
+        rate: float = 60.0,
+        duration: float = math.inf,
+    ) -> None:
+        self.samples = samples
+        self.avatar = avatar
+        self.ik = ik or ThreePointIK(avatar, rate=rate)
+        self.rate = rate
+        self._duration = duration
+        self._cache: dict[int, Array] = {}
+
+    @property
+    def duration(self) -> float:
+        return self._duration
+
+    def _tick(self, k: int) -> Array:
+        q = self._cache.get(k)
+        if q is None:
+            q = self.ik.solve(self.samples(k / self.rate))
+            if len(self._cache) >= 8:
+                self._cache.pop(next(iter(self._cache)))
+            self._cache[k] = q
+        return q
+
+    def qpos_at(self, t: float) -> Array:
+        """Joint targets (nv,) at time t [s]."""
+        x = max(t, 0.0) * self.rate
+        k = math.floor(x)
+        u = x - k
+        qa = self._tick(k)
+        if u < 1e-9:
+            return qa.copy()
+        out: Array = (1.0 - u) * qa + u * self._tick(k + 1)
+        return out
+
+    def pose_at(self, t: float) -> Pose:
+        return qpos_to_pose(self.avatar, self.qpos_at(t))
+
+
+def scripted_three_point(kind: str, avatar: AvatarModel | None = None) -> ScriptedThreePoint:
+    """A synthetic track ("wave", "reach", "nod"): t [s] -> ThreePointSample (threepoint_tracks)."""
+    from pliant.shared.motion.threepoint_tracks import ScriptedThreePoint
+
+    return ScriptedThreePoint(kind) if avatar is None else ScriptedThreePoint(kind, avatar)

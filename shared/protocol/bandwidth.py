@@ -1,0 +1,143 @@
+"""Bytes against reconstruction error: encode a recorded signal the way a connection
+would, decode it, and report both (for benchmarks that plot one against the other)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from pliant.shared.protocol import upstream_encoding as up
+from pliant.shared.protocol.codec import decode, encode
+from pliant.shared.protocol.messages import AvatarBodies, PlayerId, Snapshot, Upstream
+from pliant.shared.protocol.snapshot_encoding import SnapshotEncoding, SnapshotHistory
+from pliant.shared.protocol.upstream_encoding import UpstreamEncoding, UpstreamHistory
+
+Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class EncodingReport:
+    frames: int  # frames encoded
+    nbytes: int  # their total size, msgpack framing included
+    duration: float  # [s] of signal
+    max_error: dict[str, float] = field(default_factory=dict)  # per field, in its unit
+    rms_error: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def bytes_per_s(self) -> float:
+        return self.nbytes / self.duration
+
+
+def _errors(
+    name: str, a: Array, b: Array, out_max: dict[str, float], out_rms: dict[str, float]
+) -> None:
+    d = np.abs(a - b)
+    out_max[name] = float(d.max())
+    out_rms[name] = float(np.sqrt(np.mean(d**2)))
+
+
+def measure_array(
+    x: Array, bits: int, order: int = 2, batch: int = 10, delta: bool = True
+) -> tuple[int, float, float]:
+    """x (T, k) coded in batches of `batch` rows -> (block bytes, max error, RMS error);
+    `delta`: batches continue each other (as on a connection) or all start afresh."""
+    total = 0
+    out = np.empty_like(x, dtype=np.float64)
+    tail = None
+    for start in range(0, x.shape[0], batch):
+        rows = np.asarray(x[start : start + batch], dtype=np.float64)
+        data, new_tail = up.pack(rows, bits, order, "x", tail if delta else None)
+        out[start : start + batch], _ = up.unpack(
+            data, rows.shape[0], rows.shape[1], bits, order, "x", tail if delta else None
+        )
+        tail = new_tail
+        total += len(data)
+    d = np.abs(out - x)
+    return total, float(d.max()), float(np.sqrt(np.mean(d**2)))
+
+
+def measure_upstream(
+    targets: Array,
+    k_stiff: Array,
+    torques: Array | None = None,
+    *,
+    timestep: float,
+    batch: int = 10,
+    encoding: UpstreamEncoding | None = None,
+    target_velocities: Array | None = None,
+    delta: bool = True,
+) -> EncodingReport:
+    """targets (T, nq), k_stiff (T,), torques (T, nv) or None, one row per client step of
+    `timestep` [s], sent as Upstream frames of `batch` records."""
+    encoding = encoding or UpstreamEncoding()
+    sender = UpstreamHistory() if delta else None
+    receiver = UpstreamHistory() if delta else None
+    got: dict[str, list[Array]] = {"targets": [], "torques": [], "target_velocities": []}
+    nbytes = frames = 0
+    for start in range(0, targets.shape[0], batch):
+        part = slice(start, start + batch)
+        msg = Upstream(
+            start,
+            targets[part],
+            k_stiff[part],
+            None if torques is None else torques[part],
+            None if target_velocities is None else target_velocities[part],
+            encoding,
+        )
+        data = encode(msg, upstream=sender)
+        back = decode(data, upstream=receiver)
+        assert isinstance(back, Upstream)
+        nbytes += len(data)
+        frames += 1
+        got["targets"].append(back.targets)
+        if back.torques is not None:
+            got["torques"].append(back.torques)
+        if back.target_velocities is not None:
+            got["target_velocities"].append(back.target_velocities)
+    max_error: dict[str, float] = {}
+    rms_error: dict[str, float] = {}
+    sent_arrays = {"targets": targets, "torques": torques, "target_velocities": target_velocities}
+    for name, sent in sent_arrays.items():
+        if sent is not None:
+            _errors(name, np.concatenate(got[name]), sent, max_error, rms_error)
+    return EncodingReport(frames, nbytes, targets.shape[0] * timestep, max_error, rms_error)
+
+
+def measure_snapshots(
+    positions: Array,
+    quaternions: Array,
+    *,
+    rate: float,
+    encoding: SnapshotEncoding | None = None,
+) -> EncodingReport:
+    """positions (T, A, nb, 3) [m] and quaternions (T, A, nb, 4) of A avatars, sent as
+    `rate` [Hz] snapshots on one connection (the first is full). Errors: "positions" [m]
+    per coordinate, "angle" [rad] of the rotation between sent and received."""
+    encoding = encoding or SnapshotEncoding()
+    sender, receiver = SnapshotHistory(), SnapshotHistory()
+    steps, avatars = positions.shape[:2]
+    pos_back = np.empty_like(positions)
+    quat_back = np.empty_like(quaternions)
+    nbytes = 0
+    for i in range(steps):
+        bodies = [
+            AvatarBodies(PlayerId(a), positions[i, a], quaternions[i, a]) for a in range(avatars)
+        ]
+        msg = Snapshot(i, i / rate, bodies, full=i == 0, encoding=encoding)
+        data = encode(msg, snapshots=sender)
+        back = decode(data, snapshots=receiver)
+        assert isinstance(back, Snapshot)
+        nbytes += len(data)
+        for a, b in enumerate(back.bodies):
+            pos_back[i, a], quat_back[i, a] = b.positions, b.quaternions
+    max_error: dict[str, float] = {}
+    rms_error: dict[str, float] = {}
+    _errors("positions", pos_back, positions, max_error, rms_error)
+    # q and -q are one rotation: compare up to sign.
+    dots = np.abs((quat_back * quaternions).sum(axis=-1)) / np.linalg.norm(quat_back, axis=-1)
+    angle = 2.0 * np.arccos(np.clip(dots, 0.0, 1.0))
+    max_error["angle"] = float(angle.max())
+    rms_error["angle"] = float(np.sqrt(np.mean(angle**2)))
+    return EncodingReport(steps, nbytes, steps / rate, max_error, rms_error)

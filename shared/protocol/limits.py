@@ -1,0 +1,83 @@
+"""Rate limits of one connection: token buckets on frames and bytes, and a sliding
+window of protocol errors. Time is passed in [s]; nothing here reads a clock."""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+from pliant.shared.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What a connection accepts from its peer before it complains, then closes.
+
+    The defaults fit a client sending 50-100 Upstream batches a second (about 20 kB/s)
+    and a Ping or two: frames beyond `frames_per_s` (sustained) and `frame_burst`, or
+    bytes beyond `bytes_per_s` and `byte_burst`, are dropped; the first drop of an
+    episode is answered with Error "rate_limited", and if drops go on for longer than
+    `flood_grace_s` the connection closes. `max_errors` protocol errors within
+    `error_window_s` also close it.
+    """
+
+    frames_per_s: float = 200.0
+    frame_burst: float = 50.0
+    bytes_per_s: float = 96_000.0
+    byte_burst: float = 512 * 1024.0
+    flood_grace_s: float = 2.0
+    max_errors: int = 10
+    error_window_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        for name in ("frames_per_s", "frame_burst", "bytes_per_s", "byte_burst"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"Limits.{name} must be > 0, got {getattr(self, name)}")
+        if not self.flood_grace_s >= 0:
+            raise ConfigError(f"Limits.flood_grace_s must be >= 0, got {self.flood_grace_s}")
+        if self.max_errors < 1:
+            raise ConfigError(f"Limits.max_errors must be >= 1, got {self.max_errors}")
+        if not self.error_window_s > 0:
+            raise ConfigError(f"Limits.error_window_s must be > 0, got {self.error_window_s}")
+
+
+class TokenBucket:
+    """`rate` tokens per second, at most `burst` saved; starts full."""
+
+    def __init__(self, rate: float, burst: float, now: float):
+        self.rate = rate
+        self.burst = burst
+        self.tokens = burst
+        self._last = now
+
+    def refill(self, now: float) -> None:
+        """Add the tokens earned since the last call (a clock going back adds none)."""
+        self.tokens = min(self.burst, self.tokens + max(0.0, now - self._last) * self.rate)
+        self._last = max(self._last, now)
+
+    def allow(self, cost: float, now: float) -> bool:
+        """Take `cost` tokens if there are enough."""
+        self.refill(now)
+        if self.tokens < cost:
+            return False
+        self.tokens -= cost
+        return True
+
+
+class ErrorWindow:
+    """Counts events in the last `window` seconds; `add` says when there are too many."""
+
+    def __init__(self, max_events: int, window: float):
+        self.max_events = max_events
+        self.window = window
+        self._times: deque[float] = deque()
+
+    def add(self, now: float) -> bool:
+        """Record one event; True when `max_events` or more lie within the window."""
+        self._times.append(now)
+        while self._times and self._times[0] <= now - self.window:
+            self._times.popleft()
+        return len(self._times) >= self.max_events
+
+    def __len__(self) -> int:
+        return len(self._times)

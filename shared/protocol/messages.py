@@ -1,0 +1,367 @@
+"""The wire protocol's messages: one frozen dataclass per message type.
+
+Constructors validate every field (type, shape, finiteness, range) and raise
+ProtocolError, so a message that exists is a message that may be sent. Arrays are kept
+as read-only float64 copies. Units are SI: seconds, metres, radians, newtons.
+docs/protocol.md describes each message on the wire.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal, NewType, TypeAlias
+
+import numpy as np
+import numpy.typing as npt
+
+from pliant.shared.errors import ProtocolError
+from pliant.shared.protocol.checks import (
+    check_array,
+    check_bool,
+    check_choice,
+    check_float,
+    check_hex_hash,
+    check_int,
+    check_json,
+    check_opt_str,
+    check_str,
+    check_tuple,
+    check_unit_quaternions,
+)
+from pliant.shared.protocol.codes import ErrorCode
+from pliant.shared.protocol.snapshot_encoding import SnapshotEncoding
+from pliant.shared.protocol.upstream_encoding import UpstreamEncoding
+
+Array = npt.NDArray[np.float64]
+Json: TypeAlias = "str | int | float | bool | list[Json] | dict[str, Json] | None"
+PlayerId = NewType("PlayerId", int)
+Mode = Literal["full", "thin", "spectator"]
+Method = Literal["PLIANT", "PD-WEAK", "PD-STRONG", "ONEWAY"]
+
+PROTOCOL_VERSION = 1
+MODES: tuple[str, ...] = ("full", "thin", "spectator")
+METHODS: tuple[str, ...] = ("PLIANT", "PD-WEAK", "PD-STRONG", "ONEWAY")
+
+MAX_NAME = 32  # player_name, characters
+MAX_TEXT = 1024  # messages and reasons, characters
+MAX_ID = 64  # resume_id, codes, joint and prop names, characters
+MAX_TOKEN = 1024
+MAX_MJCF = 200_000
+MAX_DOF = 256  # nq, nv, per-DoF arrays
+MAX_RECORDS = 64  # records per Upstream batch (128 ms at 500 Hz)
+MAX_BODIES = 64  # bodies per avatar
+MAX_AVATARS = 64  # avatars per snapshot
+MAX_PROPS = 256
+MAX_CONTACTS = 1024
+MAX_PLAYER_ID = 65535
+MAX_STEP = 2**53  # step and tick counters
+K_STIFF_RANGE = (1.0, 9.0)
+
+
+class _ArrayEquality:
+    """Field-by-field equality for dataclasses that hold numpy arrays."""
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        names = getattr(self, "__dataclass_fields__")  # noqa: B009
+        return all(_equal(getattr(self, n), getattr(other, n)) for n in names)
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+def _equal(a: Any, b: Any) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return (
+            isinstance(a, np.ndarray)
+            and isinstance(b, np.ndarray)
+            and a.shape == b.shape
+            and bool(np.array_equal(a, b))
+        )
+    if isinstance(a, Mapping) and isinstance(b, Mapping):
+        return a.keys() == b.keys() and all(_equal(a[k], b[k]) for k in a)
+    if isinstance(a, tuple | list) and isinstance(b, tuple | list):
+        return len(a) == len(b) and all(_equal(x, y) for x, y in zip(a, b, strict=True))
+    return bool(a == b)
+
+
+def _set(obj: object, name: str, value: object) -> None:
+    object.__setattr__(obj, name, value)
+
+
+@dataclass(frozen=True)
+class Hello:
+    """Client -> server, first message. Exactly one of `avatar` (a description the server
+    builds the model from) and `avatar_hash` (SHA-256 of a description it already has)."""
+
+    player_name: str  # 1..32 characters, no control characters
+    avatar: Mapping[str, Json] | None = None
+    avatar_hash: str | None = None  # 64 lowercase hex digits
+    token: str | None = None
+    mode: Mode = "full"  # full: sends torques; thin: the server tracks; spectator: watches
+    method: Method = "PLIANT"
+    resume_id: str | None = None  # from an earlier Welcome, to take one's avatar back
+    protocol_version: int = PROTOCOL_VERSION
+
+    def __post_init__(self) -> None:
+        check_int(self.protocol_version, "Hello.protocol_version", 0, 2**31)
+        check_str(self.player_name, "Hello.player_name", 1, MAX_NAME, printable=True)
+        check_choice(self.mode, "Hello.mode", MODES)
+        if self.mode == "spectator":
+            if self.avatar is not None or self.avatar_hash is not None:
+                raise ProtocolError(ErrorCode.MALFORMED, "a spectator's Hello has no avatar")
+        elif (self.avatar is None) == (self.avatar_hash is None):
+            raise ProtocolError(
+                ErrorCode.MALFORMED, "Hello needs exactly one of avatar and avatar_hash"
+            )
+        if self.avatar is not None:
+            if not isinstance(self.avatar, Mapping):
+                raise ProtocolError(ErrorCode.BAD_TYPE, "Hello.avatar must be a map")
+            check_json(self.avatar, "Hello.avatar")
+        if self.avatar_hash is not None:
+            check_hex_hash(self.avatar_hash, "Hello.avatar_hash")
+        check_opt_str(self.token, "Hello.token", 0, MAX_TOKEN)
+        check_choice(self.method, "Hello.method", METHODS)
+        check_opt_str(self.resume_id, "Hello.resume_id", 1, MAX_ID)
+
+
+@dataclass(frozen=True, eq=False)
+class Welcome(_ArrayEquality):
+    """Server -> client: the handshake succeeded; what the client needs to track."""
+
+    player_id: PlayerId
+    resume_id: str
+    avatar_mjcf: str
+    avatar_hash: str
+    timestep: float  # [s] of the main simulation
+    gains: Mapping[str, Array]  # e.g. {"kp": (nv,), "kv": (nv,)} of the main simulation
+    joint_names: Sequence[str]
+    server_step: int  # the main simulation's step now
+    server_time: float  # [s] the main simulation's time now
+    snapshot_rate: float  # [Hz]
+    torque_limits: Array  # (nv,) [N m]
+
+    def __post_init__(self) -> None:
+        check_int(self.player_id, "Welcome.player_id", 0, MAX_PLAYER_ID)
+        check_str(self.resume_id, "Welcome.resume_id", 1, MAX_ID)
+        check_str(self.avatar_mjcf, "Welcome.avatar_mjcf", 0, MAX_MJCF)
+        check_hex_hash(self.avatar_hash, "Welcome.avatar_hash")
+        check_float(self.timestep, "Welcome.timestep", 1e-5, 0.1)
+        if not isinstance(self.gains, Mapping):
+            raise ProtocolError(ErrorCode.BAD_TYPE, "Welcome.gains must be a map")
+        gains = {}
+        for name, values in self.gains.items():
+            check_str(name, "Welcome.gains key", 1, MAX_ID)
+            gains[name] = check_array(values, f"Welcome.gains.{name}", (None,), 0.0)
+            if gains[name].size > MAX_DOF:
+                raise ProtocolError(ErrorCode.TOO_LARGE, f"Welcome.gains.{name} is too long")
+        _set(self, "gains", gains)
+        names = check_tuple(self.joint_names, "Welcome.joint_names", MAX_DOF)
+        for i, name in enumerate(names):
+            check_str(name, f"Welcome.joint_names[{i}]", 1, MAX_ID)
+        _set(self, "joint_names", names)
+        check_int(self.server_step, "Welcome.server_step", 0, MAX_STEP)
+        check_float(self.server_time, "Welcome.server_time", 0.0)
+        check_float(self.snapshot_rate, "Welcome.snapshot_rate", 0.1, 1000.0)
+        limits = check_array(self.torque_limits, "Welcome.torque_limits", (None,), 0.0)
+        if limits.size > MAX_DOF:
+            raise ProtocolError(ErrorCode.TOO_LARGE, "Welcome.torque_limits is too long")
+        _set(self, "torque_limits", limits)
+
+
+@dataclass(frozen=True)
+class Refuse:
+    """Server -> client: the handshake failed; the server closes the connection."""
+
+    code: str  # ErrorCode: version_mismatch, bad_token, room_full, bad_avatar, ...
+    message: str = ""
+
+    def __post_init__(self) -> None:
+        _set(self, "code", str(check_str(self.code, "Refuse.code", 1, MAX_ID)))
+        check_str(self.message, "Refuse.message", 0, MAX_TEXT)
+
+
+@dataclass(frozen=True, eq=False)
+class Upstream(_ArrayEquality):
+    """Client -> server: n consecutive records of the client's tracking simulation."""
+
+    first_step: int  # the client's tracking step index of record 0
+    targets: Array  # (n, nq) joint targets [rad or m]
+    k_stiff: Array  # (n,) stiffness factor in [1, 9]
+    torques: Array | None = None  # (n, nv) tracking torques [N m]; None in thin mode
+    target_velocities: Array | None = None  # (n, nq) [rad/s or m/s]
+    encoding: UpstreamEncoding = field(default_factory=UpstreamEncoding)
+
+    def __post_init__(self) -> None:
+        check_int(self.first_step, "Upstream.first_step", 0, MAX_STEP)
+        targets = check_array(self.targets, "Upstream.targets", (None, None))
+        n, nq = targets.shape
+        if n > MAX_RECORDS:
+            raise ProtocolError(ErrorCode.TOO_LARGE, f"Upstream has {n} records, max {MAX_RECORDS}")
+        if n == 0 or not 1 <= nq <= MAX_DOF:
+            raise ProtocolError(ErrorCode.BAD_SHAPE, f"Upstream.targets has shape {(n, nq)}")
+        _set(self, "targets", targets)
+        _set(self, "k_stiff", check_array(self.k_stiff, "Upstream.k_stiff", (n,), *K_STIFF_RANGE))
+        if self.torques is not None:
+            torques = check_array(self.torques, "Upstream.torques", (n, None))
+            if not 1 <= torques.shape[1] <= MAX_DOF:
+                raise ProtocolError(ErrorCode.BAD_SHAPE, f"Upstream.torques: nv={torques.shape[1]}")
+            _set(self, "torques", torques)
+        if self.target_velocities is not None:
+            velocities = check_array(self.target_velocities, "Upstream.target_velocities", (n, nq))
+            _set(self, "target_velocities", velocities)
+        if not isinstance(self.encoding, UpstreamEncoding):
+            raise ProtocolError(ErrorCode.BAD_TYPE, "Upstream.encoding must be an UpstreamEncoding")
+
+    @property
+    def n(self) -> int:
+        return int(self.targets.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class AvatarBodies(_ArrayEquality):
+    """One avatar's bodies in a snapshot, in the avatar model's body order (root first)."""
+
+    player_id: PlayerId
+    positions: Array  # (nb, 3) [m] world frame
+    quaternions: Array  # (nb, 4) (w, x, y, z), unit to within the quantisation step
+
+    def __post_init__(self) -> None:
+        check_int(self.player_id, "AvatarBodies.player_id", 0, MAX_PLAYER_ID)
+        pos = check_array(self.positions, "AvatarBodies.positions", (None, 3))
+        nb = pos.shape[0]
+        if not 1 <= nb <= MAX_BODIES:
+            raise ProtocolError(ErrorCode.BAD_SHAPE, f"AvatarBodies has {nb} bodies")
+        quat = check_array(self.quaternions, "AvatarBodies.quaternions", (nb, 4))
+        check_unit_quaternions(quat, "AvatarBodies.quaternions")
+        _set(self, "positions", pos)
+        _set(self, "quaternions", quat)
+
+
+@dataclass(frozen=True, eq=False)
+class PropPose(_ArrayEquality):
+    name: str
+    position: Array  # (3,) [m]
+    quaternion: Array  # (4,) (w, x, y, z)
+
+    def __post_init__(self) -> None:
+        check_str(self.name, "PropPose.name", 1, MAX_ID)
+        _set(self, "position", check_array(self.position, "PropPose.position", (3,)))
+        quat = check_array(self.quaternion, "PropPose.quaternion", (4,))
+        check_unit_quaternions(quat, "PropPose.quaternion")
+        _set(self, "quaternion", quat)
+
+
+@dataclass(frozen=True)
+class ContactEvent:
+    """A contact on a player's body this tick, e.g. for haptics."""
+
+    player_id: PlayerId
+    body: int  # index into that player's AvatarBodies
+    force: float  # [N] magnitude of the contact force
+    position: tuple[float, float, float]  # [m] world frame
+
+    def __post_init__(self) -> None:
+        check_int(self.player_id, "ContactEvent.player_id", 0, MAX_PLAYER_ID)
+        check_int(self.body, "ContactEvent.body", 0, MAX_BODIES - 1)
+        check_float(self.force, "ContactEvent.force", 0.0, 1e9)
+        pos = check_array(self.position, "ContactEvent.position", (3,))
+        _set(self, "force", float(self.force))
+        _set(self, "position", (float(pos[0]), float(pos[1]), float(pos[2])))
+
+
+@dataclass(frozen=True, eq=False)
+class Snapshot(_ArrayEquality):
+    """Server -> client: the room's state at one main-simulation tick."""
+
+    tick: int
+    server_time: float  # [s]
+    bodies: Sequence[AvatarBodies] = ()
+    props: Sequence[PropPose] = ()
+    contacts: Sequence[ContactEvent] = ()
+    full: bool = False  # every avatar key-coded (see docs): what a (re)joining client gets
+    joined: Sequence[PlayerId] = ()
+    left: Sequence[PlayerId] = ()
+    encoding: SnapshotEncoding = field(default_factory=SnapshotEncoding)
+
+    def __post_init__(self) -> None:
+        check_int(self.tick, "Snapshot.tick", 0, MAX_STEP)
+        check_float(self.server_time, "Snapshot.server_time", 0.0)
+        check_bool(self.full, "Snapshot.full")
+        for name, kind, most in (
+            ("bodies", AvatarBodies, MAX_AVATARS),
+            ("props", PropPose, MAX_PROPS),
+            ("contacts", ContactEvent, MAX_CONTACTS),
+        ):
+            items = check_tuple(getattr(self, name), f"Snapshot.{name}", most)
+            if not all(isinstance(item, kind) for item in items):
+                raise ProtocolError(ErrorCode.BAD_TYPE, f"Snapshot.{name} holds a wrong type")
+            _set(self, name, items)
+        ids = [b.player_id for b in self.bodies]
+        if len(set(ids)) != len(ids):
+            raise ProtocolError(ErrorCode.MALFORMED, "Snapshot.bodies repeats a player")
+        names = [p.name for p in self.props]
+        if len(set(names)) != len(names):
+            raise ProtocolError(ErrorCode.MALFORMED, "Snapshot.props repeats a name")
+        for name in ("joined", "left"):
+            items = check_tuple(getattr(self, name), f"Snapshot.{name}", MAX_AVATARS)
+            for i, pid in enumerate(items):
+                check_int(pid, f"Snapshot.{name}[{i}]", 0, MAX_PLAYER_ID)
+            _set(self, name, items)
+        if not isinstance(self.encoding, SnapshotEncoding):
+            raise ProtocolError(ErrorCode.BAD_TYPE, "Snapshot.encoding must be a SnapshotEncoding")
+
+
+@dataclass(frozen=True)
+class Ping:
+    """Client -> server; answered by a Pong at once."""
+
+    client_time: float  # [s] the client's clock when sent
+
+    def __post_init__(self) -> None:
+        check_float(self.client_time, "Ping.client_time")
+
+
+@dataclass(frozen=True)
+class Pong:
+    """Server -> client. RTT = now - client_time; offset ~ server_time + RTT/2 - now."""
+
+    client_time: float  # [s] echoed from the Ping
+    server_time: float  # [s] the main simulation's time when answered
+
+    def __post_init__(self) -> None:
+        check_float(self.client_time, "Pong.client_time")
+        check_float(self.server_time, "Pong.server_time")
+
+
+@dataclass(frozen=True)
+class Error:
+    """Server -> client: the client sent something invalid (the connection stays open)."""
+
+    code: str  # an ErrorCode
+    message: str = ""
+
+    def __post_init__(self) -> None:
+        _set(self, "code", str(check_str(self.code, "Error.code", 1, MAX_ID)))
+        check_str(self.message, "Error.message", 0, MAX_TEXT)
+
+
+@dataclass(frozen=True)
+class Bye:
+    """Either way: the sender closes the connection."""
+
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        check_str(self.reason, "Bye.reason", 0, MAX_TEXT)
+
+
+Message: TypeAlias = Hello | Welcome | Refuse | Upstream | Snapshot | Ping | Pong | Error | Bye
+
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    cls.__name__: cls
+    for cls in (Hello, Welcome, Refuse, Upstream, Snapshot, Ping, Pong, Error, Bye)
+}
+CLIENT_TO_SERVER: tuple[type[Message], ...] = (Hello, Upstream, Ping, Bye)
+SERVER_TO_CLIENT: tuple[type[Message], ...] = (Welcome, Refuse, Snapshot, Pong, Error, Bye)

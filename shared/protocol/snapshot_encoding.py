@@ -1,0 +1,186 @@
+"""The compact encoding of the avatars in a Snapshot: fixed point, predicted from the
+previous snapshots of the same stream, Rice-coded.
+
+Each avatar's bodies are quantised to integers (positions to 2^-position_bits m,
+quaternion components to 2^-quaternion_bits) and coded as residuals against a
+prediction:
+
+- mode 0, key: the root (body 0) position against 0, every other position against the
+  root's, every quaternion against 0. Needs no history.
+- mode 1: everything against the same player's previous frame in this stream.
+- mode 2: everything against the linear extrapolation 2 f[-1] - f[-2] of the previous two.
+
+Both ends keep the last two quantised frames of each player (`SnapshotHistory`), so they
+predict exactly alike. The residuals are zigzagged and Rice-coded in three groups: root
+position (3), other positions (3 (nb - 1)), quaternions (4 nb).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from pliant.shared.errors import ProtocolError
+from pliant.shared.protocol import rice
+from pliant.shared.protocol.codes import ErrorCode
+from pliant.shared.protocol.upstream_encoding import MAX_FIXED, quantise
+
+Array = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+KEY, DELTA1, DELTA2 = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class SnapshotEncoding:
+    """Quantisation steps of avatar bodies in snapshots.
+
+    Defaults: positions 2^-10 m (0.98 mm; max error 0.49 mm per coordinate),
+    quaternion components 2^-11 (max error 2.4e-4 each, about 0.03 degrees).
+    """
+
+    position_bits: int = 10
+    quaternion_bits: int = 11
+
+    def __post_init__(self) -> None:
+        for name, lo, hi in (("position_bits", 4, 16), ("quaternion_bits", 8, 15)):
+            value = getattr(self, name)
+            if type(value) is not int:
+                raise ProtocolError(ErrorCode.BAD_TYPE, f"SnapshotEncoding.{name} must be an int")
+            if not lo <= value <= hi:
+                raise ProtocolError(
+                    ErrorCode.OUT_OF_RANGE, f"SnapshotEncoding.{name}={value} outside {lo}..{hi}"
+                )
+
+    def as_wire(self) -> list[int]:
+        return [self.position_bits, self.quaternion_bits]
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One avatar's quantised state in a stream; `key` is its content, as bytes."""
+
+    positions: IntArray  # (nb, 3)
+    quaternions: IntArray  # (nb, 4)
+    key: bytes = field(init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "key", self.positions.tobytes() + self.quaternions.tobytes())
+
+
+class SnapshotHistory:
+    """The last two quantised frames of each player, as one end of a snapshot stream holds
+    them. The server keeps one per connection, the client one for its connection.
+
+    Two histories with equal `signature()` hold the same frames, so one encoding of a
+    snapshot serves both (`assign` then makes the second a copy of the first): after two
+    snapshots a late joiner's history usually matches everyone else's."""
+
+    def __init__(self) -> None:
+        self._encoding: SnapshotEncoding | None = None
+        self._frames: dict[int, list[Frame]] = {}
+
+    def previous(self, player_id: int, encoding: SnapshotEncoding, nb: int) -> list[Frame]:
+        """The frames a delta may use: 0, 1 or 2, oldest first."""
+        if encoding != self._encoding:
+            return []
+        frames = self._frames.get(player_id, [])
+        if frames and frames[-1].positions.shape[0] != nb:
+            return []
+        return frames
+
+    def commit(
+        self,
+        encoding: SnapshotEncoding,
+        full: bool,
+        frames: dict[int, Frame],
+        left: tuple[int, ...],
+    ) -> None:
+        """Record the frames of one snapshot (after it was encoded or decoded whole)."""
+        if full or encoding != self._encoding:
+            self._frames = {}
+            self._encoding = encoding
+        for player_id, frame in frames.items():
+            old = self._frames.get(player_id, [])
+            if old and old[-1].positions.shape != frame.positions.shape:
+                old = []
+            self._frames[player_id] = [*old[-1:], frame]
+        for player_id in left:
+            self._frames.pop(player_id, None)
+
+    def players(self) -> list[int]:
+        return sorted(self._frames)
+
+    def signature(self) -> tuple[object, ...]:
+        frames = tuple((pid, tuple(f.key for f in fs)) for pid, fs in sorted(self._frames.items()))
+        return (self._encoding, frames)
+
+    def assign(self, other: SnapshotHistory) -> None:
+        """Become a copy of `other` (frames are immutable and shared)."""
+        self._encoding = other._encoding
+        self._frames = {pid: list(fs) for pid, fs in other._frames.items()}
+
+
+def _groups(nb: int) -> list[int]:
+    return [3, 3 * (nb - 1), 4 * nb]
+
+
+def _prediction(previous: list[Frame], nb: int) -> tuple[IntArray, IntArray]:
+    if len(previous) >= 2:
+        a, b = previous[-2], previous[-1]
+        return 2 * b.positions - a.positions, 2 * b.quaternions - a.quaternions
+    if len(previous) == 1:
+        return previous[-1].positions, previous[-1].quaternions
+    return np.zeros((nb, 3), np.int64), np.zeros((nb, 4), np.int64)
+
+
+def encode_avatar(
+    positions: Array, quaternions: Array, encoding: SnapshotEncoding, previous: list[Frame]
+) -> tuple[int, bytes, Frame]:
+    """-> (mode, payload, the frame as the decoder will reconstruct it)."""
+    nb = positions.shape[0]
+    mode = min(len(previous), 2)
+    pred_p, pred_q = _prediction(previous, nb)
+    p = quantise(positions, encoding.position_bits, "Snapshot.bodies.positions")
+    quat = np.array(quaternions, dtype=np.float64)
+    flip = quat[:, 0] < 0 if mode == KEY else (quat * pred_q).sum(axis=1) < 0
+    quat[flip] *= -1.0
+    q = quantise(quat, encoding.quaternion_bits, "Snapshot.bodies.quaternions")
+    pp = pred_p.copy()
+    if mode == KEY:
+        pp[1:] = p[0]
+    residual = np.concatenate([(p - pp).ravel(), (q - pred_q).ravel()])
+    payload = rice.encode(rice.zigzag(residual), _groups(nb))
+    return mode, payload, Frame(p, q)
+
+
+def decode_avatar(
+    payload: bytes, nb: int, mode: int, encoding: SnapshotEncoding, previous: list[Frame]
+) -> Frame:
+    """Inverse of `encode_avatar`; `previous` must hold at least `mode` frames."""
+    if len(previous) < mode:
+        raise ProtocolError(
+            ErrorCode.MALFORMED, f"Snapshot.bodies: mode {mode} delta without a previous frame"
+        )
+    residual = rice.unzigzag(rice.decode(payload, _groups(nb), "Snapshot.bodies"))
+    pred_p, pred_q = _prediction(previous[len(previous) - mode :] if mode else [], nb)
+    dp = residual[: 3 * nb].reshape(nb, 3)
+    dq = residual[3 * nb :].reshape(nb, 4)
+    p = pred_p + dp
+    if mode == KEY:
+        p[1:] += p[0]
+    q = pred_q + dq
+    if int(np.abs(p).max()) >= MAX_FIXED:
+        raise ProtocolError(ErrorCode.OUT_OF_RANGE, "Snapshot.bodies: position out of range")
+    if int(np.abs(q).max()) > 2 << encoding.quaternion_bits:
+        raise ProtocolError(ErrorCode.OUT_OF_RANGE, "Snapshot.bodies: quaternion out of range")
+    return Frame(p, q)
+
+
+def frame_to_float(frame: Frame, encoding: SnapshotEncoding) -> tuple[Array, Array]:
+    """-> (positions (nb, 3) [m], quaternions (nb, 4)), on the quantisation grid."""
+    pos: Array = frame.positions.astype(np.float64) / float(1 << encoding.position_bits)
+    quat: Array = frame.quaternions.astype(np.float64) / float(1 << encoding.quaternion_bits)
+    return pos, quat

@@ -1,0 +1,186 @@
+"""Writes the golden frames: one .msgpack file per message type (and the second frame of
+an Upstream and a Snapshot stream, coded against the first), plus expected.json with the
+same messages as plain JSON for the browser's tests.
+
+    .venv/bin/python tests/golden/make_golden.py           # rewrite the files
+    .venv/bin/python tests/golden/make_golden.py --check   # fail if they are out of date
+
+Values are simple and exact: arrays lie on their quantisation grids (multiples of 2^-11
+for targets and quaternions, 2^-4 for torques, 2^-10 for positions, 2^-8 for k_stiff) and
+float fields are not whole numbers, so a JavaScript encoder writes them as float64 too.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pliant.shared.protocol.codec import encode
+from pliant.shared.protocol.messages import (
+    AvatarBodies,
+    Bye,
+    ContactEvent,
+    Error,
+    Hello,
+    Message,
+    Ping,
+    PlayerId,
+    Pong,
+    PropPose,
+    Refuse,
+    Snapshot,
+    Upstream,
+    Welcome,
+)
+from pliant.shared.protocol.snapshot_encoding import SnapshotHistory
+from pliant.shared.protocol.upstream_encoding import UpstreamHistory
+
+HERE = Path(__file__).parent
+HASH = "0123456789abcdef" * 4
+
+UPSTREAM = [
+    Upstream(
+        first_step=100,
+        targets=np.array(
+            [
+                [0.5, -0.25, 0.125, 1.0],
+                [0.5078125, -0.25, 0.1171875, 1.0],
+                [0.515625, -0.25, 0.109375, 1.0],
+            ]
+        ),
+        k_stiff=np.array([2.0, 2.0, 2.5]),
+        torques=np.array([[1.5, -2.25, 0.0625], [1.5625, -2.25, 0.0], [1.625, -2.25, -0.0625]]),
+    ),
+    Upstream(
+        first_step=103,
+        targets=np.array(
+            [
+                [0.5234375, -0.25, 0.1015625, 1.0],
+                [0.53125, -0.25, 0.09375, 1.0],
+                [0.5390625, -0.25, 0.0859375, 1.0],
+            ]
+        ),
+        k_stiff=np.array([2.5, 2.5, 2.5]),
+        torques=np.array([[1.6875, -2.25, -0.125], [1.75, -2.25, -0.1875], [1.8125, -2.25, -0.25]]),
+    ),
+]
+
+SNAPSHOTS = [
+    Snapshot(
+        tick=600,
+        server_time=1.2,
+        bodies=[
+            AvatarBodies(
+                PlayerId(7),
+                positions=np.array([[1.0, 2.0, 0.9375], [1.0, 2.0, 1.5], [1.25, 2.0, 1.25]]),
+                quaternions=np.array(
+                    [[1.0, 0.0, 0.0, 0.0], [0.5, 0.5, 0.5, 0.5], [0.0, 0.0, 0.0, 1.0]]
+                ),
+            )
+        ],
+        props=[PropPose("ball", np.array([1.5, 0.25, 0.125]), np.array([1.0, 0.0, 0.0, 0.0]))],
+        contacts=[ContactEvent(PlayerId(7), 2, 12.5, (1.25, 2.0, 1.25))],
+        full=True,
+        joined=[PlayerId(7)],
+    ),
+    Snapshot(
+        tick=608,
+        server_time=1.216,
+        bodies=[
+            AvatarBodies(
+                PlayerId(7),
+                positions=np.array(
+                    [[1.0078125, 2.0, 0.9375], [1.0078125, 2.0, 1.5], [1.2578125, 2.0, 1.25]]
+                ),
+                quaternions=np.array(
+                    [[1.0, 0.0, 0.0, 0.0], [0.5, 0.5, 0.5, 0.5], [0.0, 0.0, 0.0, 1.0]]
+                ),
+            )
+        ],
+    ),
+]
+
+SINGLE: dict[str, Message] = {
+    "hello": Hello(
+        player_name="ada",
+        avatar={"height": 1.75, "skeleton": "vrm-humanoid", "scale": [1.5, 0.5]},
+        token="t0k3n",
+        mode="full",
+        method="PLIANT",
+    ),
+    "welcome": Welcome(
+        player_id=PlayerId(7),
+        resume_id="r-7",
+        avatar_mjcf="<mujoco/>",
+        avatar_hash=HASH,
+        timestep=0.002,
+        gains={"kp": np.array([100.5, 200.5]), "kv": np.array([10.5, 20.5])},
+        joint_names=["hip", "knee"],
+        server_step=1234,
+        server_time=2.468,
+        snapshot_rate=62.5,
+        torque_limits=np.array([150.5, 80.5]),
+    ),
+    "refuse": Refuse("room_full", "the room has 8 players"),
+    "ping": Ping(client_time=12.25),
+    "pong": Pong(client_time=12.25, server_time=3.5),
+    "error": Error("rate_limited", "slow down"),
+    "bye": Bye("leaving"),
+}
+
+
+def frames() -> dict[str, tuple[Message, bytes]]:
+    """file stem -> (message, its frame). The *_delta frames follow the first frame of
+    their stream and decode only with that stream's history."""
+    out = {name: (msg, encode(msg)) for name, msg in SINGLE.items()}
+    up = UpstreamHistory()
+    out["upstream"] = (UPSTREAM[0], encode(UPSTREAM[0], upstream=up))
+    out["upstream_delta"] = (UPSTREAM[1], encode(UPSTREAM[1], upstream=up))
+    snaps = SnapshotHistory()
+    out["snapshot"] = (SNAPSHOTS[0], encode(SNAPSHOTS[0], snapshots=snaps))
+    out["snapshot_delta"] = (SNAPSHOTS[1], encode(SNAPSHOTS[1], snapshots=snaps))
+    return dict(sorted(out.items()))
+
+
+def as_json(value: Any) -> Any:
+    """A message as plain JSON: {"t": type, field: value, ...}, arrays as nested lists."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if hasattr(value, "__dataclass_fields__"):
+        fields = {name: as_json(getattr(value, name)) for name in value.__dataclass_fields__}
+        return {"t": type(value).__name__, **fields}
+    if isinstance(value, dict):
+        return {k: as_json(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [as_json(v) for v in value]
+    return value
+
+
+def expected_json() -> str:
+    return json.dumps({name: as_json(msg) for name, (msg, _) in frames().items()}, indent=1) + "\n"
+
+
+def main(argv: list[str]) -> int:
+    check = "--check" in argv
+    stale = []
+    files = {f"{name}.msgpack": data for name, (_, data) in frames().items()}
+    files["expected.json"] = expected_json().encode()
+    for name, data in files.items():
+        path = HERE / name
+        if check:
+            if not path.exists() or path.read_bytes() != data:
+                stale.append(name)
+        else:
+            path.write_bytes(data)
+    if stale:
+        print("out of date:", ", ".join(stale), file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))

@@ -1,0 +1,137 @@
+"""The main simulation: the four methods on a tiny scene, joins that disturb nobody, resets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pliant.server.scene import Prop, Scene
+from pliant.server.simulation import AvatarEntry, MainSimulation, Placement
+from pliant.shared.avatar import TIMESTEP, AvatarModel
+from pliant.shared.config import Method
+from pliant.shared.control.driver import MethodDriver
+from pliant.shared.errors import ConfigError
+from pliant.shared.motion.scripted import Keyframe, KeyframeMotion
+
+# The right arm swings forward through a fixed post standing where the hand passes.
+SWING = KeyframeMotion(
+    (
+        Keyframe(0.0, {"rightUpperArm": [0, 0, 0]}),
+        Keyframe(0.3, {"rightUpperArm": [0, 0, 0]}),
+        Keyframe(0.6, {"rightUpperArm": [0, 0, 90]}),
+        Keyframe(2.5, {"rightUpperArm": [0, 0, 90]}),
+    )
+)
+POST = Prop("post", "box", (0.03, 0.03, 0.5), (0.45, -0.62, 1.0), free=False)
+
+
+def swing(avatar: AvatarModel, method: Method, post: bool = True) -> tuple[np.ndarray, float, MainSimulation]:
+    """Shoulder angle per step, and the deepest hand-post penetration [m]."""
+    sim = MainSimulation(Scene("post", (POST,) if post else ()), TIMESTEP)
+    sim.add_avatar(AvatarEntry(1, avatar, method))
+    drv = MethodDriver(avatar, method, SWING, TIMESTEP)
+    j = avatar.joint_names.index("rightUpperArm_rz")
+    angles, pen = [], 0.0
+    for _ in range(round(SWING.duration / TIMESTEP)):
+        cmd = drv.next()
+        sim.set_command(1, cmd.target, cmd.torque, cmd.k_stiff, cmd.target_velocity)
+        sim.step()
+        angles.append(sim.qpos(1)[j])
+        d = sim.data
+        for c in d.contact[: d.ncon]:
+            if "post" in (sim.model.geom(c.geom1).name + sim.model.geom(c.geom2).name):
+                pen = max(pen, -float(c.dist))
+    return np.degrees(angles), pen, sim
+
+
+@pytest.fixture(scope="module")
+def runs(avatar: AvatarModel) -> dict[Method, tuple[np.ndarray, float, MainSimulation]]:
+    return {m: swing(avatar, m) for m in Method}
+
+
+def test_oneway_ignores_contact_and_passes_through(runs: dict) -> None:  # type: ignore[type-arg]
+    angles, pen, _ = runs[Method.ONEWAY]
+    assert angles[-1] == pytest.approx(90.0, abs=0.5)
+    assert pen > 0.02
+
+
+def test_pliant_stops_at_the_post_without_passing_through(runs: dict) -> None:  # type: ignore[type-arg]
+    angles, pen, _ = runs[Method.PLIANT]
+    assert pen < 0.01
+    assert angles.max() < 80.0  # held back by the post
+
+
+def test_pd_strong_pushes_harder_than_pliant(runs: dict) -> None:  # type: ignore[type-arg]
+    strong, _, _ = runs[Method.PD_STRONG]
+    pliant, _, _ = runs[Method.PLIANT]
+    assert strong.max() > pliant.max()
+
+
+def test_without_contact_pliant_tracks_faster_than_both_pd_baselines(avatar: AvatarModel) -> None:
+    def time_to(angles: np.ndarray, deg: float) -> int:
+        return int(np.argmax(angles >= deg))
+
+    pliant = time_to(swing(avatar, Method.PLIANT, post=False)[0], 85.0)
+    strong = time_to(swing(avatar, Method.PD_STRONG, post=False)[0], 85.0)
+    weak = time_to(swing(avatar, Method.PD_WEAK, post=False)[0], 85.0)
+    assert 0 < pliant < strong < weak
+
+
+def test_a_join_leaves_everyone_elses_state_exactly_as_it_was(avatar: AvatarModel) -> None:
+    scene = Scene("cube", (Prop("cube", "box", (0.1, 0.1, 0.1), (1.5, 0.0, 0.1), mass=2.0, vel=(0.3, 0, 0)),))
+    sim = MainSimulation(scene)
+    sim.add_avatar(AvatarEntry(1, avatar, Method.PLIANT))
+    drv = MethodDriver(avatar, Method.PLIANT, SWING, TIMESTEP)
+    for _ in range(200):
+        cmd = drv.next()
+        sim.set_command(1, cmd.target, cmd.torque)
+        sim.step()
+    twin = MainSimulation(scene)  # the same history, without the join
+    twin.add_avatar(AvatarEntry(1, avatar, Method.PLIANT))
+    twin.data.qpos[:], twin.data.qvel[:] = sim.data.qpos, sim.data.qvel
+    twin.data.qacc_warmstart[:] = sim.data.qacc_warmstart
+    before = sim.qpos(1), sim.qvel(1), sim.prop_state("cube")
+    sim.add_avatar(AvatarEntry(2, avatar, Method.PD_WEAK, Placement(-2.0, 2.0, 0.0)))
+    np.testing.assert_array_equal(sim.qpos(1), before[0])
+    np.testing.assert_array_equal(sim.qvel(1), before[1])
+    np.testing.assert_array_equal(sim.prop_state("cube")[0], before[2][0])
+    np.testing.assert_array_equal(sim.prop_state("cube")[1], before[2][1])
+    for _ in range(100):  # and it goes on exactly as it would have
+        cmd = drv.next()
+        for s in (sim, twin):
+            s.set_command(1, cmd.target, cmd.torque)
+            s.step()
+    np.testing.assert_allclose(sim.qpos(1), twin.qpos(1), atol=1e-9)
+
+
+def test_a_diverging_avatar_is_reset_alone(avatar: AvatarModel) -> None:
+    sim = MainSimulation(Scene())
+    sim.add_avatar(AvatarEntry(1, avatar))
+    sim.add_avatar(AvatarEntry(2, avatar, placement=Placement(2.0, 0.0, 0.0)))
+    for _ in range(10):
+        sim.step()
+    other = sim.qpos(2)
+    sim.data.qvel[sim.index(1).dofs][10] = 1e6  # a blow-up
+    sim.step()
+    assert sim.resets.get(1) == 1
+    assert np.abs(sim.qvel(1)).max() < 1.0
+    assert 2 not in sim.resets
+    np.testing.assert_allclose(sim.qpos(2), other, atol=1e-6)
+
+
+def test_bad_commands_are_refused_with_a_reason(avatar: AvatarModel) -> None:
+    sim = MainSimulation(Scene())
+    sim.add_avatar(AvatarEntry(1, avatar))
+    nan = np.zeros(avatar.nv)
+    nan[5] = np.nan
+    with pytest.raises(ConfigError, match="finite"):
+        sim.set_command(1, nan)
+    with pytest.raises(ConfigError, match="53|finite"):
+        sim.set_command(1, np.zeros(3))
+    with pytest.raises(ConfigError, match="player 9"):
+        sim.set_command(9, np.zeros(avatar.nv))
+    with pytest.raises(ConfigError, match="already"):
+        sim.add_avatar(AvatarEntry(1, avatar))
+    huge = np.full(avatar.nv, 1e9)
+    sim.set_command(1, np.zeros(avatar.nv), huge)
+    assert np.all(sim.commands[1].torque <= avatar.torque_limit)  # type: ignore[operator]
