@@ -64,5 +64,6 @@ def _table(rows: dict[str, dict[str, Any]], cols: list[str]) -> None:
         cells = []
         for c in cols:
             v = r.get(c)
-            cells.append(f"{'-' if v is None else (f'{v:.3g}' if isinstance(v, float) else json.dumps(v)):>20}")
+            text = "-" if v is None else (f"{v:.3g}" if isinstance(v, float) else json.dumps(v))
+            cells.append(f"{text:>20}")
         print(f"{name:<12}" + "".join(cells))

@@ -25,7 +25,9 @@ def _setup_gl() -> None:
 def build_parser() -> argparse.ArgumentParser:
     from pliant.cli import bench
 
-    parser = argparse.ArgumentParser(prog="pliant", description="Pliant: physically responsive avatars.")
+    parser = argparse.ArgumentParser(
+        prog="pliant", description="Pliant: physically responsive avatars."
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     bench.register(sub)
     for name in ("server", "client", "bot", "demo"):

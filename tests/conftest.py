@@ -7,7 +7,7 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 
-import pytest  # noqa: E402
+import pytest
 
 #: ../shared beside the checkout: the paper, mocap and avatars given to the project.
 REFERENCE = Path(__file__).resolve().parents[1].parent / "shared"

@@ -2,11 +2,8 @@
 
 The paper's VR avatars follow a headset and two hand controllers through
 Final IK; here mink (differential IK on MuJoCo, QP solved by daqp) does the
-same. Device poses are in the avatar's own frame (+X forward, +Y left, +Z
-up, metres, quaternions w,x,y,z). The headset pose is the eyes, a site on
-the head bone `eye_offset` from the head joint; a controller pose is the grip,
-a site in the middle of the palm. Both sites are world-aligned at the T pose,
-like the bone frames, so a device orientation is its bone's world orientation.
+same. The samples and the device sites are in `threepoint_devices` (re-exported
+here), the synthetic tracks in `threepoint_tracks`.
 
 The legs are not tracked: they stay at the standing pose (frozen exactly as
 an equality constraint). The hips keep under the head horizontally, turn
@@ -20,7 +17,6 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import mink
 import mujoco
@@ -28,111 +24,46 @@ import numpy as np
 import numpy.typing as npt
 
 from pliant.shared.avatar import AvatarModel
-from pliant.shared.errors import MotionError
 from pliant.shared.motion.pose import Pose
 from pliant.shared.motion.qpos_pose import qpos_to_pose
-from pliant.shared.rotations import mat_to_quat, quat_from_axis_angle, quat_mul, quat_to_mat
+from pliant.shared.motion.threepoint_devices import (
+    DEVICES,
+    SITES,
+    ThreePointSample,
+    site_model,
+    sites_sample,
+    standing_qpos,
+)
+from pliant.shared.motion.threepoint_tracks import ScriptedThreePoint
+from pliant.shared.rotations import quat_from_axis_angle, quat_mul, quat_to_mat
 
-if TYPE_CHECKING:
-    from pliant.shared.motion.threepoint_tracks import ScriptedThreePoint
+__all__ = [
+    "DEVICES",
+    "SITES",
+    "IKCosts",
+    "ScriptedThreePoint",
+    "ThreePointIK",
+    "ThreePointMotion",
+    "ThreePointSample",
+    "scripted_three_point",
+    "site_model",
+    "sites_sample",
+    "standing_qpos",
+]
 
 Array = npt.NDArray[np.float64]
-
-SITES = ("head_eye", "left_palm", "right_palm")
-DEVICES = ("headset", "left controller", "right controller")
 LEG_BONES = ("UpperLeg", "LowerLeg", "Foot", "Toes")
-
-
-@dataclass(frozen=True)
-class ThreePointSample:
-    """One reading of the three devices: positions (3,) [m], unit quaternions (4,) (w, x, y, z).
-
-    Quaternions are normalised on construction; a non-finite value or a norm
-    off 1 by more than 1 % raises MotionError naming the device.
-    """
-
-    head_pos: Array
-    head_quat: Array
-    left_pos: Array
-    left_quat: Array
-    right_pos: Array
-    right_quat: Array
-
-    def __post_init__(self) -> None:
-        for dev, side in zip(DEVICES, ("head", "left", "right"), strict=True):
-            for kind, n in (("position", 3), ("quaternion", 4)):
-                attr = f"{side}_{'pos' if n == 3 else 'quat'}"
-                v = np.asarray(getattr(self, attr), dtype=np.float64)
-                if v.shape != (n,):
-                    raise MotionError(f"{dev} {kind} must have shape ({n},), got {v.shape}")
-                if not np.all(np.isfinite(v)):
-                    raise MotionError(f"{dev} {kind} is not finite")
-                if n == 4:
-                    norm = float(np.linalg.norm(v))
-                    if abs(norm - 1.0) > 0.01:
-                        raise MotionError(f"{dev} quaternion is not unit length (norm {norm:.4f})")
-                    v = v / norm
-                object.__setattr__(self, attr, v)
-
-    def site_targets(self) -> list[tuple[Array, Array]]:
-        """(position, quaternion) of head_eye, left_palm, right_palm."""
-        return [
-            (self.head_pos, self.head_quat),
-            (self.left_pos, self.left_quat),
-            (self.right_pos, self.right_quat),
-        ]
-
-
-def site_model(
-    avatar: AvatarModel,
-    eye_offset: tuple[float, float, float] = (0.08, 0.0, 0.10),
-    palm_fraction: float = 0.35,
-) -> mujoco.MjModel:
-    """The avatar's model with the three device sites added (world-aligned at the T pose).
-
-    eye_offset: eyes relative to the head joint [m]; palm_fraction: the grip's
-    distance from the wrist as a fraction of the hand bone (wrist to finger tips).
-    """
-    spec = avatar.spec()
-    spec.body("head").add_site(name="head_eye", pos=list(eye_offset))
-    for side in ("left", "right"):
-        tail = np.asarray(avatar.description.skeleton.bone(f"{side}Hand").tail)
-        spec.body(f"{side}Hand").add_site(name=f"{side}_palm", pos=list(palm_fraction * tail))
-    return spec.compile()
-
-
-def sites_sample(model: mujoco.MjModel, data: mujoco.MjData, q: Array) -> ThreePointSample:
-    """The device sample that the pose q (nv,) produces (forward kinematics of the sites)."""
-    data.qpos[:] = q
-    mujoco.mj_kinematics(model, data)
-    poses: list[Array] = []
-    for name in SITES:
-        s = model.site(name).id
-        poses += [data.site_xpos[s].copy(), mat_to_quat(data.site_xmat[s].reshape(3, 3))]
-    return ThreePointSample(*poses)
-
-
-def standing_qpos(
-    avatar: AvatarModel, arm_down_deg: float = 70.0, elbow_deg: float = 30.0
-) -> Array:
-    """A relaxed standing pose (nv,): legs straight, arms lowered, elbows a little bent forward."""
-    q = avatar.rest_qpos()
-    names = avatar.joint_names
-    for side, sign in (("left", 1.0), ("right", -1.0)):
-        q[names.index(f"{side}UpperArm_rx")] = -sign * math.radians(arm_down_deg)
-        q[names.index(f"{side}LowerArm_rz")] = -sign * math.radians(elbow_deg)
-    return avatar.clamp(q)
 
 
 @dataclass(frozen=True)
 class IKCosts:
     """Task weights (1 m of position error weighs like 1 rad of orientation error)."""
 
-    head_position: float = 1.0
-    head_orientation: float = 0.5
+    head_position: float = 3.0  # the view comes first
+    head_orientation: float = 1.5
     hand_position: float = 1.0
     hand_orientation: float = 0.3
-    root_position: tuple[float, float, float] = (0.2, 0.2, 0.2)  # hips x, y, z
+    root_position: tuple[float, float, float] = (1.0, 1.0, 2.0)  # hips x, y, z
     root_orientation: tuple[float, float, float] = (2.0, 2.0, 0.1)  # roll, pitch, yaw
     posture: float = 0.005  # toward the standing pose, per rad
     lm_damping: float = 0.5  # hand tasks, tames unreachable targets
@@ -148,7 +79,12 @@ class ThreePointIK:
         iterations: IK steps per solve.
         max_speed: joint speed limit [rad/s] of every tracked hinge (root slides: 1/5 of it, m/s).
         crouch_slack: eye drop below standing [m] absorbed by bending before the hips go down.
+        reach_slack: a hand target farther than the arm's reach plus this [m] from the
+            shoulder is pulled in along the line to it: the arm points at it, the body
+            leans at most a little.
         costs: task weights.
+        standing: (nv,) posture target and start pose; default `standing_qpos` (arms lowered,
+            elbows bent: the T pose's straight elbow sits on its limit, where IK stalls).
     """
 
     def __init__(
@@ -161,6 +97,7 @@ class ThreePointIK:
         iterations: int = 3,
         max_speed: float = 15.0,
         crouch_slack: float = 0.12,
+        reach_slack: float = 0.05,
         costs: IKCosts | None = None,
         standing: Array | None = None,
     ) -> None:
@@ -172,6 +109,7 @@ class ThreePointIK:
         self.iterations = iterations
         self.dt = 1.0 / (rate * iterations)
         self.crouch_slack = crouch_slack
+        self.reach_slack = reach_slack
         self.legs = np.array([d.bone.endswith(LEG_BONES) for d in avatar.dofs])
         self.head = mink.FrameTask("head_eye", "site", c.head_position, c.head_orientation)
         self.hands = [
@@ -192,9 +130,15 @@ class ThreePointIK:
             if not leg
         }
         self.limits = [mink.ConfigurationLimit(self.model), mink.VelocityLimit(self.model, speeds)]
-        # standing: the eyes' rest position relative to the hips, at T pose
-        rest = sites_sample(self.model, mujoco.MjData(self.model), avatar.rest_qpos())
+        # at the T pose: the eyes relative to the hips, each arm's reach (shoulder to palm)
+        self._fk = data = mujoco.MjData(self.model)
+        rest = sites_sample(self.model, data, avatar.rest_qpos())
         self._eye_from_hips = rest.head_pos - avatar.root_rest_position()
+        self._shoulders = [self.model.body(f"{s}UpperArm").id for s in ("left", "right")]
+        self._reach = [
+            float(np.linalg.norm(p - data.xpos[b]))
+            for (p, _), b in zip(rest.site_targets()[1:], self._shoulders, strict=True)
+        ]
         self.reset()
 
     @property
@@ -203,8 +147,9 @@ class ThreePointIK:
         return np.asarray(self.data.qpos, dtype=np.float64).copy()
 
     def reset(self, q: Array | None = None) -> None:
-        """Restart from q (nv,), default the T pose."""
-        q0 = self.standing if q is None else np.asarray(q, dtype=np.float64)
+        """Restart from q (nv,), default the standing pose; the legs go to the standing pose."""
+        q0 = self.standing.copy() if q is None else np.array(q, dtype=np.float64)
+        q0[self.legs] = self.standing[self.legs]
         self.configuration.update(self.avatar.clamp(q0))
 
     def root_target(self, sample: ThreePointSample) -> tuple[Array, float]:
@@ -222,7 +167,14 @@ class ThreePointIK:
 
     def solve(self, sample: ThreePointSample) -> Array:
         """Joint targets (nv,) for one sample: `iterations` IK steps from the last solution."""
-        for task, (p, quat) in zip([self.head, *self.hands], sample.site_targets(), strict=True):
+        targets = sample.site_targets()
+        for k, b in enumerate(self._shoulders):  # out of reach: aim at it, do not drag the body
+            d = targets[k + 1][0] - self.data.xpos[b]
+            n = float(np.linalg.norm(d))
+            if n > self._reach[k] + self.reach_slack:
+                r = (self._reach[k] + self.reach_slack) / n
+                targets[k + 1] = (self.data.xpos[b] + r * d, targets[k + 1][1])
+        for task, (p, quat) in zip([self.head, *self.hands], targets, strict=True):
             task.set_target(mink.SE3(np.concatenate([quat, p])))
         pos, yaw = self.root_target(sample)
         self.root.set_target(mink.SE3(np.concatenate([quat_from_axis_angle((0, 0, 1), yaw), pos])))
@@ -237,19 +189,22 @@ class ThreePointIK:
                 constraints=[self.freeze],
             )
             q = self.avatar.clamp(self.configuration.integrate(v, self.dt))
-            q[self.legs] = 0.0
+            q[self.legs] = self.standing[self.legs]
             self.configuration.update(q)
         return self.q
 
     def site_poses(self) -> ThreePointSample:
         """The devices' poses that the current solution reaches."""
-        return sites_sample(self.model, self.data, self.q)
+        return sites_sample(self.model, self._fk, self.q)
 
     def pose_error(self, sample: ThreePointSample) -> Array:
         """(3,) distance [m] of head_eye, left_palm, right_palm from the sample's positions."""
         reached = self.site_poses().site_targets()
         return np.array(
-            [np.linalg.norm(a[0] - b[0]) for a, b in zip(reached, sample.site_targets())]
+            [
+                np.linalg.norm(a[0] - b[0])
+                for a, b in zip(reached, sample.site_targets(), strict=True)
+            ]
         )
 
     def orientation_error(self, sample: ThreePointSample) -> Array:
@@ -265,9 +220,11 @@ class ThreePointIK:
 class ThreePointMotion:
     """Joint targets from a three-point track: one IK solve per device tick, linear in between.
 
-    samples: t [s] -> ThreePointSample. Times are sampled on the grid k / rate;
-    the recent ticks are cached, so a monotonic reader solves each tick once.
-    `pose_at` makes it a MotionSource for `TargetStream`.
+    samples: t [s] -> ThreePointSample. Times are sampled on the grid k / rate
+    (give `ik` the same rate: it sets the velocity limit's step); the recent
+    ticks are cached, so a monotonic reader solves each tick once. `pose_at`
+    makes it a MotionSource for `TargetStream`; `qpos_at` avoids the Euler
+    round trip, which is inexact where an upper arm's twist reaches +/-90 deg.
     """
 
     def __init__(
@@ -315,6 +272,4 @@ class ThreePointMotion:
 
 def scripted_three_point(kind: str, avatar: AvatarModel | None = None) -> ScriptedThreePoint:
     """A synthetic track ("wave", "reach", "nod"): t [s] -> ThreePointSample (threepoint_tracks)."""
-    from pliant.shared.motion.threepoint_tracks import ScriptedThreePoint
-
     return ScriptedThreePoint(kind) if avatar is None else ScriptedThreePoint(kind, avatar)

@@ -6,7 +6,7 @@ first `ease` seconds — whose device sites are read off by forward
 kinematics, so every sample is reachable and the true pose is known.
 
 - "wave": the right hand waves above the shoulder (forearm up, elbow swinging).
-- "reach": both hands reach forward to a point in front of the chest and back.
+- "reach": both hands forward to a point in front of the chest, the trunk leaning to and fro.
 - "nod": the head nods; the arms hang at the sides.
 """
 
@@ -21,7 +21,7 @@ import numpy.typing as npt
 
 from pliant.shared.avatar import AvatarModel, build_avatar
 from pliant.shared.errors import MotionError
-from pliant.shared.motion.threepoint import (
+from pliant.shared.motion.threepoint_devices import (
     ThreePointSample,
     site_model,
     sites_sample,
@@ -34,18 +34,19 @@ Array = npt.NDArray[np.float64]
 TRACKS: dict[str, dict[str, tuple[float, float, float]]] = {
     "wave": {
         "rightUpperArm_rx": (-100.0, 0.0, 0.0),
-        "rightUpperArm_ry": (-90.0, 0.0, 0.0),
+        "rightUpperArm_ry": (-75.0, 0.0, 0.0),
         "rightLowerArm_rz": (60.0, 25.0, 1.5),
         "head_rz": (-10.0, 0.0, 0.0),
     },
     "reach": {
         "leftUpperArm_rx": (65.0, 0.0, 0.0),
-        "leftUpperArm_rz": (-88.0, 0.0, 0.0),
-        "leftLowerArm_rz": (-15.0, 15.0, 0.5),
+        "leftUpperArm_rz": (-86.0, 0.0, 0.0),
+        "leftLowerArm_rz": (-15.0, 0.0, 0.0),
         "rightUpperArm_rx": (-65.0, 0.0, 0.0),
-        "rightUpperArm_rz": (88.0, 0.0, 0.0),
-        "rightLowerArm_rz": (15.0, -15.0, 0.5),
+        "rightUpperArm_rz": (86.0, 0.0, 0.0),
+        "rightLowerArm_rz": (15.0, 0.0, 0.0),
         "spine_ry": (8.0, 8.0, 0.5),
+        "chest_ry": (4.0, 4.0, 0.5),
     },
     "nod": {
         "head_ry": (10.0, 15.0, 1.0),

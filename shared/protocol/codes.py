@@ -22,3 +22,7 @@ class ErrorCode(StrEnum):
     BAD_TOKEN = "bad_token"
     ROOM_FULL = "room_full"
     BAD_AVATAR = "bad_avatar"
+    UNKNOWN_AVATAR = "unknown_avatar"  # avatar_hash names no description the server knows
+    UNKNOWN_ROOM = "unknown_room"
+    BAD_RESUME = "bad_resume"  # resume_id names no waiting avatar of this room
+    SERVER_ERROR = "server_error"

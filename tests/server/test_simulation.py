@@ -25,7 +25,9 @@ SWING = KeyframeMotion(
 POST = Prop("post", "box", (0.03, 0.03, 0.5), (0.45, -0.62, 1.0), free=False)
 
 
-def swing(avatar: AvatarModel, method: Method, post: bool = True) -> tuple[np.ndarray, float, MainSimulation]:
+def swing(
+    avatar: AvatarModel, method: Method, post: bool = True
+) -> tuple[np.ndarray, float, MainSimulation]:
     """Shoulder angle per step, and the deepest hand-post penetration [m]."""
     sim = MainSimulation(Scene("post", (POST,) if post else ()), TIMESTEP)
     sim.add_avatar(AvatarEntry(1, avatar, method))
@@ -78,7 +80,9 @@ def test_without_contact_pliant_tracks_faster_than_both_pd_baselines(avatar: Ava
 
 
 def test_a_join_leaves_everyone_elses_state_exactly_as_it_was(avatar: AvatarModel) -> None:
-    scene = Scene("cube", (Prop("cube", "box", (0.1, 0.1, 0.1), (1.5, 0.0, 0.1), mass=2.0, vel=(0.3, 0, 0)),))
+    scene = Scene(
+        "cube", (Prop("cube", "box", (0.1, 0.1, 0.1), (1.5, 0.0, 0.1), mass=2.0, vel=(0.3, 0, 0)),)
+    )
     sim = MainSimulation(scene)
     sim.add_avatar(AvatarEntry(1, avatar, Method.PLIANT))
     drv = MethodDriver(avatar, Method.PLIANT, SWING, TIMESTEP)
@@ -126,7 +130,7 @@ def test_bad_commands_are_refused_with_a_reason(avatar: AvatarModel) -> None:
     nan[5] = np.nan
     with pytest.raises(ConfigError, match="finite"):
         sim.set_command(1, nan)
-    with pytest.raises(ConfigError, match="53|finite"):
+    with pytest.raises(ConfigError, match=r"53|finite"):
         sim.set_command(1, np.zeros(3))
     with pytest.raises(ConfigError, match="player 9"):
         sim.set_command(9, np.zeros(avatar.nv))

@@ -12,7 +12,7 @@ import pytest
 from pliant.shared.anthropometry import MASS_PERCENT, segment_masses
 from pliant.shared.avatar import AvatarDescription, AvatarModel, build_avatar
 from pliant.shared.errors import ConfigError, SkeletonError
-from pliant.shared.motion.scripted import KeyframeMotion, Keyframe
+from pliant.shared.motion.scripted import Keyframe, KeyframeMotion
 from pliant.shared.skeleton import Bone, Skeleton, default_skeleton
 
 
@@ -30,11 +30,14 @@ def test_model_masses_sum_to_the_configured_total(total: float) -> None:
 def test_missing_optional_bone_hands_its_mass_to_the_parent() -> None:
     bones = tuple(b for b in default_skeleton().bones if b.name not in ("upperChest",))
     bones = tuple(
-        Bone(b.name, "chest" if b.parent == "upperChest" else b.parent, b.offset, b.tail) for b in bones
+        Bone(b.name, "chest" if b.parent == "upperChest" else b.parent, b.offset, b.tail)
+        for b in bones
     )
     masses = segment_masses(Skeleton(bones, 1.6), 50.0)
     assert sum(masses.values()) == pytest.approx(50.0)
-    assert masses["chest"] == pytest.approx(50.0 * (MASS_PERCENT["chest"] + MASS_PERCENT["upperChest"]) / 100)
+    assert masses["chest"] == pytest.approx(
+        50.0 * (MASS_PERCENT["chest"] + MASS_PERCENT["upperChest"]) / 100
+    )
 
 
 def test_same_description_gives_the_same_bytes_and_hash(avatar: AvatarModel) -> None:
@@ -91,7 +94,10 @@ def test_a_hand_can_touch_the_own_chest_but_neighbours_do_not_collide(avatar: Av
     mujoco.mj_forward(model, data)
     pairs = set()
     for c in data.contact[: data.ncon]:
-        a, b = model.body(model.geom_bodyid[c.geom1]).name, model.body(model.geom_bodyid[c.geom2]).name
+        a, b = (
+            model.body(model.geom_bodyid[c.geom1]).name,
+            model.body(model.geom_bodyid[c.geom2]).name,
+        )
         pairs.add(tuple(sorted((a, b))))
     assert ("chest", "rightHand") in pairs  # non-adjacent bodies do collide
     assert ("rightUpperArm", "upperChest") not in pairs  # two links apart: excluded

@@ -70,7 +70,7 @@ def test_root_gains_are_the_papers() -> None:
 
 def test_avatar_gains_put_the_root_first() -> None:
     inertia = np.array([50.0] * 3 + [5.0] * 3 + [0.4, 0.01])
-    kp, kv = avatar_gains(inertia, GainConfig(), ["hips"] * 6 + ["a", "b"])
+    kp, _kv = avatar_gains(inertia, GainConfig(), ["hips"] * 6 + ["a", "b"])
     np.testing.assert_allclose(kp, [5000] * 6 + [12.0, 10.0])
 
 

@@ -47,7 +47,7 @@ def test_adding_the_tracking_servo_force_instead_double_counts_the_pd(avatar: Av
     """The naive feedforward (the tracking servo's own force on top of the main PD) drifts off."""
     tracker = PliantTracker(avatar)
     m, d = _free_main(avatar)
-    tm, td = tracker.tracking.model, tracker.tracking.data
+    _tm, td = tracker.tracking.model, tracker.tracking.data
     worst_naive = 0.0
     for target in _targets(avatar, 500):
         tracker.step(target)

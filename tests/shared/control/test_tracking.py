@@ -17,7 +17,9 @@ from pliant.shared.motion.sampling import TargetStream
 from pliant.shared.motion.scripted import Keyframe, KeyframeMotion
 
 
-def test_tracking_simulation_is_stable_at_x1000_over_10_s_of_a_real_clip(avatar: AvatarModel) -> None:
+def test_tracking_simulation_is_stable_at_x1000_over_10_s_of_a_real_clip(
+    avatar: AvatarModel,
+) -> None:
     clip = builtin_clip("dance", avatar.description.skeleton, loop=True)
     sim = TrackingSimulation(avatar)
     stream = TargetStream(clip, avatar, TIMESTEP)
@@ -35,8 +37,10 @@ def test_tracking_simulation_is_stable_at_x1000_over_10_s_of_a_real_clip(avatar:
     assert float(np.sqrt(np.mean(err[:, 3:] ** 2))) < np.radians(3.0)
 
 
-def test_explicit_pd_at_tracking_gains_is_what_needs_the_implicit_integrator(avatar: AvatarModel) -> None:
-    """The same gains written as explicit torques blow up; the discrete integrator's servo does not."""
+def test_explicit_pd_at_tracking_gains_is_what_needs_the_implicit_integrator(
+    avatar: AvatarModel,
+) -> None:
+    """The gains as explicit torques blow up; the discrete integrator's servo does not."""
     sim = TrackingSimulation(avatar)
     m, d = sim.model, sim.data
     m.actuator_gainprm[:, 0] = 0.0
@@ -46,9 +50,11 @@ def test_explicit_pd_at_tracking_gains_is_what_needs_the_implicit_integrator(ava
     for _ in range(500):
         d.qfrc_applied[:] = sim.kp * (target - d.qpos) - sim.kv * d.qvel
         mujoco.mj_step(m, d)
-    assert not np.all(np.isfinite(d.qpos)) or np.abs(d.qvel).max() > 1e3 or d.warning[
-        mujoco.mjtWarning.mjWARN_BADQACC
-    ].number > 0
+    assert (
+        not np.all(np.isfinite(d.qpos))
+        or np.abs(d.qvel).max() > 1e3
+        or d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0
+    )
     implicit = TrackingSimulation(avatar)
     for _ in range(500):
         implicit.step(target)
@@ -75,21 +81,41 @@ def _fidelity(avatar: AvatarModel, motion: object, seconds: float) -> float:
 
 
 @pytest.mark.slow
-def test_main_simulation_follows_the_tracking_simulation_over_the_punch_clip(avatar: AvatarModel) -> None:
+def test_main_simulation_follows_the_tracking_simulation_over_the_punch_clip(
+    avatar: AvatarModel,
+) -> None:
     clip = builtin_clip("punch", avatar.description.skeleton)
     assert _fidelity(avatar, clip, clip.duration + 0.5) < 1e-3
 
 
 @pytest.mark.slow
-def test_main_simulation_follows_the_tracking_simulation_over_a_20_s_hold(avatar: AvatarModel) -> None:
+def test_main_simulation_follows_the_tracking_simulation_over_a_20_s_hold(
+    avatar: AvatarModel,
+) -> None:
     # arms forward and the torso bent: gravity pulls harder than the low gains hold
     hold = KeyframeMotion(
         (
             Keyframe(0.0, {}),
-            Keyframe(1.0, {"spine": [0, 20, 0], "chest": [0, 15, 0], "leftUpperArm": [0, 0, -80],
-                           "rightUpperArm": [0, 0, 80], "neck": [0, 20, 0]}),
-            Keyframe(20.0, {"spine": [0, 20, 0], "chest": [0, 15, 0], "leftUpperArm": [0, 0, -80],
-                            "rightUpperArm": [0, 0, 80], "neck": [0, 20, 0]}),
+            Keyframe(
+                1.0,
+                {
+                    "spine": [0, 20, 0],
+                    "chest": [0, 15, 0],
+                    "leftUpperArm": [0, 0, -80],
+                    "rightUpperArm": [0, 0, 80],
+                    "neck": [0, 20, 0],
+                },
+            ),
+            Keyframe(
+                20.0,
+                {
+                    "spine": [0, 20, 0],
+                    "chest": [0, 15, 0],
+                    "leftUpperArm": [0, 0, -80],
+                    "rightUpperArm": [0, 0, 80],
+                    "neck": [0, 20, 0],
+                },
+            ),
         )
     )
     assert _fidelity(avatar, hold, 20.0) < 1e-3

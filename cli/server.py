@@ -1,0 +1,30 @@
+"""`pliant server`: the room server (FastAPI under uvicorn)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("server", help="run the room server")
+    p.add_argument("--host", default=None, help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=None, help="port (default 8000)")
+    p.add_argument("--config", type=Path, default=None, help="JSON file of ServerConfig settings")
+    p.add_argument("--log-level", default="info")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from pliant.server.app import create_app
+    from pliant.server.config import ServerConfig
+
+    cfg = ServerConfig.load(args.config, host=args.host, port=args.port)
+    app = create_app(cfg)
+    rooms = ", ".join(n for n, _ in cfg.rooms)
+    print(f"pliant server on http://{cfg.host}:{cfg.port}/  (rooms: {rooms})")
+    uvicorn.run(app, host=cfg.host, port=cfg.port, log_level=args.log_level, ws="websockets-sansio")
+    return 0

@@ -1,0 +1,102 @@
+"""The client's network shell: a websocket moving bytes in and out of a ClientConnection."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import Callable
+from typing import Any
+
+import websockets
+
+from pliant.shared.errors import PliantError
+from pliant.shared.protocol import (
+    ClientConnection,
+    Hello,
+    Message,
+    Refuse,
+    State,
+    Welcome,
+)
+
+
+class ConnectionRefused(PliantError):
+    def __init__(self, code: str, message: str):
+        super().__init__(f"the server refused the join: {code}: {message}")
+        self.code = code
+
+
+class ServerGone(PliantError):
+    pass
+
+
+class Link:
+    """One connection to /ws/{room}: send messages, receive them through a queue."""
+
+    def __init__(self, url: str, clock: Callable[[], float] = time.monotonic) -> None:
+        self.url = url
+        self.clock = clock
+        self.conn = ClientConnection(clock=clock)
+        self.ws: Any = None
+        self.inbox: asyncio.Queue[Message] = asyncio.Queue()
+        self.bytes_in = 0
+        self.bytes_out = 0
+        self._reader: asyncio.Task[None] | None = None
+        self.closed = asyncio.Event()
+
+    async def connect(self, hello: Hello, timeout: float = 30.0) -> Welcome:
+        try:
+            self.ws = await websockets.connect(self.url, max_size=2**20, open_timeout=timeout)
+        except (OSError, websockets.InvalidURI, websockets.InvalidHandshake) as e:
+            raise ServerGone(f"cannot reach {self.url}: {e}") from None
+        self._reader = asyncio.create_task(self._read())
+        await self.send(hello)
+        try:
+            async with asyncio.timeout(timeout):
+                while True:
+                    msg = await self.inbox.get()
+                    if isinstance(msg, Welcome):
+                        return msg
+                    if isinstance(msg, Refuse):
+                        raise ConnectionRefused(msg.code, msg.message)
+        except TimeoutError:
+            raise ServerGone(f"no answer to the join from {self.url} in {timeout} s") from None
+
+    async def send(self, msg: Message) -> None:
+        self.conn.send(msg)
+        await self._flush()
+
+    async def _flush(self) -> None:
+        for frame in self.conn.data_to_send():
+            self.bytes_out += len(frame)
+            try:
+                await self.ws.send(frame)
+            except websockets.ConnectionClosed:
+                self.closed.set()
+                raise ServerGone("the server closed the connection") from None
+
+    async def _read(self) -> None:
+        try:
+            async for frame in self.ws:
+                if isinstance(frame, str):
+                    continue
+                self.bytes_in += len(frame)
+                self.conn.receive_data(frame)
+                for msg in self.conn.events_received():
+                    self.inbox.put_nowait(msg)
+                if self.conn.state is State.CLOSED:
+                    break
+        except websockets.ConnectionClosed:
+            pass
+        finally:
+            self.conn.receive_eof()
+            self.closed.set()
+
+    async def close(self) -> None:
+        if self._reader is not None:
+            self._reader.cancel()
+        if self.ws is not None:
+            with contextlib.suppress(Exception):
+                await self.ws.close()
+        self.closed.set()

@@ -1,0 +1,106 @@
+"""Server configuration: one frozen object, built once at the edge (CLI, environment, file)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+from pliant.shared.avatar import TIMESTEP
+from pliant.shared.errors import ConfigError
+
+
+def _range(name: str, value: float, lo: float, hi: float) -> None:
+    if not (isinstance(value, int | float) and math.isfinite(value) and lo <= value <= hi):
+        raise ConfigError(f"{name} = {value!r} is out of range [{lo}, {hi}]")
+
+
+@dataclass(frozen=True)
+class RoomConfig:
+    """How one room runs.
+
+    Attributes:
+        timestep: physics step [s] (the paper's 2 ms by default).
+        snapshot_rate: state broadcasts per second [Hz].
+        max_players: avatars at most.
+        require_token: joining needs a token issued through the REST API.
+        resume_s: how long a disconnected player's avatar waits for its owner [s].
+    """
+
+    timestep: float = TIMESTEP
+    snapshot_rate: float = 60.0
+    max_players: int = 32
+    require_token: bool = False
+    resume_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        _range("timestep", self.timestep, 1e-4, 0.01)
+        _range("snapshot_rate", self.snapshot_rate, 1.0, 240.0)
+        if self.snapshot_rate * self.timestep > 1.0:
+            raise ConfigError("snapshot_rate must not exceed the physics rate (1 / timestep)")
+        _range("max_players", self.max_players, 1, 64)
+        _range("resume_s", self.resume_s, 0.0, 3600.0)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> RoomConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ConfigError(f"unknown room settings {sorted(unknown)}; known: {sorted(known)}")
+        return cls(**d)
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """The whole server.
+
+    Attributes:
+        host, port: where to listen.
+        admin_key: needed for creating/deleting rooms and issuing tokens
+            (environment PLIANT_ADMIN_KEY); None leaves the REST API open.
+        max_rooms: rooms at most.
+        room: defaults for new rooms.
+        rooms: rooms created at start-up: name -> scene name.
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 8000
+    admin_key: str | None = None
+    max_rooms: int = 16
+    room: RoomConfig = RoomConfig()
+    rooms: tuple[tuple[str, str], ...] = (("demo", "paper"),)
+
+    def __post_init__(self) -> None:
+        _range("port", self.port, 0, 65535)
+        _range("max_rooms", self.max_rooms, 1, 1024)
+        if self.admin_key is not None and len(self.admin_key) < 8:
+            raise ConfigError("PLIANT_ADMIN_KEY must be at least 8 characters")
+
+    @classmethod
+    def load(
+        cls, path: Path | None = None, environ: Mapping[str, str] | None = None, **overrides: Any
+    ) -> ServerConfig:
+        """From a JSON file (optional), then the environment, then explicit overrides."""
+        env = os.environ if environ is None else environ
+        data: dict[str, Any] = {}
+        if path is not None:
+            try:
+                data = json.loads(Path(path).read_text())
+            except (OSError, json.JSONDecodeError) as e:
+                raise ConfigError(f"cannot read server config {path}: {e}") from None
+        known = {f.name for f in fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ConfigError(f"{path}: unknown settings {sorted(unknown)}; known: {sorted(known)}")
+        if "room" in data:
+            data["room"] = RoomConfig.from_dict(data["room"])
+        if "rooms" in data:
+            data["rooms"] = tuple((str(k), str(v)) for k, v in dict(data["rooms"]).items())
+        if env.get("PLIANT_ADMIN_KEY"):
+            data["admin_key"] = env["PLIANT_ADMIN_KEY"]
+        cfg = cls(**data)
+        return replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
