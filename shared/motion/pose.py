@@ -34,7 +34,17 @@ class Pose:
     def __post_init__(self) -> None:
         if np.shape(self.root_position) != (3,) or not np.all(np.isfinite(self.root_position)):
             raise MotionError(f"root position must be 3 finite numbers, got {self.root_position!r}")
-        for bone, q in self.rotations.items():
+        if not self.rotations:
+            return
+        try:
+            quats = np.array(list(self.rotations.values()), dtype=np.float64)
+        except (ValueError, TypeError):
+            quats = np.zeros((0, 4))
+        ok = quats.shape == (len(self.rotations), 4) and bool(np.all(np.isfinite(quats)))
+        norms = np.linalg.norm(quats, axis=1) if ok else np.zeros(0)
+        if ok and bool(np.all(np.abs(norms - 1.0) <= 1e-3)) and BONE_PARENTS.keys() >= self.rotations.keys():
+            return
+        for bone, q in self.rotations.items():  # find the culprit for the message
             if bone not in BONE_PARENTS:
                 raise MotionError(f"unknown joint {bone!r}: not a VRM humanoid bone name")
             if np.shape(q) != (4,) or not np.all(np.isfinite(q)):

@@ -17,7 +17,8 @@ class TargetStream:
     Each sample stays on the Euler branch nearest the previous one, and
     unlimited hinges (the root's yaw, pitch, roll) unwrap, so that a turn
     through +/-180 deg does not make the servo spin the other way round.
-    Velocities are central differences over one step.
+    Velocities are central differences over one step. Stepping forward one
+    step at a time costs one new sample per step.
     """
 
     def __init__(self, source: MotionSource, avatar: AvatarModel, timestep: float, t0: float = 0.0):
@@ -25,27 +26,24 @@ class TargetStream:
         self.avatar = avatar
         self.timestep = timestep
         self.t0 = t0
-        self._last: Array | None = None
-        self._cache: dict[tuple[float, bytes | None], Array] = {}
+        self._window: tuple[float, Array, Array, Array] | None = None  # t, q(t-h), q(t), q(t+h)
 
     def _sample(self, t: float, near: Array | None) -> Array:
-        key = (t, None if near is None else near.tobytes())
-        q = self._cache.get(key)
-        if q is None:
-            q = self.avatar.pose_to_qpos(self.source.pose_at(t), near)
-            if len(self._cache) > 6:
-                self._cache.pop(next(iter(self._cache)))
-            self._cache[key] = q
-        return q.copy()
+        return self.avatar.pose_to_qpos(self.source.pose_at(self.t0 + t), near)
 
     def at(self, t: float) -> tuple[Array, Array]:
         """Target and target velocity at time t [s] (relative to the stream's start)."""
         h = self.timestep
-        q = self._sample(self.t0 + t, self._last)
-        qa = self._sample(self.t0 + t - h, q)
-        qb = self._sample(self.t0 + t + h, q)
-        self._last = q
-        return q, (qb - qa) / (2 * h)
+        w = self._window
+        if w is not None and abs(t - (w[0] + h)) < 1e-9 * max(1.0, abs(t)):
+            qa, q = w[2], w[3]
+        else:
+            near = None if w is None else w[2]
+            q = self._sample(t, near)
+            qa = self._sample(t - h, q)
+        qb = self._sample(t + h, q)
+        self._window = (t, qa, q, qb)
+        return q.copy(), (qb - qa) / (2 * h)
 
     def at_step(self, k: int) -> tuple[Array, Array]:
         return self.at(k * self.timestep)

@@ -111,6 +111,9 @@ class KeyframeMotion:
     loop: bool = False
     name: str = "keyframes"
     _poses: tuple[Pose, ...] = field(init=False, repr=False, compare=False)
+    _bones: tuple[str, ...] = field(init=False, repr=False, compare=False)
+    _quats: Array = field(init=False, repr=False, compare=False)  # (K, B, 4)
+    _times: Array = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not self.keyframes:
@@ -132,6 +135,10 @@ class KeyframeMotion:
                 rots[bone] = quat_from_euler(axes, np.radians(np.asarray(ang, dtype=np.float64)))
             poses.append(Pose(root + np.asarray(k.root_offset), rots))
         object.__setattr__(self, "_poses", tuple(poses))
+        bones = tuple(sorted({b for p in poses for b in p.rotations}))
+        object.__setattr__(self, "_bones", bones)
+        object.__setattr__(self, "_quats", np.array([[p.rotation(b) for b in bones] for p in poses]))
+        object.__setattr__(self, "_times", np.array(times))
 
     @property
     def duration(self) -> float:
@@ -145,11 +152,14 @@ class KeyframeMotion:
             return self._poses[0]
         if t >= ks[-1].t:
             return self._poses[-1]
-        i = max(j for j, k in enumerate(ks) if k.t <= t)
+        i = int(np.searchsorted(self._times, t, side="right")) - 1
         a, b = self._poses[i], self._poses[i + 1]
         u = _smooth((t - ks[i].t) / (ks[i + 1].t - ks[i].t))
-        bones = set(a.rotations) | set(b.rotations)
-        rots = {n: _slerp(a.rotation(n), b.rotation(n), u) for n in bones}
+        qa, qb = self._quats[i], self._quats[i + 1]  # (B, 4) each
+        qb = qb * np.where(np.einsum("bj,bj->b", qa, qb) < 0, -1.0, 1.0)[:, None]
+        q = (1 - u) * qa + u * qb  # nlerp: the keyframes are close enough for it
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        rots = dict(zip(self._bones, q, strict=True))
         return Pose((1 - u) * a.root_position + u * b.root_position, rots)
 
 

@@ -1,0 +1,96 @@
+"""`pliant client`: the desktop performer client."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+import sys
+from typing import Any
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("client", help="perform in a room from a motion source")
+    p.add_argument("--server", default="ws://127.0.0.1:8000", help="ws://HOST:PORT")
+    p.add_argument("--room", default="demo")
+    p.add_argument("--name", default="performer")
+    p.add_argument("--input", default="clip:punch",
+                   help="clip:NAME | file:PATH.bvh|.txt | vmc:PORT | scripted:NAME | threepoint:NAME")
+    p.add_argument("--speed", type=float, default=1.0, help="playback speed of a file or clip")
+    p.add_argument("--no-loop", action="store_true", help="play a file once")
+    p.add_argument("--method", default="PLIANT")
+    p.add_argument("--mode", default="full", choices=["full", "thin"])
+    p.add_argument("--k-stiff", default="pad",
+                   help="'pad' (HID gamepad trigger, else keyboard 1-9), 'keys', or a number in [1, 9]")
+    p.add_argument("--list-devices", action="store_true", help="list HID devices and exit")
+    p.add_argument("--vmc-out", default=None, help="HOST:PORT: send the generated pose out over VMC")
+    p.add_argument("--token", default=None)
+    p.add_argument("--seconds", type=float, default=math.inf)
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pliant.client.input.gamepad import FixedStiffness, GamepadManager, GamepadUnavailable
+    from pliant.client.player import Player, PlayerOptions
+    from pliant.client.sources import make_source
+    from pliant.shared.avatar import build_avatar
+    from pliant.shared.config import Method
+
+    if args.list_devices:
+        try:
+            pads = GamepadManager()
+            devices = pads.list_devices()
+        except GamepadUnavailable as e:
+            print(e)
+            return 1
+        for d in devices:
+            print(d)
+        if not devices:
+            print("no HID devices found")
+        return 0
+    avatar = build_avatar()
+    source = make_source(args.input, avatar, speed=args.speed, loop=not args.no_loop)
+    stiffness: Any
+    if args.k_stiff in ("pad", "keys"):
+        pad: GamepadManager | None = None
+        if args.k_stiff == "pad":
+            try:
+                pad = GamepadManager()
+                pad.poll()
+                print(f"stiffness: {pad.status}")
+            except GamepadUnavailable as e:
+                print(f"stiffness: {e}; k_stiff stays 1", file=sys.stderr)
+                pad = None
+        stiffness = pad if pad is not None else FixedStiffness(1.0)
+    else:
+        stiffness = FixedStiffness.from_text(args.k_stiff)
+    pad_for_rumble = stiffness if isinstance(stiffness, GamepadManager) else None
+
+    def k() -> float:
+        if pad_for_rumble is not None:
+            pad_for_rumble.poll()
+        return float(stiffness.k_stiff())
+
+    def contact(events: list[Any]) -> None:
+        if pad_for_rumble is not None:
+            force = max(e.force for e in events)
+            pad_for_rumble.rumble(min(1.0, force / 200.0), 0.1)
+
+    url = f"{args.server.rstrip('/')}/ws/{args.room}"
+    opts = PlayerOptions(name=args.name, method=Method.parse(args.method), mode=args.mode, token=args.token)
+    player = Player(url, source, opts, stiffness=k, on_contact=contact)
+    vmc_task = None
+    print(f"joining {url} as {args.name!r} with {args.input}")
+
+    async def main() -> None:
+        nonlocal vmc_task
+        if args.vmc_out:
+            from pliant.client.vmc_out import forward_vmc
+
+            host, _, port = args.vmc_out.rpartition(":")
+            vmc_task = asyncio.create_task(forward_vmc(player, host or "127.0.0.1", int(port)))
+        stats = await player.run(args.seconds)
+        print(f"done: {stats.steps} steps, {stats.snapshots} snapshots, {stats.reconnects} reconnects")
+
+    asyncio.run(main())
+    return 0

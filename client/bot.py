@@ -1,0 +1,52 @@
+"""Simulated players: N headless clients, each with its own tracking simulation."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Sequence
+
+from pliant.client.player import Player, PlayerOptions, PlayerStats
+from pliant.client.sources import make_source
+from pliant.shared.avatar import build_avatar
+from pliant.shared.config import Method
+from pliant.shared.motion.pose import MotionSource
+
+SCENES = ("paper-loop", "sweep", "9kg", "1.5kg", "hit", "slap", "stroke", "hug", "bump", "wall")
+
+
+def bot_motions(motion: str, count: int) -> list[MotionSource]:
+    """One motion per bot: a scene alternates actor and other roles; a clip or input spec is shared."""
+    from pliant.client.scenarios import role_motion
+
+    avatar = build_avatar()
+    if motion in SCENES:
+        return [role_motion(motion, "actor" if i % 2 == 0 else "other", avatar) for i in range(count)]
+    spec = motion if ":" in motion else f"clip:{motion}"
+    return [make_source(spec, avatar) for _ in range(count)]
+
+
+def make_bots(
+    url: str,
+    motion: str,
+    count: int,
+    *,
+    method: Method = Method.PLIANT,
+    mode: str = "full",
+    keep_log: bool = False,
+    name: str = "bot",
+) -> list[Player]:
+    motions = bot_motions(motion, count)
+    return [
+        Player(url, m, PlayerOptions(name=f"{name}{i}", method=method, mode=mode, keep_log=keep_log))
+        for i, m in enumerate(motions)
+    ]
+
+
+async def run_bots(bots: Sequence[Player], seconds: float, stagger_s: float = 0.0) -> list[PlayerStats]:
+    """Run every bot for `seconds` of motion; joins are staggered so that roles get their spawns."""
+
+    async def one(i: int, bot: Player) -> PlayerStats:
+        await asyncio.sleep(i * stagger_s)
+        return await bot.run(seconds)
+
+    return list(await asyncio.gather(*(one(i, b) for i, b in enumerate(bots))))

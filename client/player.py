@@ -1,0 +1,246 @@
+"""A performer's client: local tracking simulation, records upstream, snapshots downstream.
+
+`Player.run()` joins a room, checks the avatar's hash against its own build,
+then, in real time at the server's step, samples its motion source, steps
+its own tracking simulation (PliantTracker), and sends the records in
+batches. It keeps the latest snapshot and its own contact events. When the
+server goes away it retries with exponential backoff and resumes its avatar
+with the resume id the server gave it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from pliant.client.net import ConnectionRefused, Link, ServerGone
+from pliant.shared.avatar import AvatarDescription, AvatarModel, build_avatar
+from pliant.shared.config import Method, check_k_stiff
+from pliant.shared.control.tracker import PliantTracker
+from pliant.shared.errors import PliantError
+from pliant.shared.motion.pose import MotionSource
+from pliant.shared.motion.sampling import TargetStream
+from pliant.shared.protocol import (
+    Bye,
+    ContactEvent,
+    Error,
+    Hello,
+    Ping,
+    Pong,
+    Snapshot,
+    Upstream,
+    Welcome,
+)
+
+Array = npt.NDArray[np.float64]
+Clock = Callable[[], float]
+
+
+class HashMismatch(PliantError):
+    pass
+
+
+@dataclass
+class PlayerStats:
+    """What a player measured; times are the injected clock's [s]."""
+
+    steps: int = 0
+    batches: int = 0
+    snapshots: int = 0
+    errors: list[str] = field(default_factory=list)
+    reconnects: int = 0
+    rtt: list[float] = field(default_factory=list)
+    step_wall: dict[int, float] = field(default_factory=dict)  # step -> when its record was made
+    snapshot_log: list[tuple[float, Snapshot]] = field(default_factory=list)  # (arrival, snapshot)
+    tracking_q: dict[int, Array] = field(default_factory=dict)  # step -> tracking qpos (if kept)
+
+
+@dataclass
+class PlayerOptions:
+    """name, method, mode ("full" or "thin"), batch [steps per Upstream], keep_log (bench/tests)."""
+
+    name: str = "player"
+    method: Method = Method.PLIANT
+    mode: str = "full"
+    batch: int = 10
+    use_target_velocity: bool = True
+    keep_log: bool = False
+    retries: int = 8
+    backoff_s: float = 0.5
+    token: str | None = None
+
+
+class Player:
+    def __init__(
+        self,
+        url: str,
+        source: MotionSource,
+        options: PlayerOptions | None = None,
+        *,
+        description: AvatarDescription | None = None,
+        stiffness: Callable[[], float] | None = None,
+        on_contact: Callable[[list[ContactEvent]], None] | None = None,
+        clock: Clock = time.monotonic,
+        sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
+    ) -> None:
+        self.url = url
+        self.source = source
+        self.options = options or PlayerOptions()
+        self.description = description or AvatarDescription()
+        self.avatar: AvatarModel = build_avatar(self.description)
+        self.stiffness = stiffness or (lambda: 1.0)
+        self.on_contact = on_contact
+        self.clock = clock
+        self._sleep = sleep
+        self.stats = PlayerStats()
+        self.welcome: Welcome | None = None
+        self.latest: Snapshot | None = None
+        self.link: Link | None = None
+        self._stop = asyncio.Event()
+        self._step = 0
+        self.tracker: PliantTracker | None = None
+        self.stream: TargetStream | None = None
+
+    @property
+    def player_id(self) -> int | None:
+        return None if self.welcome is None else int(self.welcome.player_id)
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    async def _join(self) -> Link:
+        link = Link(self.url, self.clock)
+        resume = self.welcome.resume_id if self.welcome is not None else None
+        hello = Hello(
+            self.options.name,
+            avatar=self.description.to_dict(),
+            token=self.options.token,
+            mode=self.options.mode,  # type: ignore[arg-type]
+            method=self.options.method.value,  # type: ignore[arg-type]
+            resume_id=resume,
+        )
+        welcome = await link.connect(hello)
+        if welcome.avatar_hash != self.avatar.hash:
+            await link.close()
+            raise HashMismatch(
+                f"the server built avatar {welcome.avatar_hash[:12]}, this client "
+                f"{self.avatar.hash[:12]}: client and server versions differ"
+            )
+        if abs(welcome.timestep - self.avatar_timestep) > 1e-12:
+            self.avatar_timestep = welcome.timestep
+        self.welcome = welcome
+        return link
+
+    avatar_timestep: float = 0.002
+
+    async def run(self, seconds: float = math.inf) -> PlayerStats:
+        """Play until stopped or `seconds` of motion have been sent; reconnect on failure."""
+        attempt = 0
+        start_step = 0
+        while not self._stop.is_set():
+            try:
+                self.link = await self._join()
+            except (ServerGone, OSError) as e:
+                attempt += 1
+                if attempt > self.options.retries:
+                    raise ServerGone(f"gave up after {attempt - 1} retries: {e}") from None
+                await self._sleep(self.options.backoff_s * 2 ** (attempt - 1))
+                continue
+            except ConnectionRefused as e:
+                if e.code == "bad_resume" and self.welcome is not None:
+                    self.welcome = None  # the avatar is gone: join afresh
+                    continue
+                raise
+            attempt = 0
+            try:
+                done = await self._play(self.link, seconds, start_step)
+            except ServerGone:
+                done = False
+            start_step = self._step
+            if done:
+                await self.link.send(Bye("done"))
+                await self.link.close()
+                break
+            await self.link.close()
+            if self._stop.is_set():
+                break
+            self.stats.reconnects += 1
+        return self.stats
+
+    async def _play(self, link: Link, seconds: float, start_step: int) -> bool:
+        """Stream records until `seconds` of motion; False if the connection dropped."""
+        h = self.avatar_timestep
+        if self.stream is None:
+            self.stream = TargetStream(self.source, self.avatar, h)
+        if self.options.mode == "full" and self.options.method is Method.PLIANT and self.tracker is None:
+            self.tracker = PliantTracker(self.avatar, use_target_velocity=self.options.use_target_velocity)
+            q0, _ = self.stream.at(0.0)
+            self.tracker.reset(q0)
+        reader = asyncio.create_task(self._receive(link))
+        t0 = self.clock() - start_step * h
+        last_ping = -1.0
+        try:
+            while not self._stop.is_set() and not link.closed.is_set():
+                if self._step * h >= seconds:
+                    return True
+                n = self.options.batch
+                due = t0 + (self._step + n) * h
+                wait = due - self.clock()
+                if wait > 0:
+                    await self._sleep(wait)
+                await link.send(self._batch(n))
+                now = self.clock()
+                if now - last_ping >= 1.0:
+                    await link.send(Ping(now))
+                    last_ping = now
+            return False
+        finally:
+            reader.cancel()
+
+    def _batch(self, n: int) -> Upstream:
+        assert self.stream is not None
+        k = check_k_stiff(float(np.clip(self.stiffness(), 1.0, 9.0)))
+        first = self._step
+        nv = self.avatar.nv
+        targets, vels, torques = np.empty((n, nv)), np.empty((n, nv)), np.empty((n, nv))
+        for i in range(n):
+            q, qd = self.stream.at_step(first + i)
+            targets[i], vels[i] = q, qd
+            if self.tracker is not None:
+                if self.options.keep_log:
+                    self.stats.tracking_q[first + i] = self.tracker.tracking.data.qpos.copy()
+                torques[i] = self.tracker.step(q, k, qd).torque
+            else:
+                torques[i] = 0.0
+        now = self.clock()
+        if self.options.keep_log:
+            for i in range(n):
+                self.stats.step_wall[first + i] = now
+        self._step += n
+        self.stats.steps += n
+        self.stats.batches += 1
+        send_torques = torques if self.options.mode == "full" else None
+        return Upstream(first, targets, np.full(n, k), torques=send_torques, target_velocities=vels)
+
+    async def _receive(self, link: Link) -> None:
+        while True:
+            msg = await link.inbox.get()
+            now = self.clock()
+            if isinstance(msg, Snapshot):
+                self.latest = msg
+                self.stats.snapshots += 1
+                if self.options.keep_log:
+                    self.stats.snapshot_log.append((now, msg))
+                mine = [c for c in msg.contacts if c.player_id == self.player_id]
+                if mine and self.on_contact is not None:
+                    self.on_contact(mine)
+            elif isinstance(msg, Pong):
+                self.stats.rtt.append(now - msg.client_time)
+            elif isinstance(msg, Error):
+                self.stats.errors.append(f"{msg.code}: {msg.message}")
