@@ -1,0 +1,220 @@
+// Smooth playback of snapshots: the page draws the room as it was `delay` seconds before the
+// newest snapshot, interpolating between the two snapshots around that moment (positions
+// lerped, quaternions slerped). No three.js here, so node can test it.
+
+/**
+ * @typedef {object} Pose
+ * @property {Float64Array} positions (nb * 3)
+ * @property {Float64Array} quaternions (nb * 4) (w, x, y, z), normalised
+ *
+ * @typedef {object} Entry
+ * @property {number} time [s] server time of the snapshot
+ * @property {number} tick
+ * @property {Map<number, Pose>} avatars player id -> pose
+ * @property {Map<string, Pose>} props prop name -> pose (one body)
+ */
+
+/**
+ * Server clock from the client's: offset = server - client, estimated from the snapshots'
+ * arrival. The earliest-arriving snapshots (largest server_time - now) carry the least
+ * delay; the estimate jumps up to them at once and creeps down slowly otherwise, so jitter
+ * does not shake the playback clock. A jump of more than `resetAfter` seconds (a restarted
+ * server, a paused tab) starts afresh.
+ */
+export class ServerClock {
+  /**
+   * @param {object} [options]
+   * @param {number} [options.creep] [s/s] how fast the estimate may drift down
+   * @param {number} [options.resetAfter] [s]
+   */
+  constructor({ creep = 0.02, resetAfter = 1.0 } = {}) {
+    this.creep = creep;
+    this.resetAfter = resetAfter;
+    /** @type {number | null} */
+    this.offset = null;
+    /** @type {number | null} */
+    this._last = null;
+  }
+
+  /**
+   * A snapshot of server time `serverTime` arrived at client time `now` [s].
+   * @param {number} serverTime
+   * @param {number} now
+   * @returns {boolean} true when the clock was reset (the buffer should be cleared)
+   */
+  observe(serverTime, now) {
+    const sample = serverTime - now;
+    if (this.offset === null || this._last === null || Math.abs(sample - this.offset) > this.resetAfter) {
+      const reset = this.offset !== null;
+      this.offset = sample;
+      this._last = now;
+      return reset;
+    }
+    const dt = Math.max(0, now - this._last);
+    this._last = now;
+    this.offset = sample > this.offset ? sample : Math.max(sample, this.offset - this.creep * dt);
+    return false;
+  }
+
+  /**
+   * @param {number} now [s] client time
+   * @returns {number | null} server time now, or null before the first snapshot
+   */
+  serverNow(now) {
+    return this.offset === null ? null : now + this.offset;
+  }
+
+  reset() {
+    this.offset = null;
+    this._last = null;
+  }
+}
+
+/**
+ * Normalise quaternions in place.
+ * @param {Float64Array} q (n * 4)
+ * @returns {Float64Array}
+ */
+export function normalise(q) {
+  for (let i = 0; i < q.length; i += 4) {
+    const norm = Math.hypot(q[i], q[i + 1], q[i + 2], q[i + 3]) || 1;
+    for (let k = 0; k < 4; k++) q[i + k] /= norm;
+  }
+  return q;
+}
+
+/**
+ * Spherical interpolation of quaternion rows (shortest path), into `out`.
+ * @param {Float64Array} a (n * 4)
+ * @param {Float64Array} b (n * 4)
+ * @param {number} t 0..1
+ * @param {Float64Array} out (n * 4)
+ * @returns {Float64Array}
+ */
+export function slerpRows(a, b, t, out) {
+  for (let i = 0; i < a.length; i += 4) {
+    let dot = a[i] * b[i] + a[i + 1] * b[i + 1] + a[i + 2] * b[i + 2] + a[i + 3] * b[i + 3];
+    const sign = dot < 0 ? -1 : 1;
+    dot *= sign;
+    let wa = 1 - t;
+    let wb = t * sign;
+    if (dot < 0.9995) {
+      const theta = Math.acos(Math.min(1, dot));
+      const s = Math.sin(theta);
+      wa = Math.sin((1 - t) * theta) / s;
+      wb = (Math.sin(t * theta) / s) * sign;
+    }
+    for (let k = 0; k < 4; k++) out[i + k] = wa * a[i + k] + wb * b[i + k];
+  }
+  return normalise(out);
+}
+
+/**
+ * @param {Pose} a
+ * @param {Pose} b
+ * @param {number} t 0..1
+ * @returns {Pose}
+ */
+export function interpolatePose(a, b, t) {
+  if (a.positions.length !== b.positions.length) return t < 0.5 ? a : b;
+  const positions = a.positions.map((x, i) => x + (b.positions[i] - x) * t);
+  const quaternions = slerpRows(a.quaternions, b.quaternions, t, new Float64Array(a.quaternions.length));
+  return { positions, quaternions };
+}
+
+/**
+ * The snapshots of the last `keep` seconds, and the room at any moment between them.
+ */
+export class SnapshotBuffer {
+  /** @param {number} [keep] [s] of history kept */
+  constructor(keep = 1.0) {
+    this.keep = keep;
+    /** @type {Entry[]} ordered by time */
+    this.entries = [];
+  }
+
+  /**
+   * Add a decoded Snapshot. Entries hold the whole room: a snapshot that is not `full` may
+   * list only some avatars (and props), so the others keep their last pose until they are
+   * in `left` or a full snapshot leaves them out.
+   * @param {import("./protocol.js").Snapshot} snapshot
+   */
+  push(snapshot) {
+    const last = this.entries[this.entries.length - 1];
+    if (last && snapshot.server_time < last.time) this.entries = []; // time went back
+    const previous = this.entries[this.entries.length - 1];
+    const full = snapshot.full || !previous;
+    /** @type {Map<number, Pose>} */
+    const avatars = full ? new Map() : new Map(previous.avatars);
+    for (const b of snapshot.bodies) {
+      avatars.set(b.player_id, {
+        positions: b.positions,
+        quaternions: normalise(b.quaternions.slice()),
+      });
+    }
+    for (const pid of snapshot.left) avatars.delete(pid);
+    /** @type {Map<string, Pose>} */
+    const props = full ? new Map() : new Map(previous.props);
+    for (const p of snapshot.props) {
+      props.set(p.name, { positions: p.position, quaternions: normalise(p.quaternion.slice()) });
+    }
+    const entry = { time: snapshot.server_time, tick: snapshot.tick, avatars, props };
+    if (previous && entry.time === previous.time) this.entries.pop();
+    this.entries.push(entry);
+    const oldest = entry.time - this.keep;
+    while (this.entries.length > 2 && this.entries[1].time <= oldest) this.entries.shift();
+  }
+
+  clear() {
+    this.entries = [];
+  }
+
+  /** @returns {Entry | undefined} */
+  newest() {
+    return this.entries[this.entries.length - 1];
+  }
+
+  /**
+   * The room at server time `time`: interpolated between the snapshots around it; the
+   * oldest before them, the newest after (held, not extrapolated). A player who is only in
+   * the later snapshot (joined) is drawn as it is there; one only in the earlier (left) not.
+   * @param {number} time [s]
+   * @returns {{avatars: Map<number, Pose>, props: Map<string, Pose>, tick: number} | null}
+   */
+  sample(time) {
+    const e = this.entries;
+    if (e.length === 0) return null;
+    let i = e.length - 1;
+    while (i > 0 && e[i - 1].time > time) i--;
+    // e[i - 1].time <= time < e[i].time, or the ends.
+    if (i === 0 || time >= e[e.length - 1].time) {
+      const only = time >= e[e.length - 1].time ? e[e.length - 1] : e[0];
+      return { avatars: only.avatars, props: only.props, tick: only.tick };
+    }
+    const a = e[i - 1];
+    const b = e[i];
+    const t = (time - a.time) / (b.time - a.time);
+    return {
+      avatars: blend(a.avatars, b.avatars, t),
+      props: blend(a.props, b.props, t),
+      tick: t < 0.5 ? a.tick : b.tick,
+    };
+  }
+}
+
+/**
+ * @template K
+ * @param {Map<K, Pose>} a
+ * @param {Map<K, Pose>} b
+ * @param {number} t
+ * @returns {Map<K, Pose>}
+ */
+function blend(a, b, t) {
+  /** @type {Map<K, Pose>} */
+  const out = new Map();
+  for (const [key, pb] of b) {
+    const pa = a.get(key);
+    out.set(key, pa ? interpolatePose(pa, pb, t) : pb);
+  }
+  return out;
+}

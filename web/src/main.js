@@ -1,0 +1,193 @@
+// The spectator page: /?room=<room> (default "demo"). Connects to ws(s)://<host>/ws/<room>
+// as a spectator, draws the room from GET /rooms/<room>/geometry and the snapshots,
+// `delay` ms (default 100) behind the newest one. window.pliant.state is for tests.
+
+import { Connection, clientNow } from "./connection.js";
+import { GeometrySource } from "./geometry.js";
+import { ServerClock, SnapshotBuffer } from "./interp.js";
+import { RateMeter, renderOverlay } from "./overlay.js";
+import { RoomView } from "./scene.js";
+
+/**
+ * What a headless-browser test can assert on (window.pliant.state).
+ * @typedef {object} State
+ * @property {string} room
+ * @property {string} connection "connecting", "open" (Hello sent), "welcome", "closed"
+ * @property {boolean} connected the socket is open
+ * @property {boolean} welcomed a Welcome came on this connection
+ * @property {number} snapshots Snapshots received (all connections)
+ * @property {number | null} lastTick tick of the newest Snapshot
+ * @property {number | null} lastServerTime [s] of the newest Snapshot
+ * @property {number[]} players ids of the avatars drawn, ascending
+ * @property {string[]} props names of the free props drawn (from the geometry)
+ * @property {number} fixed meshes of fixed props (geometry `fixed`)
+ * @property {number} meshes avatar meshes built from the geometry, in the scene
+ * @property {number} placeholders placeholder spheres of avatars the geometry lacks
+ * @property {number} snapshotRate [1/s] measured over 2 s
+ * @property {number} tickRate [1/s] simulation ticks per second of client time, over 5 s
+ * @property {number | null} rtt [ms] of the last Pong
+ * @property {number | null} rttMin [ms] smallest this connection
+ * @property {number} contacts contact events received
+ * @property {boolean} geometryLoaded
+ * @property {number} geometryFetches
+ * @property {number} connects connection attempts
+ * @property {number} errors frames that did not decode, and server Error messages
+ * @property {string | null} lastError
+ * @property {number} frames frames rendered
+ * @property {number} delay [ms] playback delay behind the newest snapshot
+ */
+
+const params = new URLSearchParams(location.search);
+const room = params.get("room") || "demo";
+const delay = Math.max(0, Number(params.get("delay") ?? 100) || 0);
+const scheme = location.protocol === "https:" ? "wss:" : "ws:";
+const wsUrl = params.get("ws") || `${scheme}//${location.host}/ws/${encodeURIComponent(room)}`;
+const geometryUrl = `/rooms/${encodeURIComponent(room)}/geometry`;
+
+/** @type {State} */
+const state = {
+  room,
+  connection: "connecting",
+  connected: false,
+  welcomed: false,
+  snapshots: 0,
+  lastTick: null,
+  lastServerTime: null,
+  players: [],
+  props: [],
+  fixed: 0,
+  meshes: 0,
+  placeholders: 0,
+  snapshotRate: 0,
+  tickRate: 0,
+  rtt: null,
+  rttMin: null,
+  contacts: 0,
+  geometryLoaded: false,
+  geometryFetches: 0,
+  connects: 0,
+  errors: 0,
+  lastError: null,
+  frames: 0,
+  delay,
+};
+
+const view = new RoomView(/** @type {HTMLElement} */ (document.getElementById("view")));
+const overlay = /** @type {HTMLElement} */ (document.getElementById("overlay"));
+const buffer = new SnapshotBuffer(1.0);
+const clock = new ServerClock();
+const snapshotMeter = new RateMeter(2);
+const tickMeter = new RateMeter(5);
+
+/** @param {string} text */
+function fail(text) {
+  state.errors++;
+  state.lastError = text;
+  console.warn("pliant:", text);
+}
+
+const geometry = new GeometrySource(
+  geometryUrl,
+  (g) => {
+    view.setGeometry(g);
+    state.geometryLoaded = true;
+  },
+  { onError: (err) => fail(`geometry: ${err.message}`) },
+);
+
+/** @param {import("./protocol.js").Message} msg */
+function onMessage(msg) {
+  const now = clientNow();
+  switch (msg.t) {
+    case "Snapshot": {
+      state.snapshots++;
+      state.lastTick = msg.tick;
+      state.lastServerTime = msg.server_time;
+      if (clock.observe(msg.server_time, now)) buffer.clear();
+      buffer.push(msg);
+      snapshotMeter.add(now);
+      tickMeter.add(now, msg.tick);
+      state.contacts += msg.contacts.length;
+      if (msg.contacts.length) view.flash(msg.contacts, now);
+      geometry.check(msg);
+      break;
+    }
+    case "Pong": {
+      const rtt = (now - msg.client_time) * 1000;
+      state.rtt = rtt;
+      state.rttMin = state.rttMin === null ? rtt : Math.min(state.rttMin, rtt);
+      break;
+    }
+    case "Welcome":
+      state.welcomed = true;
+      break;
+    case "Error":
+      fail(`server: ${msg.code}: ${msg.message}`);
+      break;
+    case "Refuse":
+      fail(`refused: ${msg.code}: ${msg.message}`);
+      break;
+    case "Bye":
+      state.lastError = `bye: ${msg.reason}`;
+      break;
+    default:
+      break;
+  }
+}
+
+const connection = new Connection(wsUrl, {
+  playerName: params.get("name") || "spectator",
+  handlers: {
+    onState: (s, detail) => {
+      state.connection = s;
+      state.connected = s === "open" || s === "welcome";
+      if (s === "connecting") {
+        state.connects++;
+        state.welcomed = false;
+        state.rtt = null;
+        state.rttMin = null;
+        buffer.clear(); // a new stream: old poses and clock no longer apply
+        clock.reset();
+        snapshotMeter.clear();
+        tickMeter.clear();
+      }
+      if (s === "closed" && detail) state.lastError = detail;
+    },
+    onMessage,
+    onError: (err) => fail(err.message),
+  },
+});
+
+function frame() {
+  const now = clientNow();
+  const serverNow = clock.serverNow(now);
+  if (serverNow !== null) {
+    const room = buffer.sample(serverNow - delay / 1000);
+    if (room) view.draw(room.avatars, room.props);
+  }
+  view.render(now);
+  const counts = view.counts();
+  state.players = counts.players;
+  state.props = counts.props;
+  state.fixed = counts.fixed;
+  state.meshes = counts.meshes;
+  state.placeholders = counts.placeholders;
+  state.frames++;
+  requestAnimationFrame(frame);
+}
+
+function refreshOverlay() {
+  const now = clientNow();
+  state.snapshotRate = snapshotMeter.rate(now);
+  state.tickRate = tickMeter.rate(now, true);
+  state.geometryFetches = geometry.fetches;
+  renderOverlay(overlay, state, geometry.geometry?.avatars ?? {});
+}
+
+/** @type {any} */ (window).pliant = { state, view, connection };
+geometry.refresh();
+connection.start();
+setInterval(refreshOverlay, 250);
+refreshOverlay();
+requestAnimationFrame(frame);
+addEventListener("pagehide", () => connection.stop());

@@ -1,0 +1,181 @@
+// The avatars of a Snapshot: fixed point, predicted from the previous snapshots of the same
+// connection, Rice-coded (docs/protocol.md, section 4.3). A port of
+// pliant.shared.protocol.snapshot_encoding (the decoding half).
+//
+// mode 0, key:  root position against 0, other positions against the root's, quaternions
+//               against 0;
+// mode 1:       everything against the player's previous frame in this stream;
+// mode 2:       everything against 2 f[-1] - f[-2].
+// Groups: root position (3), other positions (3 (nb - 1)), quaternions (4 nb).
+
+import { ProtocolError, riceDecode, unzigzag } from "./rice.js";
+import { MAX_FIXED } from "./upstream_encoding.js";
+
+export const KEY = 0;
+export const DELTA1 = 1;
+export const DELTA2 = 2;
+
+/**
+ * @typedef {object} SnapshotEncoding
+ * @property {number} position_bits 4..16, default 10 (2^-10 m steps)
+ * @property {number} quaternion_bits 8..15, default 11
+ */
+
+/**
+ * One avatar's quantised state: integers, stored in Float64Arrays (exact below 2^53).
+ * @typedef {object} Frame
+ * @property {number} nb body count
+ * @property {Float64Array} positions (nb * 3) quantised positions, row-major
+ * @property {Float64Array} quaternions (nb * 4) quantised quaternions, row-major
+ */
+
+/**
+ * @param {SnapshotEncoding | null} a
+ * @param {SnapshotEncoding | null} b
+ */
+function sameEncoding(a, b) {
+  return (
+    a !== null &&
+    b !== null &&
+    a.position_bits === b.position_bits &&
+    a.quaternion_bits === b.quaternion_bits
+  );
+}
+
+/**
+ * The last two quantised frames of each player, as one end of a snapshot stream holds them
+ * (a port of the Python SnapshotHistory). Keep one per connection; start a new one on
+ * every reconnect.
+ */
+export class SnapshotHistory {
+  constructor() {
+    /** @type {SnapshotEncoding | null} */
+    this._encoding = null;
+    /** @type {Map<number, Frame[]>} */
+    this._frames = new Map();
+  }
+
+  /**
+   * The frames a delta may use: 0, 1 or 2, oldest first.
+   * @param {number} playerId
+   * @param {SnapshotEncoding} encoding
+   * @param {number} nb
+   * @returns {Frame[]}
+   */
+  previous(playerId, encoding, nb) {
+    if (!sameEncoding(encoding, this._encoding)) return [];
+    const frames = this._frames.get(playerId) ?? [];
+    if (frames.length && frames[frames.length - 1].nb !== nb) return [];
+    return frames;
+  }
+
+  /**
+   * Record the frames of one snapshot (after it decoded whole).
+   * @param {SnapshotEncoding} encoding
+   * @param {boolean} full
+   * @param {Map<number, Frame>} frames
+   * @param {number[]} left
+   */
+  commit(encoding, full, frames, left) {
+    if (full || !sameEncoding(encoding, this._encoding)) {
+      this._frames = new Map();
+      this._encoding = { ...encoding };
+    }
+    for (const [playerId, frame] of frames) {
+      let old = this._frames.get(playerId) ?? [];
+      if (old.length && old[old.length - 1].nb !== frame.nb) old = [];
+      this._frames.set(playerId, [...old.slice(-1), frame]);
+    }
+    for (const playerId of left) this._frames.delete(playerId);
+  }
+
+  /** @returns {number[]} the players with frames, ascending */
+  players() {
+    return [...this._frames.keys()].sort((a, b) => a - b);
+  }
+
+  /** Forget everything (a new connection). */
+  reset() {
+    this._encoding = null;
+    this._frames = new Map();
+  }
+}
+
+/**
+ * @param {number} nb
+ * @returns {number[]}
+ */
+function groups(nb) {
+  return [3, 3 * (nb - 1), 4 * nb];
+}
+
+/**
+ * The prediction from the last 0, 1 or 2 frames.
+ * @param {Frame[]} previous
+ * @param {number} nb
+ * @returns {[Float64Array, Float64Array]}
+ */
+function prediction(previous, nb) {
+  if (previous.length >= 2) {
+    const a = previous[previous.length - 2];
+    const b = previous[previous.length - 1];
+    return [
+      b.positions.map((x, i) => 2 * x - a.positions[i]),
+      b.quaternions.map((x, i) => 2 * x - a.quaternions[i]),
+    ];
+  }
+  if (previous.length === 1) {
+    return [previous[0].positions.slice(), previous[0].quaternions.slice()];
+  }
+  return [new Float64Array(nb * 3), new Float64Array(nb * 4)];
+}
+
+/**
+ * Decode one avatar's Rice block; `previous` must hold at least `mode` frames.
+ * @param {Uint8Array} payload
+ * @param {number} nb
+ * @param {number} mode 0, 1 or 2
+ * @param {SnapshotEncoding} encoding
+ * @param {Frame[]} previous
+ * @returns {Frame}
+ */
+export function decodeAvatar(payload, nb, mode, encoding, previous) {
+  if (previous.length < mode) {
+    throw new ProtocolError(
+      "malformed",
+      `Snapshot.bodies: mode ${mode} delta without a previous frame`,
+    );
+  }
+  const residual = riceDecode(payload, groups(nb), "Snapshot.bodies").map(unzigzag);
+  const [p, q] = prediction(mode ? previous.slice(previous.length - mode) : [], nb);
+  for (let i = 0; i < 3 * nb; i++) p[i] += residual[i];
+  if (mode === KEY) for (let i = 3; i < 3 * nb; i++) p[i] += p[i % 3];
+  for (let i = 0; i < 4 * nb; i++) q[i] += residual[3 * nb + i];
+  for (let i = 0; i < p.length; i++) {
+    if (Math.abs(p[i]) >= MAX_FIXED) {
+      throw new ProtocolError("out_of_range", "Snapshot.bodies: position out of range");
+    }
+  }
+  const qmax = 2 * 2 ** encoding.quaternion_bits;
+  for (let i = 0; i < q.length; i++) {
+    if (Math.abs(q[i]) > qmax) {
+      throw new ProtocolError("out_of_range", "Snapshot.bodies: quaternion out of range");
+    }
+  }
+  return { nb, positions: p, quaternions: q };
+}
+
+/**
+ * A frame in SI units, on the quantisation grid.
+ * @param {Frame} frame
+ * @param {SnapshotEncoding} encoding
+ * @returns {{positions: Float64Array, quaternions: Float64Array}}
+ */
+export function frameToFloat(frame, encoding) {
+  const ps = 2 ** encoding.position_bits;
+  const qs = 2 ** encoding.quaternion_bits;
+  return {
+    positions: frame.positions.map((x) => x / ps),
+    quaternions: frame.quaternions.map((x) => x / qs),
+  };
+}

@@ -1,0 +1,86 @@
+// Snapshot playback: clock estimate, interpolation, partial snapshots and players leaving.
+
+import assert from "node:assert/strict";
+import { test } from "node:test";
+
+import { ServerClock, SnapshotBuffer, slerpRows } from "../src/interp.js";
+
+/**
+ * A Snapshot as decode returns it, with one body per player.
+ * @param {number} time
+ * @param {Record<number, [number[], number[]]>} bodies id -> [position, quaternion]
+ * @param {{full?: boolean, left?: number[]}} [extra]
+ * @returns {import("../src/protocol.js").Snapshot}
+ */
+function snap(time, bodies, { full = false, left = [] } = {}) {
+  return {
+    t: "Snapshot",
+    tick: Math.round(time * 500),
+    server_time: time,
+    bodies: Object.entries(bodies).map(([pid, [p, q]]) => ({
+      player_id: Number(pid),
+      positions: Float64Array.from(p),
+      quaternions: Float64Array.from(q),
+    })),
+    props: [],
+    contacts: [],
+    full,
+    joined: [],
+    left,
+    encoding: { position_bits: 10, quaternion_bits: 11 },
+  };
+}
+
+const I = [1, 0, 0, 0];
+const Z90 = [Math.SQRT1_2, 0, 0, Math.SQRT1_2];
+
+test("positions lerp and quaternions slerp between two snapshots", () => {
+  const b = new SnapshotBuffer();
+  b.push(snap(1.0, { 7: [[0, 0, 1], I] }, { full: true }));
+  b.push(snap(1.1, { 7: [[1, 0, 1], Z90] }));
+  const mid = b.sample(1.05)?.avatars.get(7);
+  if (!mid) throw new Error("no pose");
+  assert.ok(Math.abs(mid.positions[0] - 0.5) < 1e-12);
+  const half = Math.PI / 8; // 45 degrees about z, halved
+  assert.ok(Math.abs(mid.quaternions[0] - Math.cos(half)) < 1e-9);
+  assert.ok(Math.abs(mid.quaternions[3] - Math.sin(half)) < 1e-9);
+  // Before the first and after the last: held.
+  assert.equal(b.sample(0.5)?.avatars.get(7)?.positions[0], 0);
+  assert.equal(b.sample(2.0)?.avatars.get(7)?.positions[0], 1);
+});
+
+test("slerp takes the short way when the signs differ", () => {
+  const out = slerpRows(Float64Array.from(I), Float64Array.from([-1, 0, 0, 0]), 0.5, new Float64Array(4));
+  assert.ok(Math.abs(Math.abs(out[0]) - 1) < 1e-12);
+});
+
+test("a partial snapshot keeps the others; left and full snapshots drop them", () => {
+  const b = new SnapshotBuffer();
+  b.push(snap(1.0, { 7: [[0, 0, 1], I], 9: [[2, 0, 1], I] }, { full: true }));
+  b.push(snap(1.1, { 7: [[1, 0, 1], I] }));
+  assert.deepEqual([...(b.sample(1.1)?.avatars.keys() ?? [])].sort(), [7, 9]);
+  b.push(snap(1.2, { 7: [[1, 0, 1], I] }, { left: [9] }));
+  assert.deepEqual([...(b.sample(1.2)?.avatars.keys() ?? [])], [7]);
+  b.push(snap(1.3, { 9: [[1, 0, 1], I] }, { full: true }));
+  assert.deepEqual([...(b.sample(1.3)?.avatars.keys() ?? [])], [9]);
+});
+
+test("old snapshots are dropped and time going back starts afresh", () => {
+  const b = new SnapshotBuffer(0.5);
+  for (let i = 0; i < 120; i++) b.push(snap(i / 60, { 1: [[i, 0, 0], I] }, { full: i === 0 }));
+  assert.ok(b.entries.length <= 32);
+  b.push(snap(0.1, { 1: [[0, 0, 0], I] }, { full: true }));
+  assert.equal(b.entries.length, 1);
+});
+
+test("the clock follows the earliest arrivals and resets on a jump", () => {
+  const c = new ServerClock({ creep: 0.02 });
+  assert.equal(c.serverNow(5), null);
+  c.observe(10.0, 100.05); // 50 ms late
+  c.observe(10.1, 100.11); // 10 ms late: offset jumps up
+  assert.ok(Math.abs(/** @type {number} */ (c.offset) - (10.1 - 100.11)) < 1e-12);
+  c.observe(10.2, 100.3); // 100 ms late: creeps down by at most 0.02 s/s
+  assert.ok(/** @type {number} */ (c.offset) > 10.1 - 100.11 - 0.005);
+  assert.equal(c.observe(500, 100.4), true); // a restarted server
+  assert.ok(Math.abs(/** @type {number} */ (c.serverNow(100.4)) - 500) < 1e-9);
+});
