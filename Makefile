@@ -34,6 +34,7 @@ typecheck: venv
 	$(VENV)/bin/mypy -p pliant.shared -p pliant.server -p pliant.client -p pliant.bench -p pliant.cli
 
 test: venv sysdeps web lint typecheck
+	cd web && npm test --silent
 	$(VENV)/bin/pytest -q
 
 bench: venv sysdeps

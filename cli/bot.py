@@ -13,8 +13,12 @@ def register(sub: Any) -> None:
     p.add_argument("--server", default="ws://127.0.0.1:8000", help="ws://HOST:PORT")
     p.add_argument("--room", default="demo")
     p.add_argument("--count", type=int, default=1)
-    p.add_argument("--motion", default="punch", help="a clip (punch, walk, dance, run), a scene "
-                   "(paper-loop, hit, slap, stroke, hug, ...: bots alternate actor/other) or an input spec")
+    p.add_argument(
+        "--motion",
+        default="punch",
+        help="a clip (punch, walk, dance, run), a scene "
+        "(paper-loop, hit, slap, stroke, hug, ...: bots alternate actor/other) or an input spec",
+    )
     p.add_argument("--method", default="PLIANT", help="PLIANT, PD-WEAK, PD-STRONG or ONEWAY")
     p.add_argument("--mode", default="full", choices=["full", "thin"])
     p.add_argument("--seconds", type=float, default=math.inf)
@@ -33,6 +37,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"{args.count} bot(s) playing {args.motion!r} in {url}")
     stats = asyncio.run(run_bots(bots, args.seconds, stagger_s=0.3))
     for b, s in zip(bots, stats, strict=True):
-        print(f"{b.options.name}: player {b.player_id}, {s.steps} steps, {s.snapshots} snapshots, "
-              f"{s.reconnects} reconnects, errors {s.errors[:3]}")
+        print(
+            f"{b.options.name}: player {b.player_id}, {s.steps} steps, {s.snapshots} snapshots, "
+            f"{s.reconnects} reconnects, errors {s.errors[:3]}"
+        )
     return 0

@@ -14,16 +14,24 @@ def register(sub: Any) -> None:
     p.add_argument("--server", default="ws://127.0.0.1:8000", help="ws://HOST:PORT")
     p.add_argument("--room", default="demo")
     p.add_argument("--name", default="performer")
-    p.add_argument("--input", default="clip:punch",
-                   help="clip:NAME | file:PATH.bvh|.txt | vmc:PORT | scripted:NAME | threepoint:NAME")
+    p.add_argument(
+        "--input",
+        default="clip:punch",
+        help="clip:NAME | file:PATH.bvh|.txt | vmc:PORT | scripted:NAME | threepoint:NAME",
+    )
     p.add_argument("--speed", type=float, default=1.0, help="playback speed of a file or clip")
     p.add_argument("--no-loop", action="store_true", help="play a file once")
     p.add_argument("--method", default="PLIANT")
     p.add_argument("--mode", default="full", choices=["full", "thin"])
-    p.add_argument("--k-stiff", default="pad",
-                   help="'pad' (HID gamepad trigger, else keyboard 1-9), 'keys', or a number in [1, 9]")
+    p.add_argument(
+        "--k-stiff",
+        default="pad",
+        help="'pad' (HID gamepad trigger, else keyboard 1-9), 'keys', or a number in [1, 9]",
+    )
     p.add_argument("--list-devices", action="store_true", help="list HID devices and exit")
-    p.add_argument("--vmc-out", default=None, help="HOST:PORT: send the generated pose out over VMC")
+    p.add_argument(
+        "--vmc-out", default=None, help="HOST:PORT: send the generated pose out over VMC"
+    )
     p.add_argument("--token", default=None)
     p.add_argument("--seconds", type=float, default=math.inf)
     p.set_defaults(run=run)
@@ -77,7 +85,9 @@ def run(args: argparse.Namespace) -> int:
             pad_for_rumble.rumble(min(1.0, force / 200.0), 0.1)
 
     url = f"{args.server.rstrip('/')}/ws/{args.room}"
-    opts = PlayerOptions(name=args.name, method=Method.parse(args.method), mode=args.mode, token=args.token)
+    opts = PlayerOptions(
+        name=args.name, method=Method.parse(args.method), mode=args.mode, token=args.token
+    )
     player = Player(url, source, opts, stiffness=k, on_contact=contact)
     vmc_task = None
     print(f"joining {url} as {args.name!r} with {args.input}")
@@ -90,7 +100,9 @@ def run(args: argparse.Namespace) -> int:
             host, _, port = args.vmc_out.rpartition(":")
             vmc_task = asyncio.create_task(forward_vmc(player, host or "127.0.0.1", int(port)))
         stats = await player.run(args.seconds)
-        print(f"done: {stats.steps} steps, {stats.snapshots} snapshots, {stats.reconnects} reconnects")
+        print(
+            f"done: {stats.steps} steps, {stats.snapshots} snapshots, {stats.reconnects} reconnects"
+        )
 
     asyncio.run(main())
     return 0

@@ -37,7 +37,9 @@ def run(args: argparse.Namespace) -> int:
     cfg = ServerConfig(host=args.host, port=args.port, rooms=())
     app = create_app(cfg)
     server = uvicorn.Server(
-        uvicorn.Config(app, host=args.host, port=args.port, log_level="warning", ws="websockets-sansio")
+        uvicorn.Config(
+            app, host=args.host, port=args.port, log_level="warning", ws="websockets-sansio"
+        )
     )
 
     async def make_room() -> None:
@@ -49,13 +51,28 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(0.05)
         time.sleep(0.5)
         url = f"ws://{args.host}:{args.port}"
-        cmd = [sys.executable, "-m", "pliant.cli.main", "bot", "--server", url, "--room", "demo",
-               "--count", "2", "--motion", "paper-loop"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "pliant.cli.main",
+            "bot",
+            "--server",
+            url,
+            "--room",
+            "demo",
+            "--count",
+            "2",
+            "--motion",
+            "paper-loop",
+        ]
         if math.isfinite(args.seconds):
             cmd += ["--seconds", str(args.seconds)]
         proc = subprocess.Popen(cmd, env=os.environ.copy())
         print(f"\nPliant demo: open http://{args.host}:{args.port}/?room=demo  (Ctrl-C stops)")
-        print("two bots loop the paper's hit, slap, stroke and hug; REST at /docs, metrics at /metrics")
+        print(
+            "two bots loop the paper's hit, slap, stroke and hug; "
+            "REST at /docs, metrics at /metrics"
+        )
         proc.wait()
         server.should_exit = True
 

@@ -15,12 +15,17 @@ SCENES = ("paper-loop", "sweep", "9kg", "1.5kg", "hit", "slap", "stroke", "hug",
 
 
 def bot_motions(motion: str, count: int) -> list[MotionSource]:
-    """One motion per bot: a scene alternates actor and other roles; a clip or input spec is shared."""
+    """One motion per bot.
+
+    A scene alternates the actor and other roles; a clip or input spec is shared.
+    """
     from pliant.client.scenarios import role_motion
 
     avatar = build_avatar()
     if motion in SCENES:
-        return [role_motion(motion, "actor" if i % 2 == 0 else "other", avatar) for i in range(count)]
+        return [
+            role_motion(motion, "actor" if i % 2 == 0 else "other", avatar) for i in range(count)
+        ]
     spec = motion if ":" in motion else f"clip:{motion}"
     return [make_source(spec, avatar) for _ in range(count)]
 
@@ -37,12 +42,16 @@ def make_bots(
 ) -> list[Player]:
     motions = bot_motions(motion, count)
     return [
-        Player(url, m, PlayerOptions(name=f"{name}{i}", method=method, mode=mode, keep_log=keep_log))
+        Player(
+            url, m, PlayerOptions(name=f"{name}{i}", method=method, mode=mode, keep_log=keep_log)
+        )
         for i, m in enumerate(motions)
     ]
 
 
-async def run_bots(bots: Sequence[Player], seconds: float, stagger_s: float = 0.0) -> list[PlayerStats]:
+async def run_bots(
+    bots: Sequence[Player], seconds: float, stagger_s: float = 0.0
+) -> list[PlayerStats]:
     """Run every bot for `seconds` of motion; joins are staggered so that roles get their spawns."""
 
     async def one(i: int, bot: Player) -> PlayerStats:

@@ -178,8 +178,14 @@ class Player:
         h = self.avatar_timestep
         if self.stream is None:
             self.stream = TargetStream(self.source, self.avatar, h)
-        if self.options.mode == "full" and self.options.method is Method.PLIANT and self.tracker is None:
-            self.tracker = PliantTracker(self.avatar, use_target_velocity=self.options.use_target_velocity)
+        if (
+            self.options.mode == "full"
+            and self.options.method is Method.PLIANT
+            and self.tracker is None
+        ):
+            self.tracker = PliantTracker(
+                self.avatar, use_target_velocity=self.options.use_target_velocity
+            )
             q0, _ = self.stream.at(0.0)
             self.tracker.reset(q0)
         reader = asyncio.create_task(self._receive(link))

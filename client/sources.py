@@ -63,7 +63,9 @@ def _looped(clip: Clip, loop: bool) -> Clip:
     return Clip(clip.bones, clip.root_positions, clip.rotations, clip.frame_time, loop, clip.source)
 
 
-def make_source(spec: str, avatar: AvatarModel, *, speed: float = 1.0, loop: bool = True) -> MotionSource:
+def make_source(
+    spec: str, avatar: AvatarModel, *, speed: float = 1.0, loop: bool = True
+) -> MotionSource:
     """A motion source from a spec (see the module doc); errors name what was wrong."""
     kind, _, arg = spec.partition(":")
     skel = avatar.description.skeleton
@@ -98,7 +100,8 @@ def make_source(spec: str, avatar: AvatarModel, *, speed: float = 1.0, loop: boo
         source = ThreePointMotion(scripted_three_point(arg, avatar), avatar)
     else:
         raise ConfigError(
-            f"unknown input {spec!r}; use clip:NAME, file:PATH, vmc:PORT, scripted:NAME or threepoint:NAME"
+            f"unknown input {spec!r}; use clip:NAME, file:PATH, vmc:PORT, "
+            "scripted:NAME or threepoint:NAME"
         )
     if not (math.isfinite(speed) and 0.05 <= speed <= 20):
         raise ConfigError(f"speed = {speed!r} is out of range [0.05, 20]")

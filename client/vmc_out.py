@@ -15,11 +15,16 @@ from pliant.shared.skeleton import BONE_PARENTS
 
 def bodies_to_pose(bodies: AvatarBodies, names: tuple[str, ...]) -> Pose:
     """Local bone rotations from world body orientations (bone frames are world-aligned at rest)."""
-    world = {n: bodies.quaternions[i] / np.linalg.norm(bodies.quaternions[i]) for i, n in enumerate(names)}
+    world = {
+        n: bodies.quaternions[i] / np.linalg.norm(bodies.quaternions[i])
+        for i, n in enumerate(names)
+    }
     rots = {}
     for n, q in world.items():
         parent = BONE_PARENTS[n]
-        rots[n] = q if parent is None or parent not in world else quat_mul(quat_conj(world[parent]), q)
+        rots[n] = (
+            q if parent is None or parent not in world else quat_mul(quat_conj(world[parent]), q)
+        )
     return Pose(np.asarray(bodies.positions[0], dtype=np.float64), rots)
 
 

@@ -19,7 +19,9 @@ Model choices:
   evaluates gravity at the main simulation's own state (see control/);
   baselines that must not have it switch it off at run time;
 - bodies within two links of each other in the tree (parent, grandparent,
-  siblings) do not collide: those contacts only cost time.
+  siblings) do not collide: those contacts only cost time;
+- the feet's contacts engage 1 mm inside a surface (`FOOT_MARGIN`), so that
+  soles resting on the floor do not touch it every step.
 """
 
 from __future__ import annotations
@@ -51,6 +53,13 @@ TIMESTEP = 0.002  # [s] the paper-faithful default step
 #: stiffest stable choice) keeps interpenetration of a 5 m/s hit to millimetres.
 CONTACT_SOLREF = (0.004, 1.0)
 CONTACT_SOLIMP = (0.95, 0.99, 0.001, 0.5, 2.0)
+#: Contact margin of the feet and toes [m]: negative, so a foot's contact engages only
+#: once it is 1 mm inside a surface. The soles rest exactly on the floor, and the
+#: avatar is held by its root servo and gravity compensation, not by the floor: without
+#: this, resting feet graze the floor every step (90 % of a 32-avatar room's contacts),
+#: which costs Newton iterations and adds a disturbance the contact-free tracking
+#: simulation knows nothing of. A foot pushed further in meets the floor as before.
+FOOT_MARGIN = -0.001
 _DIGITS = 6  # rounding of every number written into the model
 
 
@@ -355,6 +364,8 @@ def _build_spec(
         geom.condim = 3
         geom.solref = list(CONTACT_SOLREF)
         geom.solimp = list(CONTACT_SOLIMP)
+        if bone.name.endswith(("Foot", "Toes")):
+            geom.margin = FOOT_MARGIN
         geom.rgba = [0.85, 0.62, 0.48, 1.0]
 
     for a, b in _excluded_pairs(skel):

@@ -42,7 +42,11 @@ class Pose:
             quats = np.zeros((0, 4))
         ok = quats.shape == (len(self.rotations), 4) and bool(np.all(np.isfinite(quats)))
         norms = np.linalg.norm(quats, axis=1) if ok else np.zeros(0)
-        if ok and bool(np.all(np.abs(norms - 1.0) <= 1e-3)) and BONE_PARENTS.keys() >= self.rotations.keys():
+        if (
+            ok
+            and bool(np.all(np.abs(norms - 1.0) <= 1e-3))
+            and BONE_PARENTS.keys() >= self.rotations.keys()
+        ):
             return
         for bone, q in self.rotations.items():  # find the culprit for the message
             if bone not in BONE_PARENTS:

@@ -14,7 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pliant.shared.errors import MotionError
-from pliant.shared.motion.pose import Pose, _slerp
+from pliant.shared.motion.pose import Pose
 from pliant.shared.rotations import IDENTITY, quat_from_euler
 from pliant.shared.skeleton import Skeleton, default_skeleton
 
@@ -137,7 +137,9 @@ class KeyframeMotion:
         object.__setattr__(self, "_poses", tuple(poses))
         bones = tuple(sorted({b for p in poses for b in p.rotations}))
         object.__setattr__(self, "_bones", bones)
-        object.__setattr__(self, "_quats", np.array([[p.rotation(b) for b in bones] for p in poses]))
+        object.__setattr__(
+            self, "_quats", np.array([[p.rotation(b) for b in bones] for p in poses])
+        )
         object.__setattr__(self, "_times", np.array(times))
 
     @property

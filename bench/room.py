@@ -1,0 +1,245 @@
+"""`pliant bench room`: a real server and real bot clients over loopback websockets.
+
+The server runs in a child process; the bots run here, each with its own
+tracking simulation. Everything is measured from what crosses the wire:
+- max_penetration_mm: the avatars are rebuilt from each snapshot (joint
+  angles from the body poses) in a local copy of the room and MuJoCo's
+  collision detection measures how deep they interpenetrate;
+- fidelity_rad_rms: in the no-contact phases, each bot's own tracking
+  simulation against its avatar as the room's snapshots show it (the cost
+  of the network, its quantisation and the feedforward's transport);
+- latency_ms: from the moment a bot computed a record to the arrival of the
+  snapshot that shows the room in that step;
+- up_kBps_per_client, down_kBps_per_avatar: payload bytes per second.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+
+from pliant.bench.serverproc import ServerProcess
+from pliant.client.bot import make_bots, run_bots
+from pliant.client.player import Player
+from pliant.client.reconstruct import qpos_from_bodies
+from pliant.client.scenarios import scenario
+from pliant.server.scene import Scene
+from pliant.server.simulation import AvatarEntry, Placement, compile_room
+from pliant.shared.avatar import build_avatar
+from pliant.shared.protocol import Snapshot
+
+Array = npt.NDArray[np.float64]
+
+BUDGETS = {
+    "max_penetration_mm": 10.0,
+    "fidelity_rad_rms": 2e-3,
+    "latency_p99_ms": 100.0,
+    "up_kBps_per_client": 30.0,
+    "down_kBps_per_avatar": 8.0,
+}
+WARMUP_S = 1.0  # the jitter buffer settles on the link's delay
+BEFORE_CONTACT_S = 0.3  # fidelity leaves out contact phases: from this long before a contact
+AFTER_CONTACT_S = 2.0  # to this long after it (the avatar yields, then slowly returns)
+
+
+@dataclass
+class Trace:
+    """Per bot: snapshot arrival times and ticks, fidelity error per snapshot, latency samples."""
+
+    times: list[float]
+    errors: list[float]
+    latencies: list[float]
+
+
+def _placements(bots: list[Player], spawns: tuple[Placement, ...]) -> dict[int, Placement]:
+    ids = sorted(b.player_id for b in bots if b.player_id is not None)
+    return {pid: spawns[i] if i < len(spawns) else Placement() for i, pid in enumerate(ids)}
+
+
+def _offset(bot: Player, snaps: list[tuple[float, Snapshot, Array]]) -> int:
+    """client step = tick + offset: the offset that best aligns the bot's own motion."""
+    track = bot.stats.tracking_q
+    best, best_off = np.inf, 0
+    sample = snaps[len(snaps) // 4 : len(snaps) // 4 + 60]
+    candidates = {s - snap.tick for _, snap, _ in sample[:1] for s in range(max(track) + 1)}
+    ticks = [snap.tick for _, snap, _ in sample]
+    for off in sorted(candidates):
+        err, n = 0.0, 0
+        for (_, _, q), tick in zip(sample, ticks, strict=True):
+            tq = track.get(tick + off)
+            if tq is not None:
+                err += float(np.sum((q[3:] - tq[3:]) ** 2))
+                n += 1
+        if n >= len(sample) // 2 and err / n < best:
+            best, best_off = err / n, off
+    return best_off
+
+
+def _moves(bot: Player, snaps: list[tuple[float, Snapshot, Array]]) -> bool:
+    """Whether the bot's own motion varies enough to align it in time (a still stance does not)."""
+    qs = np.array(list(bot.stats.tracking_q.values()))
+    return bool(qs.size and float(np.ptp(qs[:, 3:], axis=0).max()) > 0.2)
+
+
+def analyse(
+    bots: list[Player], spawns: tuple[Placement, ...], seconds: float
+) -> tuple[dict[str, Any], dict[int, Trace]]:
+    avatar = bots[0].avatar
+    places = _placements(bots, spawns)
+    room = compile_room(
+        Scene(), [AvatarEntry(pid, avatar, placement=p) for pid, p in places.items()]
+    )
+    m, d = room.model, mujoco.MjData(room.model)
+    pen = 0.0
+    near: dict[int, Array | None] = {pid: None for pid in places}
+    log = bots[
+        0
+    ].stats.snapshot_log  # every bot sees the same room; use the first's copy for contact
+    for _, snap in log:
+        for body in snap.bodies:
+            pid = int(body.player_id)
+            if pid not in places:
+                continue
+            q = qpos_from_bodies(avatar, body.positions, body.quaternions, places[pid], near[pid])
+            near[pid] = q
+            d.qpos[room.avatars[pid].qpos] = q
+        mujoco.mj_forward(m, d)
+        for c in d.contact[: d.ncon]:
+            p1, p2 = room.geom_player[c.geom1], room.geom_player[c.geom2]
+            if p1 >= 0 and p2 >= 0 and p1 != p2:
+                pen = max(pen, -float(c.dist))
+    traces: dict[int, Trace] = {}
+    errs_all: list[float] = []
+    lat_all: list[float] = []
+    for bot in bots:
+        bot_id = bot.player_id
+        if bot_id is None or bot_id not in places:
+            continue
+        pid = bot_id
+        snaps = []
+        q_prev = None
+        for arrival, snap in bot.stats.snapshot_log:
+            mine = [b for b in snap.bodies if int(b.player_id) == pid]
+            if mine:
+                q_prev = qpos_from_bodies(
+                    avatar, mine[0].positions, mine[0].quaternions, places[pid], q_prev
+                )
+                snaps.append((arrival, snap, q_prev))
+        if len(snaps) < 20:
+            continue
+        off = _offset(bot, snaps)
+        contact_times = np.array(
+            [a for a, s, _ in snaps if any(int(c.player_id) == pid for c in s.contacts)]
+        )
+        moving = _moves(bot, snaps)
+        start = snaps[0][0] + WARMUP_S
+        tr = Trace([], [], [])
+        for arrival, snap, q in snaps:
+            step = snap.tick + off
+            tq = bot.stats.tracking_q.get(step)
+            made = bot.stats.step_wall.get(step)
+            if made is not None and moving:
+                tr.latencies.append(arrival - made)
+            if tq is None or arrival < start:
+                continue
+            if contact_times.size and np.any(
+                (arrival > contact_times - BEFORE_CONTACT_S)
+                & (arrival < contact_times + AFTER_CONTACT_S)
+            ):
+                continue
+            e = float(np.sqrt(np.mean((q[3:] - tq[3:]) ** 2)))
+            tr.times.append(arrival)
+            tr.errors.append(e)
+        traces[pid] = tr
+        errs_all += tr.errors
+        lat_all += tr.latencies
+    n_avatars = max(len(places), 1)
+    ups = [b.link.bytes_out / seconds / 1e3 for b in bots if b.link is not None]
+    downs = [b.link.bytes_in / seconds / 1e3 / n_avatars for b in bots if b.link is not None]
+    lat = np.array(lat_all) * 1e3 if lat_all else np.array([np.nan])
+    report = {
+        "max_penetration_mm": 1e3 * pen,
+        "fidelity_rad_rms": float(np.sqrt(np.mean(np.square(errs_all)))) if errs_all else None,
+        "latency_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))},
+        "up_kBps_per_client": float(np.mean(ups)) if ups else None,
+        "down_kBps_per_avatar": float(np.mean(downs)) if downs else None,
+        "snapshots_per_s": len(log) / seconds,
+    }
+    return report, traces
+
+
+def run(
+    out_dir: Path, bots_n: int = 2, scenario_name: str = "hug", seconds: float = 10.0
+) -> dict[str, Any]:
+    avatar = build_avatar()
+    sc = scenario(scenario_name, avatar)
+    spawns = sc.spawns + tuple(
+        Placement(3.0 + 2.0 * i, 3.0, 0.0) for i in range(max(0, bots_n - 2))
+    )
+    with ServerProcess() as srv:
+        srv.create_room("bench", "empty", [(p.x, p.y, p.yaw) for p in spawns])
+        bots = make_bots(f"{srv.ws}/ws/bench", scenario_name, bots_n, keep_log=True)
+        asyncio.run(run_bots(bots, seconds, stagger_s=0.25))
+        info = srv.room("bench")
+    report, traces = analyse(bots, spawns, seconds)
+    report.update(
+        {
+            "scenario": scenario_name,
+            "bots": bots_n,
+            "seconds": seconds,
+            "server_realtime_factor": info.get("realtime_factor"),
+            "budgets": BUDGETS,
+        }
+    )
+    checks = {
+        "max_penetration_mm": report["max_penetration_mm"] <= BUDGETS["max_penetration_mm"],
+        "fidelity_rad_rms": (report["fidelity_rad_rms"] or np.inf) <= BUDGETS["fidelity_rad_rms"],
+        "latency_p99_ms": report["latency_ms"]["p99"] <= BUDGETS["latency_p99_ms"],
+        "up_kBps_per_client": (report["up_kBps_per_client"] or np.inf)
+        <= BUDGETS["up_kBps_per_client"],
+        "down_kBps_per_avatar": (report["down_kBps_per_avatar"] or np.inf)
+        <= BUDGETS["down_kBps_per_avatar"],
+    }
+    report["within_budget"] = checks
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "room.json").write_text(json.dumps(report, indent=2))
+    _plot(out_dir / "room.png", traces, report)
+    return report
+
+
+def _plot(path: Path, traces: dict[int, Trace], report: dict[str, Any]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    t0 = min((tr.times[0] for tr in traces.values() if tr.times), default=0.0)
+    for pid, tr in traces.items():
+        a.plot(np.array(tr.times) - t0, np.array(tr.errors) * 1e3, ".", ms=3, label=f"player {pid}")
+        if tr.latencies:
+            b.hist(np.array(tr.latencies) * 1e3, bins=40, alpha=0.6, label=f"player {pid}")
+    a.axhline(2.0, color="k", ls="--", lw=1, label="budget 2 mrad")
+    a.set_xlabel("time [s]")
+    a.set_ylabel("room vs own tracking sim, RMS [mrad]")
+    a.set_title(
+        f"fidelity (no-contact phases): {1e3 * (report['fidelity_rad_rms'] or 0):.2f} mrad RMS"
+    )
+    a.legend(fontsize=8)
+    b.axvline(100.0, color="k", ls="--", lw=1, label="budget p99 100 ms")
+    b.set_xlabel("input -> snapshot latency [ms]")
+    b.set_title(
+        f"latency p50 {report['latency_ms']['p50']:.0f} ms, "
+        f"p99 {report['latency_ms']['p99']:.0f} ms"
+    )
+    b.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,151 @@
+"""Simulated players against a real server over real websockets (the server in a child process).
+
+What a person watching would see: no avatar passes through another, the
+touched one gives way, both come back, a bystander is left alone, and the
+room survives players that vanish.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from pliant.bench.room import analyse
+from pliant.bench.serverproc import ServerProcess
+from pliant.client.bot import make_bots
+from pliant.client.player import Player, PlayerOptions
+from pliant.client.reconstruct import qpos_from_bodies
+from pliant.client.scenarios import role_motion, scenario
+from pliant.server.simulation import Placement
+from pliant.shared.avatar import build_avatar
+
+pytestmark = pytest.mark.slow
+
+BYSTANDER = Placement(4.0, 4.0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def server() -> Iterator[ServerProcess]:
+    with ServerProcess({"room": {"resume_s": 3.0}}) as srv:
+        yield srv
+
+
+async def _play(bots: list[Player], seconds: float) -> None:
+    async def one(i: int, b: Player) -> None:
+        await asyncio.sleep(0.3 * i)  # join in order: roles get their spawns
+        await b.run(seconds)
+
+    await asyncio.gather(*(one(i, b) for i, b in enumerate(bots)))
+
+
+def _bodies(bot: Player, pid: int) -> list[tuple[float, np.ndarray, np.ndarray]]:
+    out = []
+    for arrival, snap in bot.stats.snapshot_log:
+        for b in snap.bodies:
+            if int(b.player_id) == pid:
+                out.append((arrival, b.positions, b.quaternions))
+    return out
+
+
+@pytest.mark.parametrize("scene", ["hit", "hug"])
+def test_two_bots_play_the_scene_and_a_third_is_unaffected(
+    server: ServerProcess, scene: str
+) -> None:
+    avatar = build_avatar()
+    sc = scenario(scene, avatar)
+    spawns = (*sc.spawns, BYSTANDER)
+    server.create_room(scene, "empty", [(p.x, p.y, p.yaw) for p in spawns])
+    url = f"{server.ws}/ws/{scene}"
+    bots = make_bots(url, scene, 2, keep_log=True)
+    bots.append(
+        Player(
+            url,
+            role_motion("stance", "other", avatar),
+            PlayerOptions(name="bystander", keep_log=True),
+        )
+    )
+    seconds = sc.actor.duration
+    asyncio.run(_play(bots, seconds))
+    report, _ = analyse(bots, spawns, seconds)
+    actor, other, third = (b.player_id for b in bots)
+    assert actor is not None and other is not None and third is not None
+
+    # no interpenetration beyond a few millimetres
+    assert report["max_penetration_mm"] < 6.0
+    # the touched avatar gives way: its upper body moves although its input stands still
+    seen = _bodies(bots[0], other)
+    torso = np.array([p[avatar.bodies.index("upperChest")] for _, p, _ in seen])
+    head = np.array([p[avatar.bodies.index("head")] for _, p, _ in seen])
+    give = max(
+        np.linalg.norm(torso - torso[0], axis=1).max(), np.linalg.norm(head - head[0], axis=1).max()
+    )
+    assert give > 0.01, f"the touched avatar moved only {give * 1e3:.1f} mm"
+    # both return to their targets after the contact
+    for bot, pid, place in ((bots[0], actor, spawns[0]), (bots[1], other, spawns[1])):
+        _, pos, quat = _bodies(bot, pid)[-1]
+        q = qpos_from_bodies(avatar, pos, quat, place)
+        last = bot.stats.tracking_q[max(bot.stats.tracking_q)]
+        assert np.degrees(np.abs(q[3:] - last[3:]).max()) < 3.0
+    # the bystander is unaffected
+    mine = _bodies(bots[0], third)
+    drift = max(np.linalg.norm(p - mine[0][1], axis=1).max() for _, p, _ in mine)
+    assert drift < 0.005
+    assert all(not b.stats.errors for b in bots)
+
+
+def test_an_abrupt_disconnect_mid_contact_leaves_the_room_running(server: ServerProcess) -> None:
+    avatar = build_avatar()
+    sc = scenario("hug", avatar)
+    server.create_room("drop", "empty", [(p.x, p.y, p.yaw) for p in sc.spawns])
+    url = f"{server.ws}/ws/drop"
+    actor, other = make_bots(url, "hug", 2, keep_log=True)
+
+    async def main() -> tuple[int, int]:
+        t_other = asyncio.create_task(other.run(6.0))
+        await asyncio.sleep(0.3)
+        t_actor = asyncio.create_task(actor.run(6.0))
+        await asyncio.sleep(1.8)  # the arms are around the other by now
+        actor.stop()
+        assert actor.link is not None and actor.link.ws is not None
+        actor.link.ws.transport.abort()  # no Bye, no close handshake
+        t_actor.cancel()
+        ticks = []
+        for _ in range(2):
+            ticks.append(server.room("drop")["tick"])
+            await asyncio.sleep(0.5)
+        await t_other
+        return ticks[0], ticks[1]
+
+    t1, t2 = asyncio.run(main())
+    assert t2 > t1  # the room keeps running
+    info = server.room("drop")
+    held = [p for p in info["players"] if p["id"] == actor.player_id]
+    assert held and not held[0]["connected"]  # frozen, waiting for its owner (resume_s)
+    late = other.stats.snapshot_log[-1][1]
+    assert any(int(b.player_id) == actor.player_id for b in late.bodies)
+    assert not other.stats.errors
+
+
+def test_a_bot_that_reconnects_gets_its_avatar_back(server: ServerProcess) -> None:
+    avatar = build_avatar()
+    server.create_room("again", "empty")
+    url = f"{server.ws}/ws/again"
+    bot = Player(
+        url, role_motion("stance", "other", avatar), PlayerOptions(name="comeback", keep_log=True)
+    )
+
+    async def main() -> None:
+        task = asyncio.create_task(bot.run(4.0))
+        while bot.player_id is None or bot.stats.snapshots < 10:
+            await asyncio.sleep(0.05)
+        assert bot.link is not None
+        bot.link.ws.transport.abort()
+        await task
+
+    asyncio.run(main())
+    assert bot.stats.reconnects >= 1
+    ids = {int(b.player_id) for _, s in bot.stats.snapshot_log for b in s.bodies}
+    assert ids == {bot.player_id}  # the same avatar all along, no second one

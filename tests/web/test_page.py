@@ -1,0 +1,72 @@
+"""The spectator page in a real headless browser against a real server with a real bot."""
+
+from __future__ import annotations
+
+import asyncio
+import shutil
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from pliant.bench.serverproc import ServerProcess
+from pliant.client.bot import make_bots, run_bots
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+STATIC = Path(__file__).resolve().parents[2] / "server" / "static" / "app.js"
+
+
+@pytest.fixture(scope="module")
+def room_with_bots() -> Iterator[ServerProcess]:
+    if not STATIC.is_file():
+        pytest.fail("the page is not built: run `make web`")
+    with ServerProcess() as srv:
+        srv.create_room("watch", "paper")
+        bots = make_bots(f"{srv.ws}/ws/watch", "punch", 2)
+        done = threading.Event()
+
+        def play() -> None:
+            asyncio.run(run_bots(bots, 20.0, stagger_s=0.2))
+            done.set()
+
+        t = threading.Thread(target=play, daemon=True)
+        t.start()
+        yield srv
+        for b in bots:
+            b.stop()
+        t.join(timeout=30)
+
+
+def test_the_page_draws_the_room_live(room_with_bots: ServerProcess, tmp_path: Path) -> None:
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(
+            executable_path=CHROMIUM,
+            args=["--use-gl=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"],
+        )
+        page = browser.new_page(viewport={"width": 1000, "height": 700})
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(f"{room_with_bots.url}/?room=watch")
+        page.wait_for_function(
+            "() => window.pliant && window.pliant.state.connected"
+            " && window.pliant.state.snapshots > 30 && window.pliant.state.meshes > 0"
+            " && window.pliant.state.players.length == 2",
+            timeout=30_000,
+        )
+        state = page.evaluate("() => window.pliant.state")
+        first_tick = state["lastTick"]
+        page.wait_for_function(
+            f"() => window.pliant.state.lastTick > {first_tick + 100}", timeout=10_000
+        )
+        shot = tmp_path / "page.png"
+        page.screenshot(path=str(shot))
+        browser.close()
+    assert not errors, errors
+    assert state["meshes"] >= 44  # two avatars of 22 bodies
+    assert state["snapshotRate"] > 20
+    assert shot.stat().st_size > 10_000
