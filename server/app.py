@@ -9,10 +9,15 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
+import logging
+import socket
+import threading
 import time
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from importlib import resources
+from types import TracebackType
 from typing import Any
 
 from fastapi import FastAPI, Header, HTTPException, Request, WebSocket, WebSocketDisconnect
@@ -27,7 +32,13 @@ from pliant.server.scene import Scene
 from pliant.server.session import AvatarCache, Session
 from pliant.server.simulation import Placement
 from pliant.shared.errors import ConfigError, PliantError
-from pliant.shared.protocol import Snapshot, broadcast
+from pliant.shared.protocol import MAX_MESSAGE_BYTES, Limits, Snapshot, broadcast
+
+log = logging.getLogger("pliant.server")
+
+#: uvicorn refuses (closes with 1009) WebSocket messages above this; the protocol's own
+#: limit, MAX_MESSAGE_BYTES, is answered with Error too_large below it.
+WS_MAX_SIZE = 4 * MAX_MESSAGE_BYTES
 
 
 @dataclass
@@ -51,28 +62,48 @@ class TokenRequest(BaseModel):
     player_name: str = Field(min_length=1, max_length=32)
 
 
+class RoomExists(PliantError):
+    """A room of that name runs already (HTTP 409)."""
+
+
 class Server:
     """The application state: rooms by name, the avatar cache."""
 
-    def __init__(self, config: ServerConfig, clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        config: ServerConfig,
+        clock: Callable[[], float] = time.monotonic,
+        limits: Limits | None = None,
+    ):
         self.config = config
         self.clock = clock
+        self.limits = limits or Limits()
         self.hubs: dict[str, Hub] = {}
         self.avatars = AvatarCache()
+        self._creating: set[str] = set()
 
     async def create_room(self, spec: RoomSpec) -> Hub:
-        if spec.name in self.hubs:
-            raise ConfigError(f"room {spec.name!r} exists already")
-        if len(self.hubs) >= self.config.max_rooms:
+        if spec.name in self.hubs or spec.name in self._creating:
+            raise RoomExists(f"room {spec.name!r} exists already")
+        if len(self.hubs) + len(self._creating) >= self.config.max_rooms:
             raise ConfigError(f"the server runs {self.config.max_rooms} rooms at most")
-        scene = (
-            Scene.builtin(spec.scene)
-            if isinstance(spec.scene, str)
-            else Scene.from_dict(spec.scene)
-        )
-        cfg = RoomConfig.from_dict({**self.config.room.__dict__, **spec.config})
-        spawns = [Placement(*s) for s in spec.spawns] if spec.spawns else None
-        room = await asyncio.to_thread(Room, spec.name, scene, cfg, spawns=spawns)
+        try:
+            scene = (
+                Scene.builtin(spec.scene)
+                if isinstance(spec.scene, str)
+                else Scene.from_dict(spec.scene)
+            )
+            cfg = RoomConfig.from_dict({**dataclasses.asdict(self.config.room), **spec.config})
+            spawns = [Placement(*s) for s in spec.spawns] if spec.spawns else None
+        except (KeyError, TypeError, ValueError) as e:
+            if isinstance(e, PliantError):
+                raise
+            raise ConfigError(f"bad room specification: {e!r}") from None
+        self._creating.add(spec.name)
+        try:
+            room = await asyncio.to_thread(Room, spec.name, scene, cfg, spawns=spawns)
+        finally:
+            self._creating.discard(spec.name)
         hub = Hub(room)
         loop = asyncio.get_running_loop()
 
@@ -82,7 +113,8 @@ class Server:
                     hub.snapshots.get_nowait()  # a stalled loop: drop the oldest
                 hub.snapshots.put_nowait(snap)
 
-            loop.call_soon_threadsafe(put)
+            with contextlib.suppress(RuntimeError):  # the loop is closing
+                loop.call_soon_threadsafe(put)
 
         room.on_snapshot(deliver)
         hub.task = asyncio.create_task(self._broadcast(hub), name=f"broadcast-{spec.name}")
@@ -92,8 +124,7 @@ class Server:
 
     async def delete_room(self, name: str) -> None:
         hub = self.hubs.pop(name)
-        for s in list(hub.sessions):
-            await s.close("room deleted")
+        await asyncio.gather(*(s.close("room deleted") for s in list(hub.sessions)))
         if hub.task is not None:
             hub.task.cancel()
         await asyncio.to_thread(hub.room.stop)
@@ -101,12 +132,34 @@ class Server:
     async def _broadcast(self, hub: Hub) -> None:
         while True:
             snap = await hub.snapshots.get()
-            conns = [s.conn for s in hub.sessions if s.ready]
-            if conns:
-                broadcast(snap, conns)
-            for s in list(hub.sessions):
-                s.flush_nowait()
-            await hub.room.expire()
+            try:
+                self._send_snapshot(hub, snap)
+                await hub.room.expire()
+            except asyncio.CancelledError:
+                raise
+            except Exception:  # a bug: keep the room's stream going
+                log.exception("room %r: broadcasting snapshot %d failed", hub.room.name, snap.tick)
+
+    @staticmethod
+    def _send_snapshot(hub: Hub, snap: Snapshot) -> None:
+        """One snapshot to every open connection of the room.
+
+        A connection gets snapshots of ticks after its Welcome only (an older one may
+        predate its own avatar), and its first one is `full`: all avatars key-coded."""
+        fresh: list[Session] = []
+        going: list[Session] = []
+        for s in hub.sessions:
+            if not s.ready or s.welcome_tick is None or snap.tick <= s.welcome_tick:
+                continue
+            (going if s.snapshots_sent else fresh).append(s)
+        if going:
+            broadcast(snap, [s.conn for s in going])
+        if fresh:
+            broadcast(dataclasses.replace(snap, full=True), [s.conn for s in fresh])
+        for s in going + fresh:
+            s.snapshots_sent += 1
+        for s in list(hub.sessions):
+            s.flush_nowait()
 
     async def shutdown(self) -> None:
         for name in list(self.hubs):
@@ -114,10 +167,13 @@ class Server:
 
 
 def create_app(
-    config: ServerConfig | None = None, clock: Callable[[], float] = time.monotonic
+    config: ServerConfig | None = None,
+    clock: Callable[[], float] = time.monotonic,
+    limits: Limits | None = None,
 ) -> FastAPI:
+    """The service. `limits` are the per-connection rate limits (protocol defaults)."""
     cfg = config or ServerConfig()
-    server = Server(cfg, clock)
+    server = Server(cfg, clock, limits)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -146,11 +202,16 @@ def create_app(
 
     @app.exception_handler(PliantError)
     async def pliant_error(request: Request, exc: PliantError) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=400)
+        status = 409 if isinstance(exc, RoomExists) else 400
+        return JSONResponse({"detail": str(exc)}, status_code=status)
 
     @app.get("/healthz")
     async def healthz() -> dict[str, Any]:
-        stalled = [n for n, h in server.hubs.items() if not h.room.running]
+        stalled = {
+            n: repr(h.room.error) if h.room.error else "stopped"
+            for n, h in server.hubs.items()
+            if not h.room.running
+        }
         if stalled:
             raise HTTPException(503, f"rooms not running: {stalled}")
         return {"status": "ok", "rooms": len(server.hubs)}
@@ -201,17 +262,16 @@ def create_app(
     async def ws(websocket: WebSocket, name: str) -> None:
         await websocket.accept()
         hub = server.hubs.get(name)
-        session = Session(websocket, hub, server.avatars, clock)
-        if hub is None:
-            await session.refuse("unknown_room", f"no room {name!r}; GET /rooms lists them")
-            return
-        hub.sessions.add(session)
+        session = Session(websocket, hub, server.avatars, clock, server.limits)
+        if hub is not None:
+            hub.sessions.add(session)
         try:
             await session.serve()
         except WebSocketDisconnect:
             pass
         finally:
-            hub.sessions.discard(session)
+            if hub is not None:
+                hub.sessions.discard(session)
             await session.finish()
 
     static = resources.files("pliant.server") / "static"
@@ -242,3 +302,96 @@ def create_app(
         )
 
     return app
+
+
+def uvicorn_config(app: FastAPI, host: str, port: int, **options: Any) -> Any:
+    """uvicorn's configuration for the service: the sans-I/O websockets implementation
+    and a frame size cap a little above the protocol's. `options` go to uvicorn.Config."""
+    import uvicorn
+
+    settings: dict[str, Any] = {
+        "ws": "websockets-sansio",
+        "ws_max_size": WS_MAX_SIZE,
+        "log_level": "warning",
+    }
+    settings.update(options)
+    return uvicorn.Config(app, host=host, port=port, **settings)
+
+
+class BackgroundServer:
+    """The service under uvicorn in a thread of its own: for tests, benchmarks and demos.
+
+        with BackgroundServer(ServerConfig(rooms=())) as bg:
+            httpx.get(bg.url + "/healthz"); Link(bg.ws_url("demo"))
+
+    Port 0 (the default) takes a free ephemeral port; `port` says which one it got.
+    `server` is the application state (rooms by name, for white-box checks).
+    """
+
+    def __init__(
+        self,
+        config: ServerConfig | None = None,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        clock: Callable[[], float] = time.monotonic,
+        limits: Limits | None = None,
+        start_timeout: float = 30.0,
+        **options: Any,
+    ) -> None:
+        import uvicorn
+
+        self.app = create_app(config, clock, limits)
+        self.server: Server = self.app.state.server
+        self.host = host
+        self._sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET)
+        self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._sock.bind((host, port))  # bound here: the port is known before the start
+        self.port: int = self._sock.getsockname()[1]
+        self._uvicorn = uvicorn.Server(uvicorn_config(self.app, host, self.port, **options))
+        self._timeout = start_timeout
+        self._thread: threading.Thread | None = None
+        self._failure: BaseException | None = None
+
+    @property
+    def url(self) -> str:
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"http://{host}:{self.port}"
+
+    def ws_url(self, room: str) -> str:
+        return "ws" + self.url.removeprefix("http") + f"/ws/{room}"
+
+    def _serve(self) -> None:
+        try:
+            self._uvicorn.run(sockets=[self._sock])
+        except BaseException as e:  # reported by start()
+            self._failure = e
+
+    def start(self) -> BackgroundServer:
+        self._thread = threading.Thread(target=self._serve, name="pliant-server", daemon=True)
+        self._thread.start()
+        deadline = time.monotonic() + self._timeout
+        while not self._uvicorn.started:
+            if not self._thread.is_alive() or time.monotonic() > deadline:
+                self.stop()
+                raise ConfigError(f"the server did not start: {self._failure!r}")
+            time.sleep(0.01)
+        return self
+
+    def stop(self) -> None:
+        self._uvicorn.should_exit = True
+        if self._thread is not None:
+            self._thread.join(timeout=self._timeout)
+            self._thread = None
+        self._sock.close()
+
+    def __enter__(self) -> BackgroundServer:
+        return self.start()
+
+    def __exit__(
+        self,
+        kind: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()

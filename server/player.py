@@ -21,6 +21,8 @@ class Player:
         connected: False after the connection dropped; the avatar then waits
             `resume_s` for a Hello with `resume_id`, held by PD alone.
         placed: whether the avatar has been put on its first record yet.
+        generation: how many times a new connection took the player over (a resume);
+            a connection's end (Bye, drop) only counts while its generation is current.
     """
 
     player_id: int
@@ -34,6 +36,7 @@ class Player:
     connected: bool = True
     disconnected_at: float | None = None
     placed: bool = False
+    generation: int = 0
     status: PlayoutStatus | None = None
     last_contacts: int = 0
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)  # guards jitter

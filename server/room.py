@@ -3,24 +3,38 @@
 Threads and ownership:
 - the physics thread owns `sim` once started: it applies each player's
   record (from the jitter buffers), steps at a fixed rate against an injected
-  clock, and emits a Snapshot every 1/snapshot_rate seconds;
+  clock, and emits a Snapshot every 1/snapshot_rate seconds of simulated time;
 - the asyncio side (app.py) fills jitter buffers and asks for joins and
-  leaves. A join compiles the new model in a worker thread (compiling
-  releases the GIL) and hands it to the physics thread, which swaps it in
-  at a tick boundary, so ticks never wait for a compile.
+  leaves. A join compiles the new model on a background thread of the lowest
+  OS priority and hands it to the physics thread, which swaps it in at a tick
+  boundary, so ticks never wait for a compile (nor for a core: on a small
+  machine a compile at normal priority delayed ticks by several steps; MuJoCo's
+  spec parser and compiler also hold the GIL for a millisecond or more at a
+  time, which is why the interpreter's switch interval is lowered). Membership changes
+  are serialised (one plan and swap at a time), so two joins never plan
+  against the same room or take the same place.
+- anything else that must touch `sim` while the thread runs goes through
+  `call`, which runs a function on the physics thread between two ticks.
 """
 
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
+import contextlib
+import functools
+import logging
+import os
 import queue
+import sys
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
+import numpy.typing as npt
 
 from pliant.server.auth import Tokens
 from pliant.server.config import RoomConfig
@@ -37,6 +51,56 @@ from pliant.shared.errors import ConfigError, PliantError
 from pliant.shared.protocol import JitterBuffer, Snapshot, Upstream
 
 Clock = Callable[[], float]
+Array = npt.NDArray[np.float64]
+T = TypeVar("T")
+
+log = logging.getLogger("pliant.room")
+
+#: The physics thread needs the GIL every tick (2 ms); with the interpreter's default
+#: switch interval (5 ms) a busy asyncio thread (encoding snapshots) could hold it for
+#: two and a half ticks. Room.start lowers the interval to this.
+SWITCH_INTERVAL_S = 0.0005
+#: OS priorities (nice values, Linux): the background thread that compiles models and
+#: builds avatars runs at the lowest, so it never takes a core from a physics thread; a
+#: physics thread asks for a higher one (granted only with CAP_SYS_NICE: `cap_add:
+#: [SYS_NICE]` in docker/compose.yaml; without it, it keeps the default).
+BACKGROUND_NICE = 19
+PHYSICS_NICE = -10
+
+_background: concurrent.futures.ThreadPoolExecutor | None = None
+_background_lock = threading.Lock()
+
+
+def _set_thread_nice(nice: int) -> bool:
+    """Set the calling thread's nice value (Linux: a thread id is a process id to
+    setpriority). -> whether it worked."""
+    if not sys.platform.startswith("linux"):  # elsewhere the id would name a process
+        return False
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+    except (AttributeError, OSError):
+        return False
+    return True
+
+
+def _background_executor() -> concurrent.futures.ThreadPoolExecutor:
+    global _background
+    with _background_lock:
+        if _background is None:
+            _background = concurrent.futures.ThreadPoolExecutor(
+                1,
+                thread_name_prefix="pliant-compile",
+                initializer=_set_thread_nice,
+                initargs=(BACKGROUND_NICE,),
+            )
+        return _background
+
+
+async def in_background(fn: Callable[..., T], *args: Any) -> T:
+    """Run `fn(*args)` on the low-priority background thread (model compiles, avatar
+    builds: MuJoCo work that takes tens of milliseconds of CPU)."""
+    loop = asyncio.get_running_loop()
+    return await loop.run_in_executor(_background_executor(), functools.partial(fn, *args))
 
 
 class JoinError(PliantError):
@@ -48,6 +112,22 @@ class JoinError(PliantError):
 
 
 @dataclass(frozen=True)
+class SwapEvent:
+    """A membership change as the physics thread made it (see `Room.on_swap`).
+
+    `before` and `after` hold (qpos, qvel) of every avatar just before and just after
+    the swap, by player id; `seconds` is the wall time the swap took on the tick thread.
+    """
+
+    tick: int
+    joined: tuple[int, ...]
+    left: tuple[int, ...]
+    seconds: float
+    before: dict[int, tuple[Array, Array]]
+    after: dict[int, tuple[Array, Array]]
+
+
+@dataclass(frozen=True)
 class _Swap:
     room: RoomModel
     joined: tuple[int, ...]
@@ -55,9 +135,19 @@ class _Swap:
     done: Callable[[], None]
 
 
+@dataclass(frozen=True)
+class _Call:
+    fn: Callable[[MainSimulation], Any]
+    future: concurrent.futures.Future[Any]
+
+
 def default_spawns(n: int = 64) -> list[Placement]:
     """Play spaces on a 2 m grid, four to a row, everyone facing +X."""
     return [Placement(2.0 * (k % 4), 2.0 * (k // 4), 0.0) for k in range(n)]
+
+
+def _states(sim: MainSimulation) -> dict[int, tuple[Array, Array]]:
+    return {pid: (sim.qpos(pid), sim.qvel(pid)) for pid in sim.room.avatars}
 
 
 class Room:
@@ -81,21 +171,26 @@ class Room:
         self.players: dict[int, Player] = {}
         self._clock, self._sleep = clock, sleep
         self._lock = threading.Lock()
-        self._swaps: queue.SimpleQueue[_Swap] = queue.SimpleQueue()
+        self._jobs: queue.SimpleQueue[_Swap | _Call] = queue.SimpleQueue()
         self._membership: asyncio.Lock | None = None
         self._next_id = 1
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._listeners: list[Callable[[Snapshot], None]] = []
+        self._swap_listeners: list[Callable[[SwapEvent], None]] = []
         self._pending_joined: list[int] = []
         self._pending_left: list[int] = []
         self.max_join_lateness_steps = 0
         self._in_join = 0
+        self.error: BaseException | None = None  # what stopped the physics thread, if anything
 
     # --- lifecycle ------------------------------------------------------------
 
     def start(self) -> None:
         if self._thread is None:
+            if sys.getswitchinterval() > SWITCH_INTERVAL_S:
+                sys.setswitchinterval(SWITCH_INTERVAL_S)
+            self._stop.clear()
             self._thread = threading.Thread(target=self._run, name=f"room-{self.name}", daemon=True)
             self._thread.start()
 
@@ -104,34 +199,79 @@ class Room:
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
+        self._run_jobs()  # whatever was handed over last: nobody waits forever
 
     @property
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
-    def on_snapshot(self, listener: Callable[[Snapshot], None]) -> None:
-        """Call `listener(snapshot)` from the physics thread for every snapshot."""
-        self._listeners.append(listener)
+    def on_snapshot(self, listener: Callable[[Snapshot], None]) -> Callable[[], None]:
+        """Call `listener(snapshot)` from the physics thread for every snapshot (it may read
+        `sim` there). -> a function that removes the listener."""
+        self._listeners = [*self._listeners, listener]  # copied: the thread iterates it
+
+        def remove() -> None:
+            self._listeners = [f for f in self._listeners if f is not listener]
+
+        return remove
+
+    def on_swap(self, listener: Callable[[SwapEvent], None]) -> Callable[[], None]:
+        """Call `listener(event)` from the physics thread after every membership change.
+        -> a function that removes the listener."""
+        self._swap_listeners = [*self._swap_listeners, listener]
+
+        def remove() -> None:
+            self._swap_listeners = [f for f in self._swap_listeners if f is not listener]
+
+        return remove
+
+    def call(self, fn: Callable[[MainSimulation], T]) -> concurrent.futures.Future[T]:
+        """Run `fn(sim)` on the physics thread between two ticks (at once if it is not
+        running); the future holds its result. For tools and tests that must read or
+        change the simulation without racing the tick."""
+        future: concurrent.futures.Future[T] = concurrent.futures.Future()
+        self._jobs.put(_Call(fn, future))
+        if not self.running:
+            self._run_jobs()
+        return future
 
     # --- the physics thread ---------------------------------------------------------
 
     def _run(self) -> None:
+        _set_thread_nice(PHYSICS_NICE)
+        try:
+            self._loop()
+        except BaseException as e:  # a bug: say so, and let /healthz report the room
+            self.error = e
+            log.exception("room %r: the physics thread stopped", self.name)
+
+    def _tell(self, listeners: list[Callable[[Any], None]], what: object) -> None:
+        for listener in listeners:
+            try:
+                listener(what)
+            except Exception:  # a listener's bug must not stop the physics
+                log.exception("room %r: a listener failed", self.name)
+
+    def _loop(self) -> None:
         h = self.config.timestep
         snap_dt = 1.0 / self.config.snapshot_rate
-        next_snap = 0.0
+        next_snap = float(self.sim.data.time)
         deadline = self._clock()
         window_start, window_sim = deadline, float(self.sim.data.time)
         while not self._stop.is_set():
-            self._swap_pending()
+            self._run_jobs()
             now = self._clock()
             t0 = now
             self._apply_records(now)
             self.sim.step()
-            t1 = self._clock()
             sim_time = float(self.sim.data.time)
-            if sim_time >= next_snap:
-                next_snap = sim_time + snap_dt
+            if sim_time >= next_snap - 1e-9:
+                # keep the phase: snapshots every snap_dt on average, on tick boundaries
+                next_snap += snap_dt
+                if next_snap <= sim_time:
+                    next_snap = sim_time + snap_dt
                 self._emit()
+            t1 = self._clock()
             deadline += h
             late = t1 - deadline
             with self.metrics.lock:
@@ -150,16 +290,31 @@ class Room:
             elif late > 0.25:  # far behind (a stall): do not try to catch up in a burst
                 deadline = self._clock()
 
-    def _swap_pending(self) -> None:
+    def _run_jobs(self) -> None:
         while True:
             try:
-                swap = self._swaps.get_nowait()
+                job = self._jobs.get_nowait()
             except queue.Empty:
                 return
-            self.sim.swap(swap.room)
-            self._pending_joined += swap.joined
-            self._pending_left += swap.left
-            swap.done()
+            if isinstance(job, _Call):
+                if job.future.set_running_or_notify_cancel():
+                    try:
+                        job.future.set_result(job.fn(self.sim))
+                    except BaseException as e:
+                        job.future.set_exception(e)
+                continue
+            t0 = time.perf_counter()
+            before = _states(self.sim) if self._swap_listeners else {}
+            self.sim.swap(job.room)
+            seconds = time.perf_counter() - t0
+            self._pending_joined += job.joined
+            self._pending_left += job.left
+            if self._swap_listeners:
+                event = SwapEvent(
+                    self.sim.tick, job.joined, job.left, seconds, before, _states(self.sim)
+                )
+                self._tell(self._swap_listeners, event)
+            job.done()
 
     def _apply_records(self, now: float) -> None:
         sim = self.sim
@@ -175,17 +330,17 @@ class Room:
                 continue
             if rec.targets.shape != (p.avatar.nv,):
                 continue
-            if not p.placed:
-                sim.reset_avatar(p.player_id, p.avatar.clamp(rec.targets))
-                if p.tracker is not None:
-                    p.tracker.reset(p.avatar.clamp(rec.targets))
-                p.placed = True
-            torque = rec.torques
-            if p.tracker is not None:
-                torque = p.tracker.step(
-                    p.avatar.clamp(rec.targets), rec.k_stiff, rec.target_velocities
-                ).torque
             try:
+                if not p.placed:
+                    sim.reset_avatar(p.player_id, p.avatar.clamp(rec.targets))
+                    if p.tracker is not None:
+                        p.tracker.reset(p.avatar.clamp(rec.targets))
+                    p.placed = True
+                torque = rec.torques
+                if p.tracker is not None:
+                    torque = p.tracker.step(
+                        p.avatar.clamp(rec.targets), rec.k_stiff, rec.target_velocities
+                    ).torque
                 sim.set_command(
                     p.player_id, rec.targets, torque, rec.k_stiff, rec.target_velocities
                 )
@@ -197,8 +352,7 @@ class Room:
         joined, left = self._pending_joined, self._pending_left
         self._pending_joined, self._pending_left = [], []
         snap = build_snapshot(self.sim, joined, left)
-        for listener in self._listeners:
-            listener(snap)
+        self._tell(self._listeners, snap)
 
     # --- membership (asyncio side) --------------------------------------------------
 
@@ -208,78 +362,109 @@ class Room:
         return self._membership
 
     async def _change(self, add: list[AvatarEntry], remove: list[int]) -> None:
-        """Compile off the tick thread, swap on it, wait until it is in."""
-        async with self._lock_membership():
-            self._in_join += 1
-            try:
-                planned = await asyncio.to_thread(self.sim.plan, add, remove)
-                if not self.running:
-                    self.sim.swap(planned)
-                    self._pending_joined += [e.player_id for e in add]
-                    self._pending_left += list(remove)
-                    return
-                loop = asyncio.get_running_loop()
-                done: asyncio.Future[None] = loop.create_future()
+        """Compile off the tick thread, swap on it, wait until it is in.
 
-                def finished() -> None:
-                    loop.call_soon_threadsafe(done.set_result, None)
+        The caller holds the membership lock."""
+        self._in_join += 1
+        try:
+            planned = await in_background(self.sim.plan, add, remove)
+            joined = tuple(e.player_id for e in add)
+            if not self.running:
+                self._jobs.put(_Swap(planned, joined, tuple(remove), lambda: None))
+                self._run_jobs()
+                return
+            loop = asyncio.get_running_loop()
+            done: asyncio.Future[None] = loop.create_future()
 
-                joined = tuple(e.player_id for e in add)
-                self._swaps.put(_Swap(planned, joined, tuple(remove), finished))
-                await done
-            finally:
-                self._in_join -= 1
+            def finished() -> None:
+                def resolve() -> None:
+                    if not done.done():
+                        done.set_result(None)
+
+                with contextlib.suppress(RuntimeError):  # the loop is gone: nobody waits
+                    loop.call_soon_threadsafe(resolve)
+
+            self._jobs.put(_Swap(planned, joined, tuple(remove), finished))
+            if not self.running:  # it stopped meanwhile: make the change here
+                self._run_jobs()
+            await done
+        finally:
+            self._in_join -= 1
 
     def _free_spawn(self) -> Placement:
+        """The first play space no avatar is placed at (the caller holds the membership
+        lock, so two joins never take the same one)."""
         used = {(e.placement.x, e.placement.y) for e in self.sim.entries}
         for s in self.spawns:
             if (s.x, s.y) not in used:
                 return s
         raise JoinError("room_full", f"room {self.name!r} has no free place")
 
+    def _count_players(self) -> None:
+        with self.metrics.lock:
+            self.metrics.players = len(self.players)
+
     async def join(self, name: str, avatar: AvatarModel, method: Method, mode: str) -> Player:
         """Add a player's avatar to the running room (refusals raise JoinError)."""
-        with self._lock:
-            if len(self.players) >= self.config.max_players:
-                raise JoinError(
-                    "room_full", f"room {self.name!r} is full ({self.config.max_players})"
-                )
-            pid = self._next_id
-            self._next_id += 1
-        h = self.config.timestep
-        tracker = PliantTracker(avatar) if mode == "thin" and method is Method.PLIANT else None
-        player = Player(pid, name, avatar, method, mode, JitterBuffer(h), tracker=tracker)
-        entry = AvatarEntry(pid, avatar, method, self._free_spawn())
-        with self._lock:
-            self.players[pid] = player
-        try:
-            await self._change([entry], [])
-        except Exception:
+        async with self._lock_membership():
             with self._lock:
-                self.players.pop(pid, None)
-            raise
+                if len(self.players) >= self.config.max_players:
+                    raise JoinError(
+                        "room_full", f"room {self.name!r} is full ({self.config.max_players})"
+                    )
+                pid = self._next_id
+            entry = AvatarEntry(pid, avatar, method, self._free_spawn())
+            h = self.config.timestep
+            tracker = PliantTracker(avatar) if mode == "thin" and method is Method.PLIANT else None
+            player = Player(pid, name, avatar, method, mode, JitterBuffer(h), tracker=tracker)
+            with self._lock:
+                self._next_id += 1
+                self.players[pid] = player
+            self._count_players()
+            try:
+                await self._change([entry], [])
+            except BaseException:
+                with self._lock:
+                    self.players.pop(pid, None)
+                self._count_players()
+                raise
         return player
 
-    async def leave(self, player_id: int) -> None:
-        with self._lock:
-            present = self.players.pop(player_id, None) is not None
-        if present and player_id in self.sim.room.avatars:
-            await self._change([], [player_id])
+    async def leave(self, player_id: int, generation: int | None = None) -> bool:
+        """Remove a player and their avatar. With `generation`, only if the player was not
+        taken over by a later connection (a resume) meanwhile. -> whether it was removed."""
+        async with self._lock_membership():
+            with self._lock:
+                p = self.players.get(player_id)
+                if p is None or (generation is not None and p.generation != generation):
+                    return False
+                del self.players[player_id]
+            self._count_players()
+            if player_id in self.sim.room.avatars:
+                await self._change([], [player_id])
+            return True
 
-    def disconnected(self, player_id: int) -> None:
-        """The connection dropped: hold the avatar for `resume_s`, then it is removed."""
+    def disconnected(self, player_id: int, generation: int | None = None) -> None:
+        """The connection dropped: hold the avatar for `resume_s`, then it is removed.
+
+        With `generation`, nothing happens if a later connection has taken the player over."""
         with self._lock:
             p = self.players.get(player_id)
-            if p is not None:
+            if p is not None and (generation is None or p.generation == generation):
                 p.connected = False
                 p.disconnected_at = self._clock()
 
     def resume(self, resume_id: str) -> Player | None:
+        """Give a player back to a new connection (`resume_id` from their Welcome).
+
+        A player whose old connection is still thought alive is taken over: its
+        `generation` moves on, so the old connection's end no longer touches it."""
         with self._lock:
             for p in self.players.values():
-                if p.resume_id == resume_id and not p.connected:
+                if p.resume_id == resume_id:
                     p.connected = True
                     p.disconnected_at = None
+                    p.generation += 1
                     with p.lock:
                         p.jitter = JitterBuffer(self.config.timestep)
                     p.placed = False
@@ -291,15 +476,20 @@ class Room:
         now = self._clock()
         with self._lock:
             gone = [
-                p.player_id
+                (p.player_id, p.generation)
                 for p in self.players.values()
                 if not p.connected
                 and p.disconnected_at is not None
                 and now - p.disconnected_at >= self.config.resume_s
             ]
-        for pid in gone:
-            await self.leave(pid)
-        return gone
+        removed = []
+        for pid, generation in gone:
+            with self._lock:
+                p = self.players.get(pid)
+                still = p is not None and not p.connected and p.generation == generation
+            if still and await self.leave(pid, generation):
+                removed.append(pid)
+        return removed
 
     # --- records ------------------------------------------------------------
 
@@ -344,7 +534,10 @@ class Room:
             "players": players,
             "timestep": self.config.timestep,
             "snapshot_rate": self.config.snapshot_rate,
+            "max_players": self.config.max_players,
             "require_token": self.config.require_token,
+            "resume_s": self.config.resume_s,
+            "running": self.running,
             "tick": self.sim.tick,
             "server_time": self.server_time,
             "realtime_factor": rtf,
@@ -356,6 +549,7 @@ class Room:
             names = {p.player_id: p.name for p in self.players.values()}
         return room_geometry(self.sim.room, names)
 
-    def avatar_pose(self, player_id: int) -> np.ndarray:
-        """qpos of a player's avatar now (for tests and tools)."""
+    def avatar_pose(self, player_id: int) -> Array:
+        """qpos of a player's avatar now (for tests and tools; may race the tick: use
+        `call` for a consistent read)."""
         return self.sim.qpos(player_id)

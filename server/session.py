@@ -2,15 +2,18 @@
 
 The session authenticates, joins its player to the room, feeds the player's
 jitter buffer and sends what the connection queues. It addresses its own
-player only: nothing it receives names another player.
+player only: nothing it receives names another player (Upstream has no
+player field; the player is the one this connection's Hello made).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
+import logging
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, MutableMapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -18,13 +21,12 @@ from fastapi import WebSocket
 from starlette.websockets import WebSocketState
 
 from pliant.server.player import Player
-from pliant.server.room import JoinError
+from pliant.server.room import JoinError, in_background
 from pliant.shared.avatar import AvatarDescription, AvatarModel, build_avatar
 from pliant.shared.config import Method
-from pliant.shared.errors import PliantError
+from pliant.shared.errors import PliantError, ProtocolError
 from pliant.shared.protocol import (
     Bye,
-    Error,
     ErrorCode,
     Hello,
     Limits,
@@ -42,14 +44,21 @@ from pliant.shared.protocol import (
 if TYPE_CHECKING:
     from pliant.server.app import Hub
 
+log = logging.getLogger("pliant.session")
+
 MAX_QUEUED_FRAMES = 240  # about 4 s of snapshots: a client this far behind is dropped
+HELLO_TIMEOUT_S = 10.0  # a connection that says nothing for this long is closed
 
 
 class AvatarCache:
-    """Built avatars by model hash, so that a returning client may send the hash alone."""
+    """Built avatars by model hash, so that a returning client may send the hash alone,
+    and by description, so that the same description is built once (a build costs tens of
+    milliseconds of CPU: reconnecting clients must not be able to make the server spend
+    that again and again)."""
 
     def __init__(self, size: int = 256) -> None:
         self._by_hash: dict[str, AvatarModel] = {}
+        self._by_description: dict[str, AvatarModel] = {}
         self._size = size
         self._lock = threading.Lock()
 
@@ -59,44 +68,68 @@ class AvatarCache:
 
     async def build(self, description: dict[str, Any]) -> AvatarModel:
         desc = AvatarDescription.from_dict(description)
-        avatar = await asyncio.to_thread(build_avatar, desc)
+        key = json.dumps(desc.to_dict(), sort_keys=True)
         with self._lock:
-            if len(self._by_hash) >= self._size:
-                self._by_hash.pop(next(iter(self._by_hash)))
-            self._by_hash[avatar.hash] = avatar
+            known = self._by_description.get(key)
+        if known is not None:
+            return known
+        avatar = await in_background(build_avatar, desc)
+        with self._lock:
+            for cache, k in ((self._by_hash, avatar.hash), (self._by_description, key)):
+                if len(cache) >= self._size:
+                    cache.pop(next(iter(cache)))
+                cache[k] = avatar
         return avatar
 
 
 class Session:
     def __init__(
-        self, ws: WebSocket, hub: Hub | None, avatars: AvatarCache, clock: Callable[[], float]
+        self,
+        ws: WebSocket,
+        hub: Hub | None,
+        avatars: AvatarCache,
+        clock: Callable[[], float],
+        limits: Limits | None = None,
     ):
         self.ws = ws
         self.hub = hub
         self.avatars = avatars
         self.clock = clock
-        self.conn = ServerConnection(clock=clock, limits=Limits())
+        self.conn = ServerConnection(clock=clock, limits=limits or Limits())
         self.player: Player | None = None
+        self.generation = 0  # the player's generation when this connection got it
         self.spectator = False
+        self.welcome_tick: int | None = None  # snapshots of ticks after this one are ours
+        self.snapshots_sent = 0
         self._said_bye = False
         self._queue: asyncio.Queue[bytes] = asyncio.Queue()
         self._writer: asyncio.Task[None] | None = None
+        self._closer: asyncio.Task[None] | None = None
 
     @property
     def ready(self) -> bool:
         return self.conn.state is State.OPEN
+
+    @property
+    def closed(self) -> bool:
+        return self.conn.state is State.CLOSED
 
     # --- sending ------------------------------------------------------------
 
     def flush_nowait(self) -> None:
         """Move what the connection queued to the writer; drop a client that cannot keep up."""
         frames = self.conn.data_to_send()
-        if self.hub is not None:
-            self.hub.room.metrics.bytes_out += sum(len(f) for f in frames)
+        if self.hub is not None and frames:
+            with self.hub.room.metrics.lock:
+                self.hub.room.metrics.bytes_out += sum(len(f) for f in frames)
         for f in frames:
             self._queue.put_nowait(f)
         if self._queue.qsize() > MAX_QUEUED_FRAMES and self.conn.state is not State.CLOSED:
             self.conn.close("the client does not keep up with the snapshots", 1008)
+            for f in self.conn.data_to_send():
+                self._queue.put_nowait(f)
+            # the reader waits on the socket: closing it ends the session
+            self._closer = asyncio.create_task(self._close_socket(1008))
         if self._writer is None:
             self._writer = asyncio.create_task(self._write())
 
@@ -110,68 +143,114 @@ class Session:
             except Exception:  # the peer went away; the reader notices
                 return
 
+    async def _close_socket(self, code: int) -> None:
+        await self._drain()
+        with contextlib.suppress(Exception):
+            await self.ws.close(code)
+
     async def refuse(self, code: str, message: str) -> None:
-        await self.ws.send_bytes(encode(Refuse(code, message)))
-        await self.ws.close(1000)
+        """Refuse outside the connection's state machine (no Hello to answer yet)."""
+        with contextlib.suppress(Exception):
+            await self.ws.send_bytes(encode(Refuse(code, message)))
+            await self.ws.close(1000)
 
     async def close(self, reason: str) -> None:
         if self.conn.state is not State.CLOSED:
             self.conn.send(Bye(reason))
-            self.conn.close(reason)
         self.flush_nowait()
-        await self._drain()
-        with contextlib.suppress(Exception):
-            await self.ws.close(1000)
+        await self._close_socket(1000)
 
     async def _drain(self, timeout: float = 1.0) -> None:
         with contextlib.suppress(TimeoutError):
             async with asyncio.timeout(timeout):
-                while not self._queue.empty():
+                while not self._queue.empty() and self._writer is not None:
+                    if self._writer.done():
+                        return
                     await asyncio.sleep(0.005)
+
+    def _reject(self, code: str, detail: str) -> None:
+        """An application-level protocol error of the client: Error, counted like any other
+        (too many close the connection)."""
+        self.conn._violation(ProtocolError(code, detail), self.clock())
 
     # --- receiving -----------------------------------------------------------
 
+    async def _receive(self) -> MutableMapping[str, Any]:
+        if self.conn.hello is None:
+            async with asyncio.timeout(HELLO_TIMEOUT_S):
+                return await self.ws.receive()
+        return await self.ws.receive()
+
     async def serve(self) -> None:
-        assert self.hub is not None
+        """Read frames until the connection closes (Bye, Refuse, a limit, the socket)."""
+        if self.hub is None:
+            name = self.ws.path_params.get("name", "")
+            with contextlib.suppress(Exception):
+                await self._receive()  # answer the Hello, so the client reads a Refuse
+            await self.refuse(ErrorCode.UNKNOWN_ROOM, f"no room {name!r}; GET /rooms lists them")
+            return
         metrics = self.hub.room.metrics
         while self.conn.state is not State.CLOSED:
-            message = await self.ws.receive()
+            try:
+                message = await self._receive()
+            except TimeoutError:
+                await self.refuse(ErrorCode.UNEXPECTED, f"no Hello within {HELLO_TIMEOUT_S} s")
+                return
             if message["type"] == "websocket.disconnect":
                 self.conn.receive_eof()
                 break
+            errors, drops = self.conn.error_count, self.conn.dropped_frames
             data = message.get("bytes")
             if data is None:
-                errors = self.conn.error_count
-                self.conn.receive_data(b"\xc1")  # a text frame: counted like any malformed frame
-                metrics.rejected += self.conn.error_count - errors
-                self.flush_nowait()
-                continue
-            metrics.bytes_in += len(data)
-            errors = self.conn.error_count
-            self.conn.receive_data(data)
-            for event in self.conn.events_received():
-                await self._handle(event)
-            metrics.rejected += self.conn.error_count - errors
+                text = message.get("text") or ""
+                size = len(text.encode("utf-8", "replace"))
+                with metrics.lock:
+                    metrics.bytes_in += size
+                if self.conn._within_limits(size, self.clock()):
+                    self._reject(
+                        ErrorCode.MALFORMED,
+                        "a text frame: the protocol is binary msgpack frames (docs/protocol.md)",
+                    )
+            else:
+                with metrics.lock:
+                    metrics.bytes_in += len(data)
+                self.conn.receive_data(data)
+                for event in self.conn.events_received():
+                    if self.closed and not isinstance(event, Bye):
+                        break
+                    await self._handle(event)
+            rejected = self.conn.error_count - errors + self.conn.dropped_frames - drops
+            if rejected:
+                with metrics.lock:
+                    metrics.rejected += rejected
             self.flush_nowait()
-        await self._drain()
+        await self._close_socket(self._close_code())
+
+    def _close_code(self) -> int:
         code = self.conn.close_code or 1000
-        with contextlib.suppress(Exception):
-            await self.ws.close(code if 1000 <= code < 5000 and code != 1006 else 1000)
+        return code if 1000 <= code < 5000 and code not in (1005, 1006, 1015) else 1000
 
     async def _handle(self, event: object) -> None:
         assert self.hub is not None
         room = self.hub.room
         if isinstance(event, Hello):
-            await self._hello(event)
+            try:
+                await self._hello(event)
+            except Exception:
+                log.exception("room %r: the join of %r failed", room.name, event.player_name)
+                if self.conn.state is State.CONNECTING:
+                    self.conn.send(Refuse(ErrorCode.SERVER_ERROR, "the server failed to join you"))
         elif isinstance(event, Upstream) and self.player is not None:
+            if self.player.generation != self.generation:
+                return  # taken over by a resume on another connection: this one is closing
+            want = self.player.avatar.nv
             nq = event.targets.shape[1]
             nv = None if event.torques is None else event.torques.shape[1]
-            want = self.player.avatar.nv
             if nq != want or (nv is not None and nv != want):
-                self.conn.send(
-                    Error(ErrorCode.BAD_SHAPE, f"your avatar has {want} DoFs; got {nq} targets")
+                got = f"{nq} targets" + ("" if nv is None else f" and {nv} torques")
+                self._reject(
+                    ErrorCode.BAD_SHAPE, f"Upstream: your avatar has {want} DoFs; got {got}"
                 )
-                self.conn.error_count += 1
                 return
             room.push(self.player.player_id, event, self.clock())
         elif isinstance(event, Ping):
@@ -182,6 +261,7 @@ class Session:
     def _welcome(self, p: Player) -> Welcome:
         room = self.hub.room  # type: ignore[union-attr]
         idx = room.sim.index(p.player_id)
+        self.welcome_tick = room.tick
         return Welcome(
             player_id=PlayerId(p.player_id),
             resume_id=p.resume_id,
@@ -190,16 +270,18 @@ class Session:
             timestep=room.config.timestep,
             gains={"kp": idx.kp.copy(), "kv": idx.kv.copy()},
             joint_names=p.avatar.joint_names,
-            server_step=room.tick,
+            server_step=self.welcome_tick,
             server_time=room.server_time,
             snapshot_rate=room.config.snapshot_rate,
             torque_limits=p.avatar.torque_limit.copy(),
         )
 
     async def _hello(self, hello: Hello) -> None:
-        room = self.hub.room  # type: ignore[union-attr]
+        assert self.hub is not None
+        room = self.hub.room
         if hello.mode == "spectator":
             self.spectator = True
+            self.welcome_tick = room.tick
             self.conn.send(
                 Welcome(
                     PlayerId(0),
@@ -209,7 +291,7 @@ class Session:
                     room.config.timestep,
                     {},
                     (),
-                    room.tick,
+                    self.welcome_tick,
                     room.server_time,
                     room.config.snapshot_rate,
                     np.zeros(0),
@@ -226,31 +308,41 @@ class Session:
             if p is None:
                 self.conn.send(Refuse(ErrorCode.BAD_RESUME, "no avatar waits under that resume_id"))
                 return
-            self.player = p
+            self.player, self.generation = p, p.generation
+            for other in list(self.hub.sessions):  # an old connection still holding it
+                if other is not self and other.player is p and other._closer is None:
+                    other._closer = asyncio.create_task(
+                        other.close("resumed on another connection")
+                    )
             self.conn.send(self._welcome(p))
             return
-        try:
-            if hello.avatar is not None:
+        if hello.avatar is not None:
+            try:
                 avatar = await self.avatars.build(dict(hello.avatar))
-            else:
-                found = self.avatars.get(hello.avatar_hash or "")
-                if found is None:
-                    self.conn.send(
-                        Refuse(
-                            ErrorCode.UNKNOWN_AVATAR, "unknown avatar_hash: send the description"
-                        )
-                    )
-                    return
-                avatar = found
+            except Exception as e:  # a description that builds no model, whatever the reason
+                what = str(e) if isinstance(e, PliantError) else f"{type(e).__name__}: {e}"
+                self.conn.send(Refuse(ErrorCode.BAD_AVATAR, what[:1000]))
+                return
+        else:
+            found = self.avatars.get(hello.avatar_hash or "")
+            if found is None:
+                self.conn.send(
+                    Refuse(ErrorCode.UNKNOWN_AVATAR, "unknown avatar_hash: send the description")
+                )
+                return
+            avatar = found
+        try:
             method = Method.parse(hello.method)
             self.player = await room.join(hello.player_name, avatar, method, hello.mode)
         except JoinError as e:
-            self.conn.send(Refuse(e.code, str(e)))
+            self.conn.send(Refuse(e.code, str(e)[:1000]))
             return
         except PliantError as e:
             self.conn.send(Refuse(ErrorCode.BAD_AVATAR, str(e)[:1000]))
             return
-        self.conn.send(self._welcome(self.player))
+        self.generation = self.player.generation
+        if self.conn.state is State.CONNECTING:
+            self.conn.send(self._welcome(self.player))
 
     async def finish(self) -> None:
         """After the connection: a Bye leaves the room, a drop keeps the avatar for resume_s."""
@@ -259,6 +351,6 @@ class Session:
         if self.player is None or self.hub is None:
             return
         if self._said_bye:
-            await self.hub.room.leave(self.player.player_id)
+            await self.hub.room.leave(self.player.player_id, self.generation)
         else:
-            self.hub.room.disconnected(self.player.player_id)
+            self.hub.room.disconnected(self.player.player_id, self.generation)

@@ -1,0 +1,272 @@
+"""The WebSocket endpoint against a real server: handshake, refusals, snapshots, Ping."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import msgpack
+import numpy as np
+import pytest
+
+from pliant.shared.avatar import TIMESTEP, AvatarModel
+from pliant.shared.errors import ProtocolError
+from pliant.shared.protocol import (
+    PROTOCOL_VERSION,
+    Bye,
+    Error,
+    Hello,
+    Ping,
+    Pong,
+    Refuse,
+    Snapshot,
+    Welcome,
+    encode,
+)
+
+
+def test_hello_gets_a_welcome_with_the_avatar_the_server_built(
+    server, new_room, hello, wire, avatar: AvatarModel
+) -> None:
+    room = new_room("hs")
+
+    async def scenario() -> Welcome:
+        peer = await wire.Peer.open(server.ws_url("hs"))
+        await wire.until(lambda: room.tick > 0, what="the room to tick")
+        w = await peer.join(hello("ada"))
+        await peer.leave()
+        return w
+
+    w = wire.run(scenario())
+    assert w.player_id >= 1 and len(w.resume_id) >= 16
+    assert w.avatar_hash == avatar.hash  # the same description builds the same model
+    assert w.avatar_mjcf == avatar.mjcf
+    assert w.timestep == TIMESTEP == room.config.timestep
+    assert tuple(w.joint_names) == tuple(avatar.joint_names)
+    assert set(w.gains) == {"kp", "kv"}
+    for values in w.gains.values():
+        assert values.shape == (avatar.nv,) and np.all(values >= 0) and np.any(values > 0)
+    np.testing.assert_array_equal(w.torque_limits, avatar.torque_limit)
+    assert w.server_step > 0 and w.server_time > 0
+    assert 0 <= w.server_time - w.server_step * TIMESTEP < 0.05  # read a tick or so apart
+    assert w.snapshot_rate == room.config.snapshot_rate
+
+
+def test_a_known_avatar_hash_is_enough_and_an_unknown_one_is_refused(
+    server, new_room, hello, wire, avatar: AvatarModel
+) -> None:
+    new_room("hash")
+
+    async def scenario() -> tuple[Welcome, Refuse]:
+        first = await wire.Peer.open(server.ws_url("hash"))
+        await first.join(hello("ada"))  # the server now knows the description
+        second = await wire.Peer.open(server.ws_url("hash"))
+        w = await second.join(Hello("bob", avatar_hash=avatar.hash))
+        third = await wire.Peer.open(server.ws_url("hash"))
+        await third.send(Hello("cy", avatar_hash="0" * 64))
+        refused = await third.next(Refuse)
+        for p in (first, second, third):
+            await p.leave()
+        return w, refused
+
+    w, refused = wire.run(scenario())
+    assert w.avatar_hash == avatar.hash
+    assert refused.code == "unknown_avatar"
+
+
+def test_a_version_mismatch_is_refused_clearly(server, new_room, hello, wire) -> None:
+    new_room("ver")
+
+    async def scenario() -> tuple[Refuse, int | None, Refuse]:
+        # a Hello of protocol 2 inside a version-1 frame
+        a = await wire.Peer.open(server.ws_url("ver"))
+        await a.send(hello("ada", protocol_version=2))
+        refused = await a.next(Refuse)
+        code = await a.closed()
+        # a frame of another version altogether
+        b = await wire.Peer.open(server.ws_url("ver"))
+        frame = msgpack.unpackb(encode(hello("bob")))
+        frame["v"] = 2
+        await b.send(msgpack.packb(frame))
+        other = await b.next(Refuse)
+        await b.close()
+        return refused, code, other
+
+    refused, code, other = wire.run(scenario())
+    assert refused.code == other.code == "version_mismatch"
+    assert "2" in refused.message and str(PROTOCOL_VERSION) in refused.message
+    assert "version" in other.message
+    assert code == 1000
+
+
+def test_an_unknown_room_is_refused(server, hello, wire) -> None:
+    async def scenario() -> tuple[Refuse, int | None]:
+        peer = await wire.Peer.open(server.ws_url("nowhere"))
+        await peer.send(hello("ada"))
+        refused = await peer.next(Refuse)
+        return refused, await peer.closed()
+
+    refused, code = wire.run(scenario())
+    assert refused.code == "unknown_room"
+    assert "nowhere" in refused.message and "/rooms" in refused.message
+    assert code == 1000
+
+
+def test_a_bad_avatar_description_is_refused(server, new_room, hello, wire) -> None:
+    new_room("badav")
+
+    async def scenario() -> list[Refuse]:
+        out = []
+        for avatar in ({"bones": "no"}, {"name": "x", "total_mass": 1e6, "height": 1.7}):
+            peer = await wire.Peer.open(server.ws_url("badav"))
+            await peer.send(Hello("ada", avatar=avatar))
+            out.append(await peer.next(Refuse))
+            await peer.close()
+        return out
+
+    for refused in wire.run(scenario()):
+        assert refused.code == "bad_avatar" and refused.message
+
+
+def test_snapshots_come_at_the_configured_rate(server, new_room, hello, wire) -> None:
+    room = new_room("rate", snapshot_rate=50.0)
+
+    async def scenario() -> tuple[list[Snapshot], float]:
+        peer = await wire.Peer.open(server.ws_url("rate"))
+        await peer.join(hello("ada"))
+        first = await peer.next(Snapshot)
+        t0 = time.monotonic()
+        snaps = [first]
+        while len(snaps) < 41:
+            snaps.append(await peer.next(Snapshot))
+        wall = time.monotonic() - t0
+        await peer.leave()
+        return snaps, wall
+
+    snaps, wall = wire.run(scenario())
+    ticks = [s.tick for s in snaps]
+    assert ticks == sorted(ticks) and len(set(ticks)) == len(ticks)
+    # in simulated time: exactly every 1 / 50 s = 10 ticks
+    assert set(np.diff(ticks)) == {10}
+    for s in snaps:
+        assert abs(s.server_time - s.tick * room.config.timestep) < 1e-9
+    # in wall time, about the same (the room runs in real time)
+    assert 40 / wall == pytest.approx(50.0, rel=0.25)
+
+
+def test_the_rate_has_no_drift_when_it_does_not_divide_the_tick_rate(
+    server, new_room, hello, wire
+) -> None:
+    new_room("rate60")  # 60 Hz against 500 Hz: every 8 or 9 ticks
+
+    async def scenario() -> list[Snapshot]:
+        peer = await wire.Peer.open(server.ws_url("rate60"))
+        await peer.join(hello("ada"))
+        snaps = [await peer.next(Snapshot) for _ in range(31)]
+        await peer.leave()
+        return snaps
+
+    ticks = np.array([s.tick for s in wire.run(scenario())])
+    assert set(np.diff(ticks)) <= {8, 9}
+    assert (ticks[-1] - ticks[0]) / 30 == pytest.approx(500 / 60, abs=0.2)
+
+
+def test_a_late_joiner_gets_the_full_state_first(server, new_room, hello, wire) -> None:
+    new_room("late")
+
+    async def scenario() -> tuple[list[int], Snapshot, Snapshot, int]:
+        early = []
+        for name in ("ada", "bob"):
+            p = await wire.Peer.open(server.ws_url("late"))
+            await p.join(hello(name))
+            early.append(p)
+        await early[0].next(Snapshot)
+        await early[0].next(Snapshot)  # the stream of the early ones is delta-coded by now
+        late = await wire.Peer.open(server.ws_url("late"))
+        w = await late.join(hello("cy"))
+        first = await late.next(Snapshot, ProtocolError)
+        second = await late.next(Snapshot, ProtocolError)
+        ids = [p.welcome.player_id for p in early]
+        for p in (*early, late):
+            await p.leave()
+        return ids, first, second, w.player_id
+
+    ids, first, second, me = wire.run(scenario())
+    assert isinstance(first, Snapshot), first  # it decoded with an empty history
+    assert first.full
+    assert sorted(b.player_id for b in first.bodies) == sorted([*ids, me])
+    assert isinstance(second, Snapshot) and not second.full
+    assert second.tick > first.tick
+
+
+def test_ping_gets_pong_with_the_server_time(server, new_room, hello, wire) -> None:
+    room = new_room("ping")
+
+    async def scenario() -> tuple[Pong, float, float]:
+        peer = await wire.Peer.open(server.ws_url("ping"))
+        await peer.join(hello("ada"))
+        before = room.server_time
+        await peer.send(Ping(12.25))
+        pong = await peer.next(Pong, Error)
+        after = room.server_time
+        await peer.leave()
+        return pong, before, after
+
+    pong, before, after = wire.run(scenario())
+    assert isinstance(pong, Pong)
+    assert pong.client_time == 12.25
+    assert before <= pong.server_time <= after
+
+
+def test_a_spectator_watches_without_an_avatar(server, new_room, hello, wire) -> None:
+    new_room("watch")
+
+    async def scenario() -> tuple[Welcome, Snapshot, int, Error]:
+        player = await wire.Peer.open(server.ws_url("watch"))
+        w = await player.join(hello("ada"))
+        spectator = await wire.Peer.open(server.ws_url("watch"))
+        sw = await spectator.join(Hello("eve", mode="spectator"))
+        snap = await spectator.next(Snapshot)
+        await spectator.send(wire.upstream_frame(0, np.zeros((1, 3)), [1.0], np.zeros((1, 3))))
+        err = await spectator.next(Error)
+        for p in (player, spectator):
+            await p.leave()
+        return sw, snap, w.player_id, err
+
+    sw, snap, pid, err = wire.run(scenario())
+    assert sw.player_id == 0 and sw.avatar_mjcf == "" and len(sw.torque_limits) == 0
+    assert snap.full and [b.player_id for b in snap.bodies] == [pid]
+    assert err.code == "unexpected"
+
+
+def test_a_connection_that_never_says_hello_is_closed(server, new_room, wire, monkeypatch) -> None:
+    new_room("mute")
+    monkeypatch.setattr("pliant.server.session.HELLO_TIMEOUT_S", 0.3)
+
+    async def scenario() -> tuple[Refuse, int | None]:
+        peer = await wire.Peer.open(server.ws_url("mute"))
+        refused = await peer.next(Refuse, timeout=5.0)
+        return refused, await peer.closed()
+
+    refused, code = wire.run(scenario())
+    assert refused.code == "unexpected" and "Hello" in refused.message
+    assert code == 1000
+
+
+def test_deleting_a_room_says_bye_to_its_players(
+    server, http, admin, new_room, hello, wire
+) -> None:
+    new_room("doomed")
+
+    async def scenario() -> tuple[Bye, int | None]:
+        peer = await wire.Peer.open(server.ws_url("doomed"))
+        await peer.join(hello("ada"))
+        await peer.next(Snapshot)
+        r = await asyncio.to_thread(http.delete, "/rooms/doomed", headers=admin)
+        assert r.status_code == 204
+        bye = await peer.next(Bye)
+        return bye, await peer.closed()
+
+    bye, code = wire.run(scenario())
+    assert bye.reason == "room deleted"
+    assert code == 1000
