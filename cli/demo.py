@@ -29,18 +29,14 @@ def run(args: argparse.Namespace) -> int:
     import uvicorn
 
     from pliant.client.scenarios import scenario
-    from pliant.server.app import RoomSpec, create_app
+    from pliant.server.app import RoomSpec, create_app, uvicorn_config
     from pliant.server.config import ServerConfig
     from pliant.shared.avatar import build_avatar
 
     sc = scenario("paper-loop", build_avatar())
     cfg = ServerConfig(host=args.host, port=args.port, rooms=())
     app = create_app(cfg)
-    server = uvicorn.Server(
-        uvicorn.Config(
-            app, host=args.host, port=args.port, log_level="warning", ws="websockets-sansio"
-        )
-    )
+    server = uvicorn.Server(uvicorn_config(app, args.host, args.port))
 
     async def make_room() -> None:
         spawns = [(p.x, p.y, p.yaw) for p in sc.spawns]

@@ -10,7 +10,7 @@ from typing import Any
 
 import websockets
 
-from pliant.shared.errors import PliantError
+from pliant.shared.errors import PliantError, ProtocolError
 from pliant.shared.protocol import (
     ClientConnection,
     Hello,
@@ -64,7 +64,13 @@ class Link:
             raise ServerGone(f"no answer to the join from {self.url} in {timeout} s") from None
 
     async def send(self, msg: Message) -> None:
-        self.conn.send(msg)
+        """Send a message; ServerGone once the connection is closed."""
+        if self.conn.state is State.CLOSED or self.closed.is_set():
+            raise ServerGone(f"the connection to {self.url} is closed: {self.conn.close_reason}")
+        try:
+            self.conn.send(msg)
+        except ProtocolError as e:
+            raise ServerGone(f"cannot send on this connection: {e}") from None
         await self._flush()
 
     async def _flush(self) -> None:

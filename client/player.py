@@ -198,8 +198,8 @@ class Player:
                 n = self.options.batch
                 due = t0 + (self._step + n) * h
                 wait = due - self.clock()
-                if wait > 0:
-                    await self._sleep(wait)
+                # always yield: a client running behind must still read its snapshots
+                await self._sleep(max(wait, 0.0))
                 await link.send(self._batch(n))
                 now = self.clock()
                 if now - last_ping >= 1.0:
