@@ -107,8 +107,43 @@ class Command:
     target_velocity: Array | None = None
 
 
+@dataclass(frozen=True)
+class SolverSettings:
+    """The room model's constraint-solver options: what one step of a full room costs.
+
+    Measured with `pliant bench server` (bench/server.py), 2 ms step, on a
+    2-core machine; the solve under the `discrete` integrator is most of a
+    step once avatars touch.
+
+    Attributes:
+        islands: solve each constraint island on its own (MuJoCo's default).
+            Off, one Newton solve covers the whole room: under `discrete` the
+            per-island solves cost more than they save in full rooms (mj_step,
+            32 avatars in pairs: 1.8 ms off against 2.1 ms on; a 16-avatar
+            crowd: 1.36 against 1.69 ms); in small rooms off costs a little
+            more (8 in pairs: 0.35 against 0.29 ms), where there is time to
+            spare. Same physics up to the solver tolerance.
+        iterations: Newton iterations at most per step (MuJoCo's 100; a
+            touching room needed about 3 to 6).
+        tolerance: Newton's relative stopping tolerance (MuJoCo's 1e-8).
+        ls_iterations: line-search iterations at most (MuJoCo's 50).
+    """
+
+    islands: bool = False
+    iterations: int = 100
+    tolerance: float = 1e-8
+    ls_iterations: int = 50
+
+
+#: The settings every room compiles with.
+SOLVER = SolverSettings()
+
+
 def compile_room(
-    scene: Scene, entries: Iterable[AvatarEntry], timestep: float = TIMESTEP
+    scene: Scene,
+    entries: Iterable[AvatarEntry],
+    timestep: float = TIMESTEP,
+    solver: SolverSettings = SOLVER,
 ) -> RoomModel:
     """Build and compile a room model. Pure: safe to call from any thread."""
     if not (math.isfinite(timestep) and 1e-4 <= timestep <= 0.01):
@@ -120,6 +155,11 @@ def compile_room(
     spec.option.timestep = timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_DISCRETE
     spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
+    spec.option.iterations = solver.iterations
+    spec.option.tolerance = solver.tolerance
+    spec.option.ls_iterations = solver.ls_iterations
+    if not solver.islands:
+        spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ISLAND)
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 720
     add_scene(spec, scene)

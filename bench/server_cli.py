@@ -1,0 +1,68 @@
+"""`pliant bench server`: the main simulation's step cost with N PLIANT avatars."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from pliant.shared.errors import ConfigError
+
+
+def register(bench_subparsers: Any) -> None:
+    """Add the `server` benchmark to `pliant bench`."""
+    p = bench_subparsers.add_parser(
+        "server", help="main-simulation step cost and real-time lateness with N avatars"
+    )
+    p.add_argument("--out", type=Path, default=Path("out/server"))
+    p.add_argument("--quick", action="store_true", help="N = 1, 4, 8 and fewer steps (a smoke run)")
+    p.add_argument("--avatars", type=int, nargs="*", default=None, help="room sizes, e.g. 1 16 32")
+    p.add_argument("--steps", type=int, default=None, help="timed ticks per run")
+    p.add_argument(
+        "--scenarios", nargs="*", default=None, choices=("pairs", "crowd"), help="subset"
+    )
+    p.add_argument("--timestep", type=float, default=None, help="physics step [s] (default 2 ms)")
+    p.add_argument("--joins", type=int, default=None, help="join/leave cycles (0: skip)")
+    p.set_defaults(run=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from pliant.bench.server import JOIN_EVENTS, SCENARIOS, run
+    from pliant.shared.avatar import TIMESTEP
+
+    if args.avatars is not None and any(n < 1 or n > 64 for n in args.avatars):
+        raise ConfigError("--avatars must be between 1 and 64")
+    if args.steps is not None and args.steps < 10:
+        raise ConfigError("--steps must be at least 10")
+    report = run(
+        args.out,
+        quick=args.quick,
+        avatars=args.avatars,
+        steps=args.steps,
+        scenarios=args.scenarios or SCENARIOS,
+        timestep=args.timestep or TIMESTEP,
+        join_events=JOIN_EVENTS if args.joins is None else args.joins,
+        log=print,
+    )
+    print()
+    print(
+        f"{'scenario':<9}{'avatars':>8}{'us/step':>10}{'RTF':>7}{'tick us':>9}"
+        f"{'late p50':>10}{'p99':>8}{'max [ms]':>10}{'contacts':>10}{'resets':>8}"
+    )
+    for r in report["runs"]:
+        late = r["lateness_ms"]
+        print(
+            f"{r['scenario']:<9}{r['avatars']:>8}{r['us_per_step']:>10.0f}"
+            f"{r['realtime_factor']:>7.2f}{r['tick_us_per_step']:>9.0f}"
+            f"{late['p50']:>10.2f}{late['p99']:>8.2f}{late['max']:>10.2f}"
+            f"{r['contacts_mean']:>10.1f}{r['resets']:>8}"
+        )
+    j = report["joins"]
+    if j is not None:
+        print(
+            f"\njoins: {j['joins']} joins and leaves in a room of {j['room_avatars']}: worst tick "
+            f"{j['max_lateness_steps']:.2f} steps late ({j['lateness_ms']['max']:.2f} ms); "
+            f"compile {j['compile_ms']['max']:.0f} ms max, swap {j['swap_ms']['max']:.1f} ms max"
+        )
+    print(f"\nwrote {args.out / 'server.json'} and {args.out / 'server.png'}")
+    return 0

@@ -1,0 +1,89 @@
+"""`pliant bench server` on tiny inputs: the report's structure, finite positive figures.
+
+Not a timed test: nothing here depends on how fast the machine is.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from pliant.bench import server
+from pliant.shared.avatar import AvatarModel
+
+
+def _positive(x: Any) -> bool:
+    return isinstance(x, int | float) and math.isfinite(x) and x > 0
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path]:
+    out = tmp_path_factory.mktemp("server")
+    rep = server.run(
+        out,
+        quick=True,
+        avatars=(1, 2),
+        steps=120,
+        join_events=2,
+        join_room=2,
+        join_hold_s=0.05,
+    )
+    return rep, out
+
+
+def test_writes_the_json_it_returns_and_a_plot(report: tuple[dict[str, Any], Path]) -> None:
+    rep, out = report
+    assert json.loads((out / "server.json").read_text()) == json.loads(json.dumps(rep))
+    assert (out / "server.png").stat().st_size > 1000
+
+
+def test_one_run_per_scenario_and_room_size(report: tuple[dict[str, Any], Path]) -> None:
+    rep, _ = report
+    got = [(r["scenario"], r["avatars"]) for r in rep["runs"]]
+    assert got == [("pairs", 1), ("pairs", 2), ("crowd", 1), ("crowd", 2)]
+
+
+def test_timings_and_lateness_are_finite_and_positive(report: tuple[dict[str, Any], Path]) -> None:
+    rep, _ = report
+    for r in rep["runs"]:
+        assert _positive(r["us_per_step"])
+        assert _positive(r["realtime_factor"])
+        assert r["realtime_factor"] == pytest.approx(r["timestep"] / (1e-6 * r["us_per_step"]))
+        assert set(r["lateness_ms"]) == {"p50", "p99", "max"}
+        late = r["lateness_ms"]
+        assert all(_positive(late[k]) for k in ("p50", "p99", "max"))
+        assert late["p50"] <= late["p99"] <= late["max"]
+        assert r["resets"] == 0
+
+
+def test_joins_report_the_worst_lateness_in_steps(report: tuple[dict[str, Any], Path]) -> None:
+    rep, _ = report
+    j = rep["joins"]
+    assert _positive(j["max_lateness_steps"])
+    assert j["joins"] == j["leaves"] == 2
+    assert j["resets"] == 0
+
+
+def test_pairs_touch_within_but_never_across_pairs(avatar: AvatarModel) -> None:
+    w = server.prepare(avatar, 50)
+    slots = server.pairs_layout(avatar, 8, w.kinds, w.h)
+    ids = [s.entry.player_id for s in slots]
+    assert ids == list(range(1, 9))
+    assert [s.script for s in slots[::2]] == list(server.PAIR_SITUATIONS)
+    assert all(s.script == "stance" for s in slots[1::2])
+    sim = server.build_room(slots, w.scripts, w.h)
+    groups = {i: (i - 1) // 2 for i in ids}
+    t = server.run_ticks(sim, slots, w.scripts, 30, paced=False, groups=groups)
+    assert t.cross == 0
+    assert np.all(np.isfinite(t.step_s)) and np.all(t.step_s > 0)
+
+
+def test_scripts_loop_past_their_end() -> None:
+    z = np.zeros((10, 1))
+    sc = server.Script("x", z, z, z, np.zeros(1), 1.0, 0.0, period=4)
+    assert [sc.index(k) for k in (0, 9, 10, 13, 14)] == [0, 9, 6, 9, 6]
