@@ -243,7 +243,7 @@ def _sweep(avatar: AvatarModel, name: str) -> KeyframeMotion:
     front = _with(STANCE, rightUpperArm=[20, 0, 110], rightLowerArm=[0, 0])
     # ends holding the arm forward: lowering it would land on the table
     return _motion(
-        [(0.0, STANCE), (0.5, side), (0.8, side), (1.15, front), (4.0, front)], avatar, name
+        [(0.0, STANCE), (0.5, side), (0.8, side), (1.25, front), (4.0, front)], avatar, name
     )
 
 
@@ -279,7 +279,7 @@ def _bottles(avatar: AvatarModel, motion: KeyframeMotion, t: float, count: int) 
 
 def bottles_9kg(avatar: AvatarModel) -> Situation:
     motion = _sweep(avatar, "9kg")
-    props = _bottles(avatar, motion, 0.97, 6)
+    props = _bottles(avatar, motion, 1.0, 6)
     names = tuple(p.name for p in props if p.free)
     return Situation(
         "9kg",
@@ -296,7 +296,7 @@ def bottles_9kg(avatar: AvatarModel) -> Situation:
 
 def bottle_1_5kg(avatar: AvatarModel) -> Situation:
     motion = _sweep(avatar, "1.5kg")
-    props = _bottles(avatar, motion, 0.97, 1)
+    props = _bottles(avatar, motion, 1.0, 1)
     return Situation(
         "1.5kg",
         motion,

@@ -23,12 +23,24 @@ def register(sub: Any) -> None:
     c.add_argument("--no-frames", action="store_true", help="skip the rendered pictures")
     c.set_defaults(run=_contact)
 
+    tb = bs.add_parser("tables", help="print the README's tables from the benchmarks' JSON files")
+    tb.add_argument("--out", type=Path, default=Path("out"))
+    tb.set_defaults(run=_tables)
+
     for name in ("server", "room"):
         try:
             module = __import__(f"pliant.bench.{name}_cli", fromlist=["register"])
         except ModuleNotFoundError:
             continue
         module.register(bs)
+
+
+def _tables(args: argparse.Namespace) -> int:
+    from pliant.bench.tables import tables
+
+    for name, text in tables(args.out).items():
+        print(f"## {name}\n\n{text}\n")
+    return 0
 
 
 def _tracking(args: argparse.Namespace) -> int:

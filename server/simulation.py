@@ -95,6 +95,7 @@ class RoomModel:
     avatars: dict[int, AvatarIndex]
     props: dict[str, int]  # free prop name -> body id
     geom_player: Array  # (ngeom,) player id owning each geom, -1 for none
+    data: mujoco.MjData | None = None  # allocated with the model, off the tick thread
 
 
 @dataclass
@@ -195,7 +196,7 @@ def compile_room(
         avatars[e.player_id] = AvatarIndex(e, qpos, dofs, act, slice(body0, body0 + nb), gs, kp, kv)
         set_servo_gains(model, act, kp, kv)
     props = {p.name: int(model.body(f"prop/{p.name}").id) for p in scene.props if p.free}
-    return RoomModel(model, scene, avatars, props, geom_player)
+    return RoomModel(model, scene, avatars, props, geom_player, mujoco.MjData(model))
 
 
 class MainSimulation:
@@ -238,7 +239,8 @@ class MainSimulation:
     def swap(self, room: RoomModel) -> None:
         """Install a recompiled room at a tick boundary; state of everything that stays is kept."""
         old, od = self.room, self.data
-        nd = mujoco.MjData(room.model)
+        # a RoomModel is swapped in once: its fresh MjData becomes the room's
+        nd = room.data if room.data is not None else mujoco.MjData(room.model)
         nd.time = od.time
         for pid, idx in room.avatars.items():
             prev = old.avatars.get(pid)
@@ -381,6 +383,12 @@ class MainSimulation:
 
     def _diverged(self) -> list[int]:
         d = self.data
+        if (
+            np.isfinite(d.qpos).all()
+            and np.isfinite(d.qvel).all()
+            and np.abs(d.qvel).max(initial=0.0) <= MAX_SPEED
+        ):
+            return []  # the common case, checked for the whole room at once
         out = []
         for pid, idx in self.room.avatars.items():
             q, v = d.qpos[idx.qpos], d.qvel[idx.dofs]

@@ -186,7 +186,7 @@ class AvatarModel:
         q[:3] = pose.root_position - np.asarray(self.description.skeleton.bone("hips").offset)
         angles = self._euler(quats)
         if near is not None:
-            angles = self._euler.closest(angles, near[3:])
+            angles = self._euler.closest(angles, near[3:], self._unlimited)
         q[3:] = angles
         return self.clamp(q)
 
@@ -195,6 +195,11 @@ class AvatarModel:
         bones = self.description.skeleton.names
         axes = ["".join(ROOT_HINGES)] + ["".join(h.axis for h in hinges_of(b)) for b in bones[1:]]
         return EulerBatch(axes)
+
+    @functools.cached_property
+    def _unlimited(self) -> Array:
+        """(nv - 3,) which hinges have no range (the root's), for unwrapping."""
+        return np.array([d.range is None for d in self.dofs[3:]])
 
     @functools.cached_property
     def limits(self) -> tuple[Array, Array]:

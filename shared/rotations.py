@@ -194,11 +194,13 @@ class EulerBatch:
         self._tc = np.array(twist_comp, dtype=np.int64)
         self._tp = np.array(twist_pos, dtype=np.int64)
 
-    def closest(self, angles: Array, near: Array) -> Array:
-        """Pick, per three-angle bone, the Euler branch closest to `near`; wrap every angle to near.
+    def closest(self, angles: Array, near: Array, unwrap: Array | None = None) -> Array:
+        """Pick, per three-angle bone, the Euler branch closest to `near`.
 
         A rotation has two Tait-Bryan decompositions, (a, b, c) and
         (a + pi, pi - b, c + pi); following a motion means staying on one.
+        Angles come back in [-pi, pi], except where `unwrap` (bool, size,)
+        is set: those (unlimited hinges) continue from `near` without a jump.
         """
         out = angles.copy()
         t = self._triples
@@ -212,7 +214,9 @@ class EulerBatch:
             use = d_alt < d_cur
             chosen = np.where(use[:, None], alt, cur)
             out[t], out[t + 1], out[t + 2] = chosen[:, 0], chosen[:, 1], chosen[:, 2]
-        result: Array = near + _wrap(out - near)
+        result: Array = _wrap(out)
+        if unwrap is not None:
+            result[unwrap] = near[unwrap] + _wrap(out[unwrap] - near[unwrap])
         return result
 
     def __call__(self, quats: Array) -> Array:

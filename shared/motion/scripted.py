@@ -158,8 +158,14 @@ class KeyframeMotion:
         a, b = self._poses[i], self._poses[i + 1]
         u = _smooth((t - ks[i].t) / (ks[i + 1].t - ks[i].t))
         qa, qb = self._quats[i], self._quats[i + 1]  # (B, 4) each
-        qb = qb * np.where(np.einsum("bj,bj->b", qa, qb) < 0, -1.0, 1.0)[:, None]
-        q = (1 - u) * qa + u * qb  # nlerp: the keyframes are close enough for it
+        dot = np.einsum("bj,bj->b", qa, qb)
+        qb = qb * np.where(dot < 0, -1.0, 1.0)[:, None]
+        th = np.arccos(np.clip(np.abs(dot), -1.0, 1.0))[:, None]  # slerp, vectorised
+        small = th < 1e-6
+        s = np.where(small, 1.0, np.sin(th))
+        wa = np.where(small, 1 - u, np.sin((1 - u) * th) / s)
+        wb = np.where(small, u, np.sin(u * th) / s)
+        q = wa * qa + wb * qb
         q /= np.linalg.norm(q, axis=1, keepdims=True)
         rots = dict(zip(self._bones, q, strict=True))
         return Pose((1 - u) * a.root_position + u * b.root_position, rots)

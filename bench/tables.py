@@ -1,0 +1,93 @@
+"""`pliant bench tables --out out`: the README's tables, from the benchmarks' JSON files."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+
+def _f(v: Any, fmt: str = ".3g") -> str:
+    if v is None:
+        return "never"
+    if isinstance(v, float):
+        return format(v, fmt)
+    return str(v)
+
+
+def tracking(d: dict[str, Any]) -> str:
+    rows = [
+        "| method | lag [ms] | overshoot [deg] | settle [s] | RMS [deg] |",
+        "|---|---|---|---|---|",
+    ]
+    for m, r in d["methods"].items():
+        rows.append(
+            f"| {m} | {_f(r['lag_ms'], '.0f')} | {_f(r['overshoot_deg'], '.2f')} "
+            f"| {_f(r['settle_s'], '.3f')} | {_f(r['rms_deg'], '.2f')} |"
+        )
+    return "\n".join(rows)
+
+
+def contact(d: dict[str, Any]) -> str:
+    methods = list(next(iter(d["situations"].values())))
+    head = "| situation | " + " | ".join(f"{m} pen / defl [mm], rec [s]" for m in methods) + " |"
+    rows = [head, "|---|" + "---|" * len(methods)]
+    for name, res in d["situations"].items():
+        cells = []
+        for m in methods:
+            r = res[m]
+            cells.append(
+                f"{_f(r['max_penetration_mm'], '.1f')} / {_f(r['deflection_mm'], '.0f')}, "
+                f"{_f(r['recovery_s'], '.2f')}"
+            )
+        rows.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def room(d: dict[str, Any]) -> str:
+    b, lat = d["budgets"], d["latency_ms"]
+    lines = [
+        ("max penetration [mm]", _f(d["max_penetration_mm"], ".1f"), b["max_penetration_mm"]),
+        ("fidelity [rad RMS]", _f(d["fidelity_rad_rms"], ".1e"), b["fidelity_rad_rms"]),
+        (
+            "latency p50 / p99 [ms]",
+            f"{lat['p50']:.0f} / {lat['p99']:.0f}",
+            f"p99 {b['latency_p99_ms']}",
+        ),
+        ("upstream [kB/s per client]", _f(d["up_kBps_per_client"], ".1f"), b["up_kBps_per_client"]),
+        (
+            "downstream [kB/s per avatar]",
+            _f(d["down_kBps_per_avatar"], ".1f"),
+            b["down_kBps_per_avatar"],
+        ),
+    ]
+    rows = ["| figure | measured | budget |", "|---|---|---|"]
+    rows += [f"| {name} | {value} | {budget} |" for name, value, budget in lines]
+    return "\n".join(rows)
+
+
+def server(d: dict[str, Any]) -> str:
+    rows = [
+        "| scenario | avatars | us/step | real-time factor | lateness p99 [ms] |",
+        "|---|---|---|---|---|",
+    ]
+    for r in d["runs"]:
+        rows.append(
+            f"| {r['scenario']} | {r['avatars']} | {r['us_per_step']:.0f} "
+            f"| {r['realtime_factor']:.2f} | {r['lateness_ms']['p99']:.1f} |"
+        )
+    worst = d["joins"]["max_lateness_steps"]
+    rows.append(f"\nWorst tick lateness during 10 joins and leaves: {worst:.1f} steps.")
+    return "\n".join(rows)
+
+
+TABLES = {"tracking": tracking, "contact": contact, "room": room, "server": server}
+
+
+def tables(out: Path) -> dict[str, str]:
+    result = {}
+    for name, fn in TABLES.items():
+        f = out / name / f"{name}.json"
+        if f.is_file():
+            result[name] = fn(json.loads(f.read_text()))
+    return result
