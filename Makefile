@@ -33,7 +33,7 @@ lint: venv
 typecheck: venv
 	$(VENV)/bin/mypy -p pliant.shared -p pliant.server -p pliant.client -p pliant.bench -p pliant.cli
 
-test: venv sysdeps web lint typecheck
+test: sysdeps web venv lint typecheck
 	cd web && npm test --silent
 	$(VENV)/bin/pytest -q
 
@@ -41,7 +41,7 @@ bench: venv sysdeps
 	$(VENV)/bin/pliant bench tracking --out $(OUT)/tracking
 	$(VENV)/bin/pliant bench contact --out $(OUT)/contact
 
-demo: venv sysdeps web
+demo: sysdeps web venv
 	$(VENV)/bin/pliant demo --out $(OUT)
 
 clean:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
+import os
 import sys
 from typing import Any
 
@@ -32,13 +33,20 @@ def register(sub: Any) -> None:
     p.add_argument(
         "--vmc-out", default=None, help="HOST:PORT: send the generated pose out over VMC"
     )
+    p.add_argument("--viewer", action="store_true", help="watch the room in a MuJoCo viewer window")
     p.add_argument("--token", default=None)
     p.add_argument("--seconds", type=float, default=math.inf)
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from pliant.client.input.gamepad import FixedStiffness, GamepadManager, GamepadUnavailable
+    from pliant.client.input.gamepad import (
+        FixedStiffness,
+        GamepadManager,
+        GamepadUnavailable,
+        KeyboardStiffness,
+    )
+    from pliant.client.keys import read_keys
     from pliant.client.player import Player, PlayerOptions
     from pliant.client.sources import make_source
     from pliant.shared.avatar import build_avatar
@@ -69,7 +77,13 @@ def run(args: argparse.Namespace) -> int:
             except GamepadUnavailable as e:
                 print(f"stiffness: {e}; k_stiff stays 1", file=sys.stderr)
                 pad = None
-        stiffness = pad if pad is not None else FixedStiffness(1.0)
+        if pad is not None and pad.device is not None:
+            stiffness = pad
+        else:
+            keys = KeyboardStiffness()
+            read_keys(keys)
+            print("stiffness: type 1-9 and Enter to set k_stiff (keyboard fallback)")
+            stiffness = keys
     else:
         stiffness = FixedStiffness.from_text(args.k_stiff)
     pad_for_rumble = stiffness if isinstance(stiffness, GamepadManager) else None
@@ -92,6 +106,8 @@ def run(args: argparse.Namespace) -> int:
     vmc_task = None
     print(f"joining {url} as {args.name!r} with {args.input}")
 
+    tasks: list[asyncio.Task[None]] = []
+
     async def main() -> None:
         nonlocal vmc_task
         if args.vmc_out:
@@ -99,6 +115,13 @@ def run(args: argparse.Namespace) -> int:
 
             host, _, port = args.vmc_out.rpartition(":")
             vmc_task = asyncio.create_task(forward_vmc(player, host or "127.0.0.1", int(port)))
+        if args.viewer:
+            if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+                print("--viewer needs a display and none was found", file=sys.stderr)
+            else:
+                from pliant.client.viewer import watch
+
+                tasks.append(asyncio.create_task(watch(player)))
         stats = await player.run(args.seconds)
         print(
             f"done: {stats.steps} steps, {stats.snapshots} snapshots, {stats.reconnects} reconnects"

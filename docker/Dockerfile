@@ -6,6 +6,14 @@
 #   docker run --rm -p 8000:8000 -e PLIANT_ADMIN_KEY=change-me-please pliant
 # See docker/README.md, and docker/compose.yaml for a server with bots.
 
+# The spectator page, built with the page's own npm lockfile.
+FROM node:20-slim AS web
+WORKDIR /src/web
+COPY web/package.json web/package-lock.json ./
+RUN npm ci --no-audit --no-fund
+COPY web/ ./
+RUN npm run build   # writes /src/server/static
+
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
@@ -23,14 +31,15 @@ RUN apt-get update -qq \
     && rm -rf /var/lib/apt/lists/*
 
 WORKDIR /src
-# Only what the package is built from: pyproject.toml and the package folders
-# (server/static holds the spectator page if `make web` built it beforehand).
+# Only what the package is built from: pyproject.toml and the package folders,
+# plus the page built in the first stage.
 COPY pyproject.toml ./
 COPY cli cli
 COPY shared shared
 COPY server server
 COPY client client
 COPY bench bench
+COPY --from=web /src/server/static server/static
 RUN pip install . && rm -rf /src
 
 RUN useradd --create-home --uid 10001 pliant

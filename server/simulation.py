@@ -266,7 +266,7 @@ class MainSimulation:
         self.room, self.data = room, nd
         self._k_applied = {}
         self.commands = {pid: c for pid, c in self.commands.items() if pid in room.avatars}
-        mujoco.mj_forward(room.model, nd)
+        mujoco.mj_kinematics(room.model, nd)  # poses for readers; the next step does the rest
 
     def add_avatar(self, entry: AvatarEntry) -> AvatarIndex:
         self.swap(self.plan(add=[entry]))

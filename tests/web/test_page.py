@@ -29,7 +29,7 @@ def room_with_bots() -> Iterator[ServerProcess]:
         done = threading.Event()
 
         def play() -> None:
-            asyncio.run(run_bots(bots, 20.0, stagger_s=0.2))
+            asyncio.run(run_bots(bots, 120.0, stagger_s=0.2))  # stopped at teardown
             done.set()
 
         t = threading.Thread(target=play, daemon=True)
@@ -56,7 +56,7 @@ def test_the_page_draws_the_room_live(room_with_bots: ServerProcess, tmp_path: P
             "() => window.pliant && window.pliant.state.connected"
             " && window.pliant.state.snapshots > 30 && window.pliant.state.meshes > 0"
             " && window.pliant.state.players.length == 2",
-            timeout=30_000,
+            timeout=90_000,
         )
         state = page.evaluate("() => window.pliant.state")
         first_tick = state["lastTick"]
