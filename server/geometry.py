@@ -16,21 +16,23 @@ _TYPES = {
 }
 
 
+def _geom(m: mujoco.MjModel, g: int) -> dict[str, Any]:
+    """One geom as JSON: type, size, pose relative to its body, colour."""
+    return {
+        "type": _TYPES[int(m.geom_type[g])],
+        "size": [round(float(x), 5) for x in m.geom_size[g]],
+        "pos": [round(float(x), 5) for x in m.geom_pos[g]],
+        "quat": [round(float(x), 6) for x in m.geom_quat[g]],
+        "rgba": [round(float(x), 3) for x in m.geom_rgba[g]],
+    }
+
+
 def _geoms(model: mujoco.MjModel, body: int) -> list[dict[str, Any]]:
-    out = []
-    for g in range(model.ngeom):
-        if model.geom_bodyid[g] != body or int(model.geom_type[g]) not in _TYPES:
-            continue
-        out.append(
-            {
-                "type": _TYPES[int(model.geom_type[g])],
-                "size": [round(float(x), 5) for x in model.geom_size[g]],
-                "pos": [round(float(x), 5) for x in model.geom_pos[g]],
-                "quat": [round(float(x), 6) for x in model.geom_quat[g]],
-                "rgba": [round(float(x), 3) for x in model.geom_rgba[g]],
-            }
-        )
-    return out
+    return [
+        _geom(model, g)
+        for g in range(model.ngeom)
+        if model.geom_bodyid[g] == body and int(model.geom_type[g]) in _TYPES
+    ]
 
 
 def room_geometry(room: RoomModel, names: dict[int, str]) -> dict[str, Any]:
@@ -58,15 +60,5 @@ def room_geometry(room: RoomModel, names: dict[int, str]) -> dict[str, Any]:
     for g in range(m.ngeom):
         name = m.geom(g).name
         if m.geom_bodyid[g] == 0 and name.startswith("prop/") and int(m.geom_type[g]) in _TYPES:
-            fixed.append({"name": name[5:], **_geoms_world(m, g)})
+            fixed.append({"name": name[5:], **_geom(m, g)})
     return {"floor": {"size": [10.0, 10.0]}, "avatars": avatars, "props": props, "fixed": fixed}
-
-
-def _geoms_world(m: mujoco.MjModel, g: int) -> dict[str, Any]:
-    return {
-        "type": _TYPES[int(m.geom_type[g])],
-        "size": [round(float(x), 5) for x in m.geom_size[g]],
-        "pos": [round(float(x), 5) for x in m.geom_pos[g]],
-        "quat": [round(float(x), 6) for x in m.geom_quat[g]],
-        "rgba": [round(float(x), 3) for x in m.geom_rgba[g]],
-    }
