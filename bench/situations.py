@@ -233,7 +233,8 @@ def hug(avatar: AvatarModel) -> Situation:
         _stance(avatar),
         seconds=4.8,
         frames=(0.8, 1.3, 2.0, 4.0),
-        camera=(0.2, 0.0, 1.1, 2.4),
+        camera=(0.2, 0.0, 1.15, 2.0),
+        view=(135.0, -40.0),
         description="hug the other avatar",
     )
 
