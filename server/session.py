@@ -24,7 +24,7 @@ from pliant.server.player import Player
 from pliant.server.room import JoinError, in_background
 from pliant.shared.avatar import AvatarDescription, AvatarModel, build_avatar
 from pliant.shared.config import Method
-from pliant.shared.errors import PliantError, ProtocolError
+from pliant.shared.errors import PliantError
 from pliant.shared.protocol import (
     Bye,
     ErrorCode,
@@ -171,7 +171,7 @@ class Session:
     def _reject(self, code: str, detail: str) -> None:
         """An application-level protocol error of the client: Error, counted like any other
         (too many close the connection)."""
-        self.conn._violation(ProtocolError(code, detail), self.clock())
+        self.conn.reject(code, detail)
 
     # --- receiving -----------------------------------------------------------
 
@@ -206,11 +206,7 @@ class Session:
                 size = len(text.encode("utf-8", "replace"))
                 with metrics.lock:
                     metrics.bytes_in += size
-                if self.conn._within_limits(size, self.clock()):
-                    self._reject(
-                        ErrorCode.MALFORMED,
-                        "a text frame: the protocol is binary msgpack frames (docs/protocol.md)",
-                    )
+                self.conn.receive_text(size)
             else:
                 with metrics.lock:
                     metrics.bytes_in += len(data)

@@ -111,6 +111,22 @@ class _Connection:
             return
         self._handle(msg, now)
 
+    def receive_text(self, size: int) -> None:
+        """A text frame of `size` bytes arrived: counted against the limits, then rejected."""
+        if self.state is State.CLOSED:
+            return
+        if self._within_limits(size, self._clock()):
+            self.reject(
+                ErrorCode.MALFORMED,
+                "a text frame: the protocol is binary msgpack frames (docs/protocol.md)",
+            )
+
+    def reject(self, code: str, detail: str) -> None:
+        """The application found a decoded message invalid (e.g. the wrong number of DoFs for
+        this avatar): reported and counted like an invalid frame; too many close."""
+        if self.state is not State.CLOSED:
+            self._violation(ProtocolError(code, detail), self._clock())
+
     def receive_eof(self) -> None:
         """The transport ended (the socket closed without a Bye, or after one)."""
         if self.state is not State.CLOSED:

@@ -344,3 +344,27 @@ def test_limits_are_validated() -> None:
         Limits(frames_per_s=0)
     with pytest.raises(ConfigError):
         Limits(max_errors=0)
+
+
+def test_application_rejections_and_text_frames_count_like_bad_frames() -> None:
+    from pliant.shared.protocol import (
+        Error,
+        Hello,
+        ServerConnection,
+        State,
+        Welcome,
+        decode,
+        encode,
+    )
+
+    conn = ServerConnection(clock=lambda: 0.0)
+    conn.receive_data(encode(Hello("p", avatar_hash="a" * 64)))
+    conn.events_received()
+    conn.send(Welcome(1, "r", "", "b" * 64, 0.002, {}, (), 0, 0.0, 60.0, np.zeros(0)))
+    conn.data_to_send()
+    conn.reject("bad_shape", "your avatar has 53 DoFs")
+    conn.receive_text(10)
+    sent = [decode(f) for f in conn.data_to_send()]
+    assert [type(m) for m in sent] == [Error, Error]
+    assert [m.code for m in sent] == ["bad_shape", "malformed"]  # type: ignore[union-attr]
+    assert conn.error_count == 2 and conn.state is State.OPEN
