@@ -100,22 +100,12 @@ Clock = Callable[[], float]
 # The room's thread set-up (pliant.server.room), mirrored so that lateness is measured
 # as the server would see it: the interpreter's switch interval lowered, the physics
 # thread at a raised OS priority, the compile thread at the lowest.
-SWITCH_INTERVAL_S: float = getattr(_room, "SWITCH_INTERVAL_S", 0.0005)
-PHYSICS_NICE: int = getattr(_room, "PHYSICS_NICE", -10)
-BACKGROUND_NICE: int = getattr(_room, "BACKGROUND_NICE", 19)
+SWITCH_INTERVAL_S = _room.SWITCH_INTERVAL_S
+PHYSICS_NICE = _room.PHYSICS_NICE
+BACKGROUND_NICE = _room.BACKGROUND_NICE
+set_thread_nice = _room.set_thread_nice
 
 T = TypeVar("T")
-
-
-def _set_thread_nice(nice: int) -> bool:
-    """Set the calling thread's nice value (Linux only; raising it needs CAP_SYS_NICE)."""
-    if not sys.platform.startswith("linux"):
-        return False
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
-    except (AttributeError, OSError):
-        return False
-    return True
 
 
 def on_physics_thread(fn: Callable[[], T]) -> T:
@@ -124,7 +114,7 @@ def on_physics_thread(fn: Callable[[], T]) -> T:
     error: list[BaseException] = []
 
     def body() -> None:
-        _set_thread_nice(PHYSICS_NICE)
+        set_thread_nice(PHYSICS_NICE)
         try:
             result.append(fn())
         except BaseException as e:  # re-raised on the caller's thread
@@ -659,7 +649,7 @@ def joins(
 
     def worker() -> None:
         if like_room:
-            _set_thread_nice(BACKGROUND_NICE)
+            set_thread_nice(BACKGROUND_NICE)
         try:
             time.sleep(hold_s)
             window[0] = clock()
@@ -822,7 +812,6 @@ def run(
 
 
 def _cpus() -> int:
-    import os
 
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 

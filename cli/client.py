@@ -103,18 +103,16 @@ def run(args: argparse.Namespace) -> int:
         name=args.name, method=Method.parse(args.method), mode=args.mode, token=args.token
     )
     player = Player(url, source, opts, stiffness=k, on_contact=contact)
-    vmc_task = None
     print(f"joining {url} as {args.name!r} with {args.input}")
 
     tasks: list[asyncio.Task[None]] = []
 
     async def main() -> None:
-        nonlocal vmc_task
         if args.vmc_out:
             from pliant.client.vmc_out import forward_vmc
 
             host, _, port = args.vmc_out.rpartition(":")
-            vmc_task = asyncio.create_task(forward_vmc(player, host or "127.0.0.1", int(port)))
+            tasks.append(asyncio.create_task(forward_vmc(player, host or "127.0.0.1", int(port))))
         if args.viewer:
             if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
                 print("--viewer needs a display and none was found", file=sys.stderr)

@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pliant.client.net import ConnectionRefused, Link, ServerGone
-from pliant.shared.avatar import AvatarDescription, AvatarModel, build_avatar
+from pliant.shared.avatar import TIMESTEP, AvatarDescription, AvatarModel, build_avatar
 from pliant.shared.config import Method, check_k_stiff
 from pliant.shared.control.tracker import PliantTracker
 from pliant.shared.errors import PliantError
@@ -106,6 +106,7 @@ class Player:
         self._step = 0
         self.tracker: PliantTracker | None = None
         self.stream: TargetStream | None = None
+        self.timestep = TIMESTEP  # [s] until the Welcome says the room's
 
     @property
     def player_id(self) -> int | None:
@@ -132,12 +133,9 @@ class Player:
                 f"the server built avatar {welcome.avatar_hash[:12]}, this client "
                 f"{self.avatar.hash[:12]}: client and server versions differ"
             )
-        if abs(welcome.timestep - self.avatar_timestep) > 1e-12:
-            self.avatar_timestep = welcome.timestep
+        self.timestep = welcome.timestep  # the server's step is the tracking step
         self.welcome = welcome
         return link
-
-    avatar_timestep: float = 0.002
 
     async def run(self, seconds: float = math.inf) -> PlayerStats:
         """Play until stopped or `seconds` of motion have been sent; reconnect on failure."""
@@ -175,7 +173,7 @@ class Player:
 
     async def _play(self, link: Link, seconds: float, start_step: int) -> bool:
         """Stream records until `seconds` of motion; False if the connection dropped."""
-        h = self.avatar_timestep
+        h = self.timestep
         if self.stream is None:
             self.stream = TargetStream(self.source, self.avatar, h)
         if (

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
@@ -11,12 +10,8 @@ from pathlib import Path
 from typing import Any
 
 from pliant.shared.avatar import TIMESTEP
+from pliant.shared.config import check_range
 from pliant.shared.errors import ConfigError
-
-
-def _range(name: str, value: float, lo: float, hi: float) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and lo <= value <= hi):
-        raise ConfigError(f"{name} = {value!r} is out of range [{lo}, {hi}]")
 
 
 @dataclass(frozen=True)
@@ -38,12 +33,12 @@ class RoomConfig:
     resume_s: float = 10.0
 
     def __post_init__(self) -> None:
-        _range("timestep", self.timestep, 1e-4, 0.01)
-        _range("snapshot_rate", self.snapshot_rate, 1.0, 240.0)
+        check_range("timestep", self.timestep, 1e-4, 0.01)
+        check_range("snapshot_rate", self.snapshot_rate, 1.0, 240.0)
         if self.snapshot_rate * self.timestep > 1.0:
             raise ConfigError("snapshot_rate must not exceed the physics rate (1 / timestep)")
-        _range("max_players", self.max_players, 1, 64)
-        _range("resume_s", self.resume_s, 0.0, 3600.0)
+        check_range("max_players", self.max_players, 1, 64)
+        check_range("resume_s", self.resume_s, 0.0, 3600.0)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> RoomConfig:
@@ -75,8 +70,8 @@ class ServerConfig:
     rooms: tuple[tuple[str, str], ...] = (("demo", "paper"),)
 
     def __post_init__(self) -> None:
-        _range("port", self.port, 0, 65535)
-        _range("max_rooms", self.max_rooms, 1, 1024)
+        check_range("port", self.port, 0, 65535)
+        check_range("max_rooms", self.max_rooms, 1, 1024)
         if self.admin_key is not None and len(self.admin_key) < 8:
             raise ConfigError("PLIANT_ADMIN_KEY must be at least 8 characters")
 

@@ -38,5 +38,4 @@ class Player:
     placed: bool = False
     generation: int = 0
     status: PlayoutStatus | None = None
-    last_contacts: int = 0
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)  # guards jitter

@@ -71,7 +71,7 @@ _background: concurrent.futures.ThreadPoolExecutor | None = None
 _background_lock = threading.Lock()
 
 
-def _set_thread_nice(nice: int) -> bool:
+def set_thread_nice(nice: int) -> bool:
     """Set the calling thread's nice value (Linux: a thread id is a process id to
     setpriority). -> whether it worked."""
     if not sys.platform.startswith("linux"):  # elsewhere the id would name a process
@@ -90,7 +90,7 @@ def _background_executor() -> concurrent.futures.ThreadPoolExecutor:
             _background = concurrent.futures.ThreadPoolExecutor(
                 1,
                 thread_name_prefix="pliant-compile",
-                initializer=_set_thread_nice,
+                initializer=set_thread_nice,
                 initargs=(BACKGROUND_NICE,),
             )
         return _background
@@ -238,7 +238,7 @@ class Room:
     # --- the physics thread ---------------------------------------------------------
 
     def _run(self) -> None:
-        _set_thread_nice(PHYSICS_NICE)
+        set_thread_nice(PHYSICS_NICE)
         try:
             self._loop()
         except BaseException as e:  # a bug: say so, and let /healthz report the room
@@ -331,19 +331,16 @@ class Room:
             if rec.targets.shape != (p.avatar.nv,):
                 continue
             try:
+                targets = p.avatar.clamp(rec.targets)
                 if not p.placed:
-                    sim.reset_avatar(p.player_id, p.avatar.clamp(rec.targets))
+                    sim.reset_avatar(p.player_id, targets)
                     if p.tracker is not None:
-                        p.tracker.reset(p.avatar.clamp(rec.targets))
+                        p.tracker.reset(targets)
                     p.placed = True
                 torque = rec.torques
                 if p.tracker is not None:
-                    torque = p.tracker.step(
-                        p.avatar.clamp(rec.targets), rec.k_stiff, rec.target_velocities
-                    ).torque
-                sim.set_command(
-                    p.player_id, rec.targets, torque, rec.k_stiff, rec.target_velocities
-                )
+                    torque = p.tracker.step(targets, rec.k_stiff, rec.target_velocities).torque
+                sim.set_command(p.player_id, targets, torque, rec.k_stiff, rec.target_velocities)
             except ConfigError:
                 with self.metrics.lock:
                     self.metrics.rejected += 1
@@ -548,8 +545,3 @@ class Room:
         with self._lock:
             names = {p.player_id: p.name for p in self.players.values()}
         return room_geometry(self.sim.room, names)
-
-    def avatar_pose(self, player_id: int) -> Array:
-        """qpos of a player's avatar now (for tests and tools; may race the tick: use
-        `call` for a consistent read)."""
-        return self.sim.qpos(player_id)

@@ -30,7 +30,8 @@ class Method(StrEnum):
             raise ConfigError(f"unknown method {value!r}; choose one of {names}") from None
 
 
-def _check(name: str, value: float, lo: float, hi: float) -> None:
+def check_range(name: str, value: float, lo: float, hi: float) -> None:
+    """Raise ConfigError naming `name` unless value is a finite number in [lo, hi]."""
     if not (isinstance(value, int | float) and math.isfinite(value) and lo <= value <= hi):
         raise ConfigError(f"{name} = {value!r} is out of range [{lo}, {hi}]")
 
@@ -62,12 +63,12 @@ class GainConfig:
     total_mass: float = 50.0
 
     def __post_init__(self) -> None:
-        _check("p_ratio", self.p_ratio, 1e-3, 1e6)
-        _check("p_min", self.p_min, 0.0, 1e5)
+        check_range("p_ratio", self.p_ratio, 1e-3, 1e6)
+        check_range("p_min", self.p_min, 0.0, 1e5)
         for f in ("root_kp_pos", "root_kd_pos", "root_kp_rot", "root_kd_rot"):
-            _check(f, getattr(self, f), 0.0, 1e7)
-        _check("tracking_scale", self.tracking_scale, 1.0, 1e5)
-        _check("total_mass", self.total_mass, 1.0, 500.0)
+            check_range(f, getattr(self, f), 0.0, 1e7)
+        check_range("tracking_scale", self.tracking_scale, 1.0, 1e5)
+        check_range("total_mass", self.total_mass, 1.0, 500.0)
 
     def with_(self, **changes: float) -> GainConfig:
         known = {f.name for f in fields(self)}
@@ -86,7 +87,7 @@ K_STIFF_MAX = 9.0
 
 def check_k_stiff(k: float) -> float:
     """k_stiff multiplies the main simulation's gains; the paper maps a trigger onto [1, 9]."""
-    _check("k_stiff", k, K_STIFF_MIN, K_STIFF_MAX)
+    check_range("k_stiff", k, K_STIFF_MIN, K_STIFF_MAX)
     return float(k)
 
 
