@@ -96,6 +96,7 @@ class RoomModel:
     props: dict[str, int]  # free prop name -> body id
     geom_player: Array  # (ngeom,) player id owning each geom, -1 for none
     data: mujoco.MjData | None = None  # allocated with the model, off the tick thread
+    floor: int = 0  # geom id of the floor
 
 
 @dataclass
@@ -196,7 +197,8 @@ def compile_room(
         avatars[e.player_id] = AvatarIndex(e, qpos, dofs, act, slice(body0, body0 + nb), gs, kp, kv)
         set_servo_gains(model, act, kp, kv)
     props = {p.name: int(model.body(f"prop/{p.name}").id) for p in scene.props if p.free}
-    return RoomModel(model, scene, avatars, props, geom_player, mujoco.MjData(model))
+    floor = int(model.geom("floor").id)
+    return RoomModel(model, scene, avatars, props, geom_player, mujoco.MjData(model), floor)
 
 
 class MainSimulation:

@@ -20,7 +20,7 @@ def contact_events(sim: MainSimulation) -> list[ContactEvent]:
     owner = sim.room.geom_player
     best: dict[tuple[int, int], tuple[float, np.ndarray]] = {}
     force = np.zeros(6)
-    floor = m.geom("floor").id
+    floor = sim.room.floor
     for i in range(d.ncon):
         c = d.contact[i]
         g1, g2 = int(c.geom1), int(c.geom2)
