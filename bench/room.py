@@ -188,6 +188,9 @@ def run(
         bots = make_bots(f"{srv.ws}/ws/bench", scenario_name, bots_n, keep_log=True)
         asyncio.run(run_bots(bots, seconds, stagger_s=0.25))
         info = srv.room("bench")
+        gc_count = srv.metric("pliant_gc_pause_seconds_count")
+        gc_total = srv.metric("pliant_gc_pause_seconds_sum")
+        gc_longest = srv.metric("pliant_gc_pause_longest_seconds")
     report, traces = analyse(bots, spawns, seconds)
     report.update(
         {
@@ -195,6 +198,13 @@ def run(
             "bots": bots_n,
             "seconds": seconds,
             "server_realtime_factor": info.get("realtime_factor"),
+            # the server's own figures: its worst tick while the bots joined, whether
+            # its physics thread ran real-time, its garbage collections over the run
+            "server_join_lateness_max_steps": info["join_lateness_max_steps"],
+            "server_physics_realtime": info["physics_realtime"],
+            "server_gc_pauses": int(gc_count),
+            "server_gc_pause_mean_ms": 1e3 * gc_total / max(gc_count, 1.0),
+            "server_gc_pause_longest_ms": 1e3 * gc_longest,
             "budgets": BUDGETS,
         }
     )

@@ -66,7 +66,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pliant.client.situations import SITUATIONS, STANCE, with_bones
-from pliant.server import room as _room
+from pliant.server import threads as _threads
 from pliant.server.idle import IdleGate
 from pliant.server.room import Room
 from pliant.server.room_model import AvatarEntry, Placement, RoomModel
@@ -106,12 +106,11 @@ STALL_S = 0.25  # [s] a paced loop this far behind restarts its clock (as Room._
 Clock = Callable[[], float]
 
 
-# The room's thread set-up (pliant.server.room), used as is so that lateness is
+# The room's thread set-up (pliant.server.threads), used as is so that lateness is
 # measured as the server would see it: the interpreter's switch interval lowered, the
-# physics thread's priority and timer slack, the compile thread at the lowest priority.
-SWITCH_INTERVAL_S = _room.SWITCH_INTERVAL_S
-BACKGROUND_NICE = _room.BACKGROUND_NICE
-set_thread_nice = _room.set_thread_nice
+# physics thread's real-time priority (where granted) and timer slack, the compile
+# thread's own set-up.
+SWITCH_INTERVAL_S = _threads.SWITCH_INTERVAL_S
 
 T = TypeVar("T")
 
@@ -122,7 +121,7 @@ def on_physics_thread(fn: Callable[[], T]) -> T:
     error: list[BaseException] = []
 
     def body() -> None:
-        _room.set_up_physics_thread()
+        _threads.set_up_physics_thread()
         try:
             result.append(fn())
         except BaseException as e:  # re-raised on the caller's thread
@@ -506,6 +505,33 @@ def run_ticks(
     return Timing(send_s, step_s, cpu, late, ncon, cross, sum(sim.resets.values()))
 
 
+def paced_floor(
+    steps: int,
+    h: float,
+    clock: Clock = time.perf_counter,
+    sleep: Callable[[float], None] = time.sleep,
+) -> Array:
+    """The machine's floor: `steps` ticks of the room's schedule that do no work.
+
+    The same loop as a paced `run_ticks` (deadline += h, sleep until the deadline,
+    restart the schedule more than STALL_S behind) with nothing in the tick, so its
+    lateness is what the OS and the interpreter alone cost a thread woken every h.
+    -> the lateness of every tick [s].
+    """
+    late = np.empty(steps)
+    gc.collect()
+    deadline = clock()
+    for k in range(steps):
+        now = clock()
+        late[k] = now - deadline
+        deadline += h
+        if now < deadline:
+            sleep(deadline - now)
+        elif now - deadline > STALL_S:
+            deadline = now
+    return late
+
+
 # --- the benchmark ----------------------------------------------------------------------
 
 
@@ -712,7 +738,7 @@ def joins(
 
     def worker() -> None:
         if like_room:
-            set_thread_nice(BACKGROUND_NICE)
+            _threads.set_up_background_thread()
         try:
             time.sleep(hold_s)
             window[0] = clock()
@@ -797,6 +823,11 @@ def joins(
 
     control = on_physics_thread(control_loop) if like_room else control_loop()
     assert control.lateness_s is not None
+
+    def floor_loop() -> Array:
+        return paced_floor(n, h, clock)
+
+    floor = on_physics_thread(floor_loop) if like_room else floor_loop()
     lat = np.array([x for _, x in late]) if late else np.zeros(1)
     # the ticks a swap made late: the swap runs on the tick thread at the start of a tick
     near = {t + d for t in swap_ticks for d in range(1, SWAP_TICKS + 1)}
@@ -808,6 +839,10 @@ def joins(
         # ticks more than one step late, of all: the joins against the room alone
         "ticks_late_over_one_step": int((lat > h).sum()),
         "control_ticks_late_over_one_step": int((control.lateness_s > h).sum()),
+        # the machine alone: the same schedule as long again with no work in a tick
+        "floor_max_lateness_steps": float(floor.max()) / h,
+        "floor_ticks_late_over_one_step": int((floor > h).sum()),
+        "floor_lateness_ms": _ms(floor),
         "timed_ticks": len(late),
         "lateness_ms": _ms(lat),
         "control_lateness_ms": _ms(control.lateness_s),

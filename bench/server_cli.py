@@ -67,6 +67,9 @@ def _run(args: argparse.Namespace) -> int:
             f"{j['timed_ticks']}; the room alone, as long: "
             f"{j['control_ticks_late_over_one_step']}, worst "
             f"{j['control_max_lateness_steps']:.2f} steps"
+            f"\n       a loop doing nothing on the same schedule: "
+            f"{j['floor_ticks_late_over_one_step']}, worst "
+            f"{j['floor_max_lateness_steps']:.2f} steps"
         )
     rec = report["records"]
     print(

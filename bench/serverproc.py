@@ -99,6 +99,16 @@ class ServerProcess:
         result: dict[str, Any] = r.json()
         return result
 
+    def metric(self, name: str) -> float:
+        """One unlabelled sample of /metrics (e.g. pliant_gc_pause_seconds_count)."""
+        r = httpx.get(f"{self.url}/metrics", timeout=10.0)
+        r.raise_for_status()
+        for line in r.text.splitlines():
+            key, _, value = line.partition(" ")
+            if key == name:
+                return float(value)
+        raise KeyError(f"/metrics has no sample {name!r}")
+
     def room(self, name: str) -> dict[str, Any]:
         r = httpx.get(f"{self.url}/rooms/{name}", timeout=10.0)
         r.raise_for_status()

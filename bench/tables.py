@@ -84,7 +84,10 @@ def server(d: dict[str, Any]) -> str:
         f"tick was {j['max_lateness_steps']:.2f} steps late, and "
         f"{j['ticks_late_over_one_step']} of {j['timed_ticks']} ticks more than one step late. "
         f"The same room alone, as long: worst {j['control_max_lateness_steps']:.2f} steps, "
-        f"{j['control_ticks_late_over_one_step']} ticks more than one step late."
+        f"{j['control_ticks_late_over_one_step']} ticks more than one step late. "
+        f"A loop on the same schedule doing nothing at all (the machine's floor): worst "
+        f"{j['floor_max_lateness_steps']:.2f} steps, "
+        f"{j['floor_ticks_late_over_one_step']} ticks more than one step late."
     )
     rec = d.get("records")
     if rec is not None:

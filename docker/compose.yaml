@@ -23,10 +23,12 @@ services:
       PLIANT_ADMIN_KEY: ${PLIANT_ADMIN_KEY:?set PLIANT_ADMIN_KEY (8 characters at least)}
     ports:
       - "${PLIANT_PORT:-8000}:8000"
-    # Lets each room's physics thread raise its priority above the rest of the process
-    # (without it the server runs, with ticks more exposed to a busy machine).
-    cap_add:
-      - SYS_NICE
+    # Let each room's physics thread run real-time (SCHED_FIFO, priority 10) and at
+    # nice -10: the image's user is unprivileged, so it takes these from its limits.
+    # Without them the server runs, with ticks more exposed to a busy machine.
+    ulimits:
+      rtprio: 10
+      nice: 30
     restart: unless-stopped
     stop_grace_period: 10s
 

@@ -26,6 +26,7 @@ from pydantic import BaseModel, Field
 
 from pliant.server.auth import admin_ok
 from pliant.server.config import RoomConfig, ServerConfig
+from pliant.server.gcwatch import GC_PAUSES
 from pliant.server.metrics import render
 from pliant.server.room import Room
 from pliant.server.room_model import Placement
@@ -177,6 +178,7 @@ def create_app(
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        GC_PAUSES.install()
         for name, scene in cfg.rooms:
             await server.create_room(RoomSpec(name=name, scene=scene))
         yield
@@ -218,7 +220,7 @@ def create_app(
 
     @app.get("/metrics", response_class=PlainTextResponse)
     async def metrics() -> Response:
-        text = render((n, h.room.metrics) for n, h in server.hubs.items())
+        text = render(((n, h.room.metrics) for n, h in server.hubs.items()), GC_PAUSES)
         return PlainTextResponse(text, media_type="text/plain; version=0.0.4")
 
     @app.get("/rooms")

@@ -9,6 +9,7 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
+from pliant.server.threads import PHYSICS_REALTIME_PRIORITY
 from pliant.shared.avatar import TIMESTEP
 from pliant.shared.config import check_range
 from pliant.shared.errors import ConfigError
@@ -24,6 +25,8 @@ class RoomConfig:
         max_players: avatars at most.
         require_token: joining needs a token issued through the REST API.
         resume_s: how long a disconnected player's avatar waits for its owner [s].
+        realtime_priority: the physics thread's SCHED_FIFO priority where the OS
+            grants it (1 to 99), 0 for normal scheduling; see pliant.server.threads.
     """
 
     timestep: float = TIMESTEP
@@ -31,6 +34,7 @@ class RoomConfig:
     max_players: int = 32
     require_token: bool = False
     resume_s: float = 10.0
+    realtime_priority: int = PHYSICS_REALTIME_PRIORITY
 
     def __post_init__(self) -> None:
         check_range("timestep", self.timestep, 1e-4, 0.01)
@@ -39,6 +43,7 @@ class RoomConfig:
             raise ConfigError("snapshot_rate must not exceed the physics rate (1 / timestep)")
         check_range("max_players", self.max_players, 1, 64)
         check_range("resume_s", self.resume_s, 0.0, 3600.0)
+        check_range("realtime_priority", self.realtime_priority, 0, 99)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> RoomConfig:

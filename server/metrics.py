@@ -10,6 +10,10 @@ import bisect
 import threading
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from pliant.server.gcwatch import GcPauses
 
 TICK_BUCKETS_S = (0.00025, 0.0005, 0.001, 0.0015, 0.002, 0.003, 0.004, 0.006, 0.008, 0.016, 0.05)
 
@@ -54,6 +58,7 @@ class RoomMetrics:
     rejected: int = 0
     resets: int = 0
     join_lateness_steps: float = 0.0  # the worst next-tick lateness while a join/leave ran
+    physics_realtime: int = 0  # 1 while the physics thread holds a real-time priority
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
 
@@ -61,8 +66,22 @@ def _escape(v: str) -> str:
     return v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
 
 
-def render(rooms: Iterable[tuple[str, RoomMetrics]]) -> str:
-    """The text format for all rooms, one label `room` per series."""
+def _histogram(out: list[str], name: str, h: Histogram, lab: str) -> None:
+    """The bucket, sum and count lines of one histogram series (`lab`: its labels)."""
+    acc = 0
+    sep = "," if lab else ""
+    for bound, c in zip((*h.buckets, float("inf")), h.counts, strict=True):
+        acc += c
+        le = "+Inf" if bound == float("inf") else repr(bound)
+        out.append(f'{name}_bucket{{{lab}{sep}le="{le}"}} {acc}')
+    labels = f"{{{lab}}}" if lab else ""
+    out.append(f"{name}_sum{labels} {h.total!r}")
+    out.append(f"{name}_count{labels} {h.n}")
+
+
+def render(rooms: Iterable[tuple[str, RoomMetrics]], gc: GcPauses | None = None) -> str:
+    """The text format for all rooms, one label `room` per series; `gc`: the
+    process's garbage collections, timed (pliant.server.gcwatch)."""
     rooms = list(rooms)
     out: list[str] = []
 
@@ -72,16 +91,9 @@ def render(rooms: Iterable[tuple[str, RoomMetrics]]) -> str:
 
     family("pliant_tick_duration_seconds", "histogram", "Wall time of one physics step.")
     for name, m in rooms:
-        lab = f'room="{_escape(name)}"'
         with m.lock:
-            h = m.tick_seconds
-            acc = 0
-            for bound, c in zip((*h.buckets, float("inf")), h.counts, strict=True):
-                acc += c
-                le = "+Inf" if bound == float("inf") else repr(bound)
-                out.append(f'pliant_tick_duration_seconds_bucket{{{lab},le="{le}"}} {acc}')
-            out.append(f"pliant_tick_duration_seconds_sum{{{lab}}} {h.total!r}")
-            out.append(f"pliant_tick_duration_seconds_count{{{lab}}} {h.n}")
+            lab = f'room="{_escape(name)}"'
+            _histogram(out, "pliant_tick_duration_seconds", m.tick_seconds, lab)
     simple = (
         (
             "pliant_realtime_factor",
@@ -105,6 +117,12 @@ def render(rooms: Iterable[tuple[str, RoomMetrics]]) -> str:
             "Worst tick lateness while a join or leave was under way, in steps.",
             "join_lateness_steps",
         ),
+        (
+            "pliant_physics_realtime",
+            "gauge",
+            "1 while the room's physics thread holds a real-time priority (SCHED_FIFO).",
+            "physics_realtime",
+        ),
     )
     for metric, kind, help_, attr in simple:
         family(metric, kind, help_)
@@ -112,4 +130,13 @@ def render(rooms: Iterable[tuple[str, RoomMetrics]]) -> str:
             out.append(f'{metric}{{room="{_escape(name)}"}} {getattr(m, attr)!r}')
     family("pliant_rooms", "gauge", "Rooms running.")
     out.append(f"pliant_rooms {len(rooms)}")
+    if gc is not None:
+        family(
+            "pliant_gc_pause_seconds",
+            "histogram",
+            "Garbage collections of the server process (every physics thread waits for one).",
+        )
+        _histogram(out, "pliant_gc_pause_seconds", gc.seconds, "")
+        family("pliant_gc_pause_longest_seconds", "gauge", "The longest garbage collection.")
+        out.append(f"pliant_gc_pause_longest_seconds {gc.longest_s!r}")
     return "\n".join(out) + "\n"

@@ -3,7 +3,9 @@
 Threads and ownership:
 - the physics thread owns `sim` once started: it applies each player's
   record (from the jitter buffers), steps at a fixed rate against an injected
-  clock, and emits a Snapshot every 1/snapshot_rate seconds of simulated time;
+  clock, and emits a Snapshot every 1/snapshot_rate seconds of simulated time.
+  It runs real-time where the OS grants it, and gives that up while it cannot
+  keep real time (`pliant.server.threads`);
 - the asyncio side (app.py) fills jitter buffers and asks for joins and
   leaves. A join compiles the new model on a background thread of the lowest
   OS priority and hands it to the physics thread, which swaps it in at a tick
@@ -22,10 +24,7 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import contextlib
-import ctypes
-import functools
 import logging
-import os
 import queue
 import sys
 import threading
@@ -47,6 +46,15 @@ from pliant.server.room_model import AvatarEntry, Placement, RoomModel
 from pliant.server.scene import Scene
 from pliant.server.simulation import MainSimulation
 from pliant.server.snapshot import build_snapshot
+from pliant.server.threads import (
+    SWITCH_INTERVAL_S,
+    RealtimeGuard,
+    background_executor,
+    in_background,
+    set_normal,
+    set_realtime,
+    set_up_physics_thread,
+)
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.config import Method
 from pliant.shared.control.tracker import PliantTracker
@@ -58,78 +66,6 @@ Array = npt.NDArray[np.float64]
 T = TypeVar("T")
 
 log = logging.getLogger("pliant.room")
-
-#: The physics thread needs the GIL every tick (2 ms); with the interpreter's default
-#: switch interval (5 ms) a busy asyncio thread (encoding snapshots) could hold it for
-#: two and a half ticks. Room.start lowers the interval to this.
-SWITCH_INTERVAL_S = 0.0005
-#: OS priorities (nice values, Linux): the background thread that compiles models and
-#: builds avatars runs at the lowest, so it never takes a core from a physics thread; a
-#: physics thread asks for a higher one (granted only with CAP_SYS_NICE: `cap_add:
-#: [SYS_NICE]` in docker/compose.yaml; without it, it keeps the default).
-BACKGROUND_NICE = 19
-PHYSICS_NICE = -10
-
-_background: concurrent.futures.ThreadPoolExecutor | None = None
-_background_lock = threading.Lock()
-
-
-def set_thread_nice(nice: int) -> bool:
-    """Set the calling thread's nice value (Linux: a thread id is a process id to
-    setpriority). -> whether it worked."""
-    if not sys.platform.startswith("linux"):  # elsewhere the id would name a process
-        return False
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
-    except (AttributeError, OSError):
-        return False
-    return True
-
-
-#: How late the kernel may wake the physics thread from a sleep [ns] (Linux's default
-#: timer slack is 50 us). `pliant bench server --quick --scenarios pairs --avatars 16`
-#: reports the paced tick lateness: its p50 went from 0.11 to 0.06 ms; p99 and the
-#: worst tick stay in this machine's noise.
-PHYSICS_TIMER_SLACK_NS = 1
-_PR_SET_TIMERSLACK = 29
-
-
-def set_timer_slack(ns: int) -> bool:
-    """Set the calling thread's timer slack (Linux prctl). -> whether it worked."""
-    if not sys.platform.startswith("linux"):
-        return False
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        return int(libc.prctl(_PR_SET_TIMERSLACK, ns, 0, 0, 0)) == 0
-    except (OSError, AttributeError):
-        return False
-
-
-def set_up_physics_thread() -> None:
-    """What a room's physics thread does first: a raised OS priority (where granted)
-    and a 1 ns timer slack (benchmarks that time a tick do the same)."""
-    set_thread_nice(PHYSICS_NICE)
-    set_timer_slack(PHYSICS_TIMER_SLACK_NS)
-
-
-def _background_executor() -> concurrent.futures.ThreadPoolExecutor:
-    global _background
-    with _background_lock:
-        if _background is None:
-            _background = concurrent.futures.ThreadPoolExecutor(
-                1,
-                thread_name_prefix="pliant-compile",
-                initializer=set_thread_nice,
-                initargs=(BACKGROUND_NICE,),
-            )
-        return _background
-
-
-async def in_background(fn: Callable[..., T], *args: Any) -> T:
-    """Run `fn(*args)` on the low-priority background thread (model compiles, avatar
-    builds: MuJoCo work that takes tens of milliseconds of CPU)."""
-    loop = asyncio.get_running_loop()
-    return await loop.run_in_executor(_background_executor(), functools.partial(fn, *args))
 
 
 class JoinError(PliantError):
@@ -269,9 +205,11 @@ class Room:
     # --- the physics thread ---------------------------------------------------------
 
     def _run(self) -> None:
-        set_up_physics_thread()
+        realtime = set_up_physics_thread(self.config.realtime_priority)
+        with self.metrics.lock:
+            self.metrics.physics_realtime = int(realtime)
         try:
-            self._loop()
+            self._loop(RealtimeGuard() if realtime else None)
         except BaseException as e:  # a bug: say so, and let /healthz report the room
             self.error = e
             log.exception("room %r: the physics thread stopped", self.name)
@@ -283,7 +221,9 @@ class Room:
             except Exception:  # a listener's bug must not stop the physics
                 log.exception("room %r: a listener failed", self.name)
 
-    def _loop(self) -> None:
+    def _loop(self, guard: RealtimeGuard | None) -> None:
+        """guard: keeps the thread's real-time priority while it keeps real time
+        (None: it runs with normal scheduling throughout)."""
         h = self.config.timestep
         snap_dt = 1.0 / self.config.snapshot_rate
         next_snap = float(self.sim.data.time)
@@ -315,11 +255,28 @@ class Room:
                 if self._in_join:
                     m = self.metrics
                     m.join_lateness_steps = max(m.join_lateness_steps, late / h)
+            if guard is not None:
+                change = guard.tick(t1, -late)
+                if change is not None and not self._set_realtime(change):
+                    guard = None  # the OS no longer grants it: stay as we are
             if late < 0:
                 with self.idle.lend(-late):
                     self._sleep(-late)
             elif late > 0.25:  # far behind (a stall): do not try to catch up in a burst
                 deadline = self._clock()
+
+    def _set_realtime(self, realtime: bool) -> bool:
+        """Ask for real-time scheduling, or drop to normal. -> whether it worked."""
+        if realtime:
+            ok = set_realtime(self.config.realtime_priority)
+            what = "keeps real time again: real-time priority" if ok else "was refused real time"
+        else:
+            ok = set_normal()
+            what = "is behind real time: normal scheduling"
+        log.info("room %r: the physics thread %s", self.name, what)
+        with self.metrics.lock:
+            self.metrics.physics_realtime = int(realtime and ok)
+        return ok
 
     def _run_jobs(self) -> None:
         while True:
@@ -338,7 +295,7 @@ class Room:
             before = _states(self.sim) if self._swap_listeners else {}
             retired: list[object] = [self.sim.swap(job.room)]
             seconds = time.perf_counter() - t0
-            _background_executor().submit(self._dispose, retired)
+            background_executor().submit(self._dispose, retired)
             self._pending_joined += job.joined
             self._pending_left += job.left
             if self._swap_listeners:
@@ -580,6 +537,7 @@ class Room:
             rtf = self.metrics.realtime_factor
             p99 = self.metrics.tick_seconds.quantile(0.99)
             join_late = self.metrics.join_lateness_steps
+            realtime = bool(self.metrics.physics_realtime)
         return {
             "name": self.name,
             "scene": self.scene.name,
@@ -596,6 +554,7 @@ class Room:
             "realtime_factor": rtf,
             "tick_p99_s": p99,
             "join_lateness_max_steps": join_late,
+            "physics_realtime": realtime,
         }
 
     def geometry(self) -> dict[str, Any]:

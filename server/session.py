@@ -21,7 +21,8 @@ from fastapi import WebSocket
 from starlette.websockets import WebSocketState
 
 from pliant.server.player import Player
-from pliant.server.room import JoinError, in_background
+from pliant.server.room import JoinError
+from pliant.server.threads import in_background
 from pliant.shared.avatar import AvatarDescription, AvatarModel, build_avatar
 from pliant.shared.config import Method
 from pliant.shared.errors import ConfigError, PliantError

@@ -70,8 +70,16 @@ def test_joins_report_the_worst_lateness_in_steps(report: tuple[dict[str, Any], 
     assert j["resets"] == 0
     # the same room alone, as long, is the machine's own lateness to compare with
     assert _positive(j["control_max_lateness_steps"])
-    for key in ("ticks_late_over_one_step", "control_ticks_late_over_one_step"):
+    for key in (
+        "ticks_late_over_one_step",
+        "control_ticks_late_over_one_step",
+        "floor_ticks_late_over_one_step",
+    ):
         assert 0 <= j[key] <= j["timed_ticks"]
+    # and a loop doing nothing on that schedule, the machine's floor
+    floor = j["floor_lateness_ms"]
+    assert 0 <= floor["p50"] <= floor["p99"] <= floor["max"]
+    assert j["floor_max_lateness_steps"] == pytest.approx(floor["max"] / 1e3 / rep["timestep"])
     assert j["timed_ticks"] > 0
 
 
@@ -102,3 +110,34 @@ def test_scripts_loop_past_their_end() -> None:
     z = np.zeros((10, 1))
     sc = server.Script("x", z, z, z, np.zeros(1), 1.0, 0.0, period=4)
     assert [sc.index(k) for k in (0, 9, 10, 13, 14)] == [0, 9, 6, 9, 6]
+
+
+class _Clock:
+    """A clock that sleeps exactly as asked, plus the overshoot given for each sleep."""
+
+    def __init__(self, overshoot: list[float]):
+        self.t = 0.0
+        self.overshoot = overshoot
+
+    def __call__(self) -> float:
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        self.t += s + (self.overshoot.pop(0) if self.overshoot else 0.0)
+
+
+def test_the_floor_is_the_lateness_of_a_schedule_with_no_work() -> None:
+    h = 0.002
+    clock = _Clock([0.0, 0.003, 0.0, 0.0])
+    late = server.paced_floor(5, h, clock, clock.sleep)
+    # the second sleep overshot by 3 ms: the next tick is 3 ms late, and the one
+    # after it starts at once (1 ms late: it catches up, it does not skip)
+    assert late.tolist() == pytest.approx([0.0, 0.0, 0.003, 0.001, 0.0])
+
+
+def test_the_floor_restarts_its_schedule_after_a_stall() -> None:
+    h = 0.002
+    clock = _Clock([server.STALL_S + 0.1])
+    late = server.paced_floor(3, h, clock, clock.sleep)
+    assert late[1] == pytest.approx(server.STALL_S + 0.1)
+    assert late[2] == pytest.approx(0.0)  # a new schedule from the stall on

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import gc
 import re
 
 import numpy as np
 
+from pliant.server.gcwatch import GcPauses
 from pliant.server.metrics import Histogram, RoomMetrics, render
 from pliant.shared.protocol import Error, Ping, Snapshot, Upstream, encode
 
@@ -18,13 +20,17 @@ FAMILIES = {
     "pliant_rejected_messages_total": "counter",
     "pliant_avatar_resets_total": "counter",
     "pliant_join_lateness_max_steps": "gauge",
+    "pliant_physics_realtime": "gauge",
     "pliant_rooms": "gauge",
 }
+GC_FAMILY = {"pliant_gc_pause_seconds": "histogram", "pliant_gc_pause_longest_seconds": "gauge"}
 LABEL = r'[a-z_]+="(?:[^"\\]|\\.)*"'
 SAMPLE = re.compile(rf"^([a-z_]+)(\{{{LABEL}(?:,{LABEL})*\}})? (\S+)$")
 
 
-def parse(text: str) -> dict[str, dict[str, float]]:
+def parse(
+    text: str, families: dict[str, str] = FAMILIES | GC_FAMILY
+) -> dict[str, dict[str, float]]:
     """Check the exposition format line by line -> {family: {labels: value}}."""
     assert text.endswith("\n")
     types: dict[str, str] = {}
@@ -44,7 +50,7 @@ def parse(text: str) -> dict[str, dict[str, float]]:
         family = re.sub(r"_(bucket|sum|count)$", "", name) if name not in types else name
         assert family in types, f"{name} has no TYPE line before it"
         out.setdefault(name, {})[labels] = float(value)
-    assert types == FAMILIES
+    assert types == families
     return out
 
 
@@ -53,7 +59,12 @@ def test_render_writes_the_text_format() -> None:
     for v in (0.0001, 0.0004, 0.0004, 0.003, 1.0):
         m.tick_seconds.observe(v)
     m.players, m.bytes_in, m.realtime_factor = 2, 1234, 0.998
-    s = parse(render([("a", m), ('we"ird\\', RoomMetrics())]))
+    times = iter([0.0, 0.004])
+    pauses = GcPauses(clock=lambda: next(times))
+    pauses.seconds = Histogram((0.001, 0.01))
+    pauses("start", {})
+    pauses("stop", {})
+    s = parse(render([("a", m), ('we"ird\\', RoomMetrics())], pauses))
     buckets = s["pliant_tick_duration_seconds_bucket"]
     assert buckets['{room="a",le="0.00025"}'] == 1
     assert buckets['{room="a",le="0.0005"}'] == 3
@@ -68,6 +79,19 @@ def test_render_writes_the_text_format() -> None:
     assert s["pliant_bytes_received_total"]['{room="a"}'] == 1234
     assert '{room="we\\"ird\\\\"}' in s["pliant_players"]  # label values escaped
     assert s["pliant_rooms"][""] == 2
+    # the process's garbage collections: one series, no room label
+    assert s["pliant_gc_pause_seconds_bucket"] == {
+        '{le="0.001"}': 0,
+        '{le="0.01"}': 1,
+        '{le="+Inf"}': 1,
+    }
+    assert s["pliant_gc_pause_seconds_count"][""] == 1
+    assert s["pliant_gc_pause_seconds_sum"][""] == 0.004
+    assert s["pliant_gc_pause_longest_seconds"][""] == 0.004
+
+
+def test_without_a_gc_histogram_there_is_no_gc_family() -> None:
+    parse(render([("a", RoomMetrics())]), FAMILIES)
 
 
 def test_histogram_quantiles() -> None:
@@ -148,6 +172,10 @@ def test_the_series_move_with_the_room(server, http, new_room, hello, wire, avat
             what="more ticks",
         )
         assert room.metrics.tick_seconds.quantile(0.5) <= 0.002  # a tick fits its step
+        # garbage collections are timed, whichever thread of the process starts them
+        collections = scrape()["pliant_gc_pause_seconds_count"][""]
+        gc.collect()
+        assert scrape()["pliant_gc_pause_seconds_count"][""] >= collections + 1
         await peer.leave()
         await wire.until(lambda: value(scrape(), "pliant_players") == 0, what="the leave")
 

@@ -1,0 +1,23 @@
+"""`pliant bench room` end to end: a real server process, real bots, the report."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from pliant.bench import room
+
+
+def test_the_room_benchmark_reports_what_crossed_the_wire_and_the_server(
+    tmp_path: Path,
+) -> None:
+    report = room.run(tmp_path, bots_n=2, scenario_name="hug", seconds=3.0)
+    assert json.loads((tmp_path / "room.json").read_text()) == report
+    assert (tmp_path / "room.png").stat().st_size > 0
+    assert report["bots"] == 2 and set(report["within_budget"]) == set(room.BUDGETS)
+    assert 0.0 < report["latency_ms"]["p50"] <= report["latency_ms"]["p99"]
+    # the server's own figures: two joins happened, so the worst tick during them is known
+    assert report["server_join_lateness_max_steps"] >= 0.0
+    assert isinstance(report["server_physics_realtime"], bool)
+    assert report["server_gc_pauses"] >= 1  # its start-up collection, at least
+    assert 0.0 < report["server_gc_pause_mean_ms"] <= report["server_gc_pause_longest_ms"]
