@@ -198,9 +198,11 @@ def run(
             "bots": bots_n,
             "seconds": seconds,
             "server_realtime_factor": info.get("realtime_factor"),
-            # the server's own figures: its worst tick while the bots joined, whether
-            # its physics thread ran real-time, its garbage collections over the run
+            # the server's own figures: its worst next-tick lateness over the ticks
+            # that ran while the bots joined (0: none ended past the next deadline),
+            # whether its physics thread ran real-time, its garbage collections
             "server_join_lateness_max_steps": info["join_lateness_max_steps"],
+            "server_join_ticks": info["join_ticks"],
             "server_physics_realtime": info["physics_realtime"],
             "server_gc_pauses": int(gc_count),
             "server_gc_pause_mean_ms": 1e3 * gc_total / max(gc_count, 1.0),

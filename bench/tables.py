@@ -63,6 +63,15 @@ def room(d: dict[str, Any]) -> str:
     ]
     rows = ["| figure | measured | budget |", "|---|---|---|"]
     rows += [f"| {name} | {value} | {budget} |" for name, value, budget in lines]
+    if "server_join_ticks" in d:
+        rt = "ran real-time" if d["server_physics_realtime"] else "ran with normal scheduling"
+        rows.append(
+            f"\nThe server's own figures in the same run (`server_*` in `room.json`): its "
+            f"physics thread {rt}; over the {d['server_join_ticks']} ticks that ran during "
+            f"the joins, the worst ended {d['server_join_lateness_max_steps']:.2f} steps past "
+            f"the next tick's deadline (0: none did); {d['server_gc_pauses']} garbage "
+            f"collections, the longest {d['server_gc_pause_longest_ms']:.1f} ms."
+        )
     return "\n".join(rows)
 
 

@@ -58,6 +58,7 @@ class RoomMetrics:
     rejected: int = 0
     resets: int = 0
     join_lateness_steps: float = 0.0  # the worst next-tick lateness while a join/leave ran
+    join_ticks: int = 0  # the ticks that ran while a join/leave ran (join_lateness_steps's)
     physics_realtime: int = 0  # 1 while the physics thread holds a real-time priority
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 

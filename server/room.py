@@ -255,6 +255,7 @@ class Room:
                 if self._in_join:
                     m = self.metrics
                     m.join_lateness_steps = max(m.join_lateness_steps, late / h)
+                    m.join_ticks += 1
             if guard is not None:
                 change = guard.tick(t1, -late)
                 if change is not None and not self._set_realtime(change):
@@ -537,6 +538,7 @@ class Room:
             rtf = self.metrics.realtime_factor
             p99 = self.metrics.tick_seconds.quantile(0.99)
             join_late = self.metrics.join_lateness_steps
+            join_ticks = self.metrics.join_ticks
             realtime = bool(self.metrics.physics_realtime)
         return {
             "name": self.name,
@@ -554,6 +556,7 @@ class Room:
             "realtime_factor": rtf,
             "tick_p99_s": p99,
             "join_lateness_max_steps": join_late,
+            "join_ticks": join_ticks,
             "physics_realtime": realtime,
         }
 

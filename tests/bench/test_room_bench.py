@@ -16,8 +16,9 @@ def test_the_room_benchmark_reports_what_crossed_the_wire_and_the_server(
     assert (tmp_path / "room.png").stat().st_size > 0
     assert report["bots"] == 2 and set(report["within_budget"]) == set(room.BUDGETS)
     assert 0.0 < report["latency_ms"]["p50"] <= report["latency_ms"]["p99"]
-    # the server's own figures: two joins happened, so the worst tick during them is known
-    assert report["server_join_lateness_max_steps"] >= 0.0
+    # the server's own figures: two joins happened and the room ticked through them
+    assert report["server_join_ticks"] > 0
+    assert 0.0 <= report["server_join_lateness_max_steps"] < 1e3
     assert isinstance(report["server_physics_realtime"], bool)
     assert report["server_gc_pauses"] >= 1  # its start-up collection, at least
     assert 0.0 < report["server_gc_pause_mean_ms"] <= report["server_gc_pause_longest_ms"]

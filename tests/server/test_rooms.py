@@ -73,6 +73,7 @@ def test_joins_and_leaves_keep_everyone_elses_state_exactly(avatar: AvatarModel,
     # measured, not bounded here (a benchmark figure): the worst tick during the changes
     late = room.info()["join_lateness_max_steps"]
     assert math.isfinite(late) and late == room.metrics.join_lateness_steps
+    assert room.info()["join_ticks"] > 0  # over the ticks that ran during the changes
 
 
 def test_swapped_out_models_are_freed_while_the_room_runs(avatar: AvatarModel, wire) -> None:

@@ -1,0 +1,58 @@
+"""`pliant bench tables`: the README's tables, from the benchmarks' JSON."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from pliant.bench import tables
+
+BUDGETS = {
+    "max_penetration_mm": 10.0,
+    "fidelity_rad_rms": 2e-3,
+    "latency_p99_ms": 100.0,
+    "up_kBps_per_client": 30.0,
+    "down_kBps_per_avatar": 8.0,
+}
+
+
+def _room(**extra: Any) -> dict[str, Any]:
+    return {
+        "budgets": BUDGETS,
+        "latency_ms": {"p50": 22.7, "p99": 30.8},
+        "max_penetration_mm": 3.42,
+        "fidelity_rad_rms": 5.41e-5,
+        "up_kBps_per_client": 16.4,
+        "down_kBps_per_avatar": 5.38,
+        **extra,
+    }
+
+
+def test_the_room_table_has_a_row_per_figure_and_its_budget() -> None:
+    text = tables.room(_room())
+    assert "| max penetration [mm] | 3.4 | 10.0 |" in text
+    assert "| latency p50 / p99 [ms] | 23 / 31 | p99 100.0 |" in text
+    assert "own figures" not in text  # an older report, without the server's figures
+
+
+def test_the_room_table_says_what_the_server_measured() -> None:
+    text = tables.room(
+        _room(
+            server_join_ticks=18,
+            server_join_lateness_max_steps=1.5,
+            server_physics_realtime=False,
+            server_gc_pauses=5,
+            server_gc_pause_longest_ms=2.3,
+        )
+    )
+    assert "ran with normal scheduling" in text
+    assert "over the 18 ticks" in text and "1.50 steps" in text
+    assert "5 garbage collections, the longest 2.3 ms" in text
+
+
+def test_tables_are_made_for_the_reports_there_are(tmp_path: Path) -> None:
+    (tmp_path / "room").mkdir()
+    (tmp_path / "room" / "room.json").write_text(json.dumps(_room()))
+    out = tables.tables(tmp_path)
+    assert set(out) == {"room"} and out["room"] == tables.room(_room())
