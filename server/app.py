@@ -24,7 +24,7 @@ from fastapi import FastAPI, Header, HTTPException, Request, WebSocket, WebSocke
 from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse, Response
 from pydantic import BaseModel, Field
 
-from pliant.server.auth import admin_ok
+from pliant.server.auth import MAX_TOKEN_TTL_S, admin_ok
 from pliant.server.config import RoomConfig, ServerConfig
 from pliant.server.gcwatch import GC_PAUSES
 from pliant.server.metrics import render
@@ -61,6 +61,12 @@ class RoomSpec(BaseModel):
 
 class TokenRequest(BaseModel):
     player_name: str = Field(min_length=1, max_length=32)
+    ttl_s: float | None = Field(
+        default=None,
+        gt=0.0,
+        le=MAX_TOKEN_TTL_S,
+        description="seconds the token is good for; omitted: until revoked",
+    )
 
 
 class RoomExists(PliantError):
@@ -253,12 +259,22 @@ def create_app(
     @app.post("/rooms/{name}/tokens", status_code=201)
     async def issue_token(
         name: str, body: TokenRequest, x_admin_key: str | None = Header(default=None)
-    ) -> dict[str, str]:
+    ) -> dict[str, Any]:
         need_admin(x_admin_key)
         return {
-            "token": hub_of(name).room.tokens.issue(body.player_name),
+            "token": hub_of(name).room.tokens.issue(body.player_name, body.ttl_s),
             "player_name": body.player_name,
+            "ttl_s": body.ttl_s,
         }
+
+    @app.delete("/rooms/{name}/tokens/{token}", status_code=204)
+    async def revoke_token(
+        name: str, token: str, x_admin_key: str | None = Header(default=None)
+    ) -> Response:
+        need_admin(x_admin_key)
+        if not hub_of(name).room.tokens.revoke(token):
+            raise HTTPException(404, f"room {name!r} has no such token (or it expired)")
+        return Response(status_code=204)
 
     @app.websocket("/ws/{name}")
     async def ws(websocket: WebSocket, name: str) -> None:

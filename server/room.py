@@ -133,7 +133,7 @@ class Room:
         self.idle = IdleGate()  # the physics thread lends its sleeps to the compile thread
         self.spawns = spawns or default_spawns()
         self.metrics = RoomMetrics()
-        self.tokens = Tokens()
+        self.tokens = Tokens(clock)
         self.players: dict[int, Player] = {}
         self._clock, self._sleep = clock, sleep
         self._lock = threading.Lock()
@@ -208,6 +208,15 @@ class Room:
         realtime = set_up_physics_thread(self.config.realtime_priority)
         with self.metrics.lock:
             self.metrics.physics_realtime = int(realtime)
+        if realtime:
+            log.info("room %r: the physics thread runs real-time", self.name)
+        elif self.config.realtime_priority > 0:
+            log.warning(
+                "room %r: the OS refused the physics thread real-time scheduling (it needs "
+                "CAP_SYS_NICE or RLIMIT_RTPRIO >= %d); ticks are more exposed to a busy host",
+                self.name,
+                self.config.realtime_priority,
+            )
         try:
             self._loop(RealtimeGuard() if realtime else None)
         except BaseException as e:  # a bug: say so, and let /healthz report the room

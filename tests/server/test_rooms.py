@@ -186,6 +186,44 @@ def test_a_token_room_needs_a_token_issued_under_the_admin_key(
     assert http.get("/rooms/vip").json()["require_token"] is True
 
 
+def test_join_tokens_expire_and_can_be_revoked(server, http, admin, new_room, hello, wire) -> None:
+    new_room("guarded", require_token=True)
+
+    def issue(**body: object) -> str:
+        r = http.post("/rooms/guarded/tokens", json={"player_name": "ada", **body}, headers=admin)
+        assert r.status_code == 201, r.text
+        return str(r.json()["token"])
+
+    short, kept, withdrawn = issue(ttl_s=0.3), issue(ttl_s=60.0), issue()
+    assert (
+        http.post(
+            "/rooms/guarded/tokens", json={"player_name": "ada", "ttl_s": -1}, headers=admin
+        ).status_code
+        == 422
+    )  # a lifetime must be positive
+    # revoking needs the admin key, and names a token the room knows
+    assert http.delete(f"/rooms/guarded/tokens/{withdrawn}").status_code == 401
+    assert http.delete(f"/rooms/guarded/tokens/{withdrawn}", headers=admin).status_code == 204
+    assert http.delete(f"/rooms/guarded/tokens/{withdrawn}", headers=admin).status_code == 404
+    assert http.delete(f"/rooms/nowhere/tokens/{kept}", headers=admin).status_code == 404
+
+    async def attempt(token: str) -> Welcome | Refuse:
+        peer = await wire.Peer.open(server.ws_url("guarded"))
+        await peer.send(hello("ada", token=token, mode="spectator"))
+        reply = await peer.next(Welcome, Refuse)
+        await peer.leave()
+        return reply
+
+    async def scenario() -> list[Welcome | Refuse]:
+        await asyncio.sleep(0.4)  # the short one has expired
+        return [await attempt(short), await attempt(withdrawn), await attempt(kept)]
+
+    expired, revoked, good = wire.run(scenario())
+    assert isinstance(expired, Refuse) and expired.code == "bad_token"
+    assert isinstance(revoked, Refuse) and revoked.code == "bad_token"
+    assert isinstance(good, Welcome)
+
+
 def test_a_dropped_player_can_resume_then_is_removed_after_resume_s(
     server, http, new_room, hello, wire
 ) -> None:

@@ -150,7 +150,8 @@ class _Clock:
 
     def sleep(self, s: float) -> None:
         self.t += s
-        time.sleep(0)  # let the test's thread run
+        time.sleep(1e-4)  # really sleep a little: a real-time thread that never
+        # blocks keeps its core from everything else
 
 
 def _until(cond: Callable[[], bool], what: str, timeout: float = 10.0) -> None:
