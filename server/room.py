@@ -47,13 +47,12 @@ from pliant.server.scene import Scene
 from pliant.server.simulation import MainSimulation
 from pliant.server.snapshot import build_snapshot
 from pliant.server.threads import (
+    REALTIME_SLOTS,
     SWITCH_INTERVAL_S,
-    RealtimeGuard,
+    PhysicsPriority,
+    RealtimeSlots,
     background_executor,
     in_background,
-    set_normal,
-    set_realtime,
-    set_up_physics_thread,
 )
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.config import Method
@@ -125,8 +124,12 @@ class Room:
         spawns: list[Placement] | None = None,
         clock: Clock = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
+        realtime_slots: RealtimeSlots = REALTIME_SLOTS,
     ) -> None:
+        """realtime_slots: how many rooms' physics threads may run real-time at once
+        (shared by the process's rooms unless a test gives a room its own)."""
         self.name = name
+        self._realtime_slots = realtime_slots
         self.config = config or RoomConfig()
         self.scene = scene
         self.sim = MainSimulation(scene, self.config.timestep)
@@ -205,23 +208,36 @@ class Room:
     # --- the physics thread ---------------------------------------------------------
 
     def _run(self) -> None:
-        realtime = set_up_physics_thread(self.config.realtime_priority)
+        priority = PhysicsPriority(self.config.realtime_priority, self._realtime_slots)
+        priority.start()
+        self._priority_changed(priority)
+        try:
+            self._loop(priority)
+        except BaseException as e:  # a bug: say so, and let /healthz report the room
+            self.error = e
+            log.exception("room %r: the physics thread stopped", self.name)
+        finally:
+            priority.stop()
+
+    def _priority_changed(self, p: PhysicsPriority) -> None:
         with self.metrics.lock:
-            self.metrics.physics_realtime = int(realtime)
-        if realtime:
+            self.metrics.physics_realtime = int(p.realtime)
+        if p.realtime:
             log.info("room %r: the physics thread runs real-time", self.name)
-        elif self.config.realtime_priority > 0:
+        elif p.refused:
             log.warning(
                 "room %r: the OS refused the physics thread real-time scheduling (it needs "
                 "CAP_SYS_NICE or RLIMIT_RTPRIO >= %d); ticks are more exposed to a busy host",
                 self.name,
-                self.config.realtime_priority,
+                p.priority,
             )
-        try:
-            self._loop(RealtimeGuard() if realtime else None)
-        except BaseException as e:  # a bug: say so, and let /healthz report the room
-            self.error = e
-            log.exception("room %r: the physics thread stopped", self.name)
+        elif p.enabled:
+            log.info(
+                "room %r: the physics thread runs with normal scheduling (behind real time, "
+                "or all %d real-time slots taken: one core is kept for the rest)",
+                self.name,
+                p.slots.slots,
+            )
 
     def _tell(self, listeners: list[Callable[[Any], None]], what: object) -> None:
         for listener in listeners:
@@ -230,9 +246,9 @@ class Room:
             except Exception:  # a listener's bug must not stop the physics
                 log.exception("room %r: a listener failed", self.name)
 
-    def _loop(self, guard: RealtimeGuard | None) -> None:
-        """guard: keeps the thread's real-time priority while it keeps real time
-        (None: it runs with normal scheduling throughout)."""
+    def _loop(self, priority: PhysicsPriority) -> None:
+        """priority: the thread's scheduling, told of every tick (it keeps real time
+        only while the thread does)."""
         h = self.config.timestep
         snap_dt = 1.0 / self.config.snapshot_rate
         next_snap = float(self.sim.data.time)
@@ -265,28 +281,13 @@ class Room:
                     m = self.metrics
                     m.join_lateness_steps = max(m.join_lateness_steps, late / h)
                     m.join_ticks += 1
-            if guard is not None:
-                change = guard.tick(t1, -late)
-                if change is not None and not self._set_realtime(change):
-                    guard = None  # the OS no longer grants it: stay as we are
+            if priority.tick(t1, -late):
+                self._priority_changed(priority)
             if late < 0:
                 with self.idle.lend(-late):
                     self._sleep(-late)
             elif late > 0.25:  # far behind (a stall): do not try to catch up in a burst
                 deadline = self._clock()
-
-    def _set_realtime(self, realtime: bool) -> bool:
-        """Ask for real-time scheduling, or drop to normal. -> whether it worked."""
-        if realtime:
-            ok = set_realtime(self.config.realtime_priority)
-            what = "keeps real time again: real-time priority" if ok else "was refused real time"
-        else:
-            ok = set_normal()
-            what = "is behind real time: normal scheduling"
-        log.info("room %r: the physics thread %s", self.name, what)
-        with self.metrics.lock:
-            self.metrics.physics_realtime = int(realtime and ok)
-        return ok
 
     def _run_jobs(self) -> None:
         while True:

@@ -10,7 +10,9 @@
   scheduling, and /metrics says so (`pliant_physics_realtime`).
 - `RealtimeGuard` takes the real-time priority back from a physics thread that
   stops keeping real time, as it would otherwise hold a core from the asyncio
-  loop and the other rooms.
+  loop and the other rooms; `RealtimeSlots` lets at most cpus - 1 physics
+  threads hold it at once, so that rooms that each keep time cannot together
+  take every core; `PhysicsPriority` is one thread's scheduling over its life.
 - The background thread (model compiles, avatar builds) runs at the lowest
   priority, with normal scheduling whoever started it. (Giving it a real-time
   priority below the physics thread's, so that it cannot be preempted while it
@@ -171,6 +173,108 @@ class RealtimeGuard:
             self.realtime = True
             return True
         return None
+
+
+def _cpus() -> int:
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+class RealtimeSlots:
+    """How many physics threads of the process may hold real time at once.
+
+    Each RealtimeGuard watches its own thread only: five rooms that each keep real
+    time at 40 % of a core would, all real-time on two cores, leave the asyncio
+    loop nothing but the kernel's 5 %. So one core is always left to the rest:
+    at most cpus - 1 physics threads hold real time (at least one). A room that
+    finds no slot free runs with normal scheduling and asks again later.
+    """
+
+    def __init__(self, slots: int | None = None) -> None:
+        self.slots = max(1, _cpus() - 1) if slots is None else slots
+        self._taken = 0
+        self._lock = threading.Lock()
+
+    def take(self) -> bool:
+        with self._lock:
+            if self._taken >= self.slots:
+                return False
+            self._taken += 1
+            return True
+
+    def give(self) -> None:
+        with self._lock:
+            self._taken = max(0, self._taken - 1)
+
+    @property
+    def taken(self) -> int:
+        with self._lock:
+            return self._taken
+
+
+#: The process's slots (rooms share them).
+REALTIME_SLOTS = RealtimeSlots()
+
+
+class PhysicsPriority:
+    """A physics thread's scheduling over its life (call every method on that thread).
+
+    `start` gives it nice -10 and a 1 ns timer slack, and real time at `priority`
+    if a slot is free and the OS grants it; `tick` lets the guard give real time up
+    while the thread cannot keep real time, and ask again (a slot permitting) once
+    it can; `stop` gives it back. Once the OS refuses, it is not asked again.
+    """
+
+    def __init__(
+        self, priority: int, slots: RealtimeSlots, guard: RealtimeGuard | None = None
+    ) -> None:
+        self.priority = priority
+        self.slots = slots
+        self.guard = guard or RealtimeGuard()
+        self.realtime = False
+        self.refused = False  # the OS said no: normal scheduling for good
+        self.enabled = priority > 0
+
+    def start(self) -> bool:
+        """-> whether the thread runs real-time now."""
+        set_up_physics_thread(0)
+        if self.enabled:
+            self.realtime = self._ask()
+        self.guard.realtime = self.realtime
+        return self.realtime
+
+    def tick(self, now: float, sleep_s: float) -> bool:
+        """Count one tick (see RealtimeGuard.tick). -> whether the scheduling changed."""
+        if not self.enabled:
+            return False
+        change = self.guard.tick(now, sleep_s)
+        if change is None:
+            return False
+        if change:
+            self.realtime = self._ask()
+            self.guard.realtime = self.realtime  # no slot: ask again after a window
+            return self.realtime
+        self._drop()
+        return True
+
+    def stop(self) -> None:
+        if self.realtime:
+            self._drop()
+
+    def _ask(self) -> bool:
+        if not self.slots.take():
+            return False
+        if set_realtime(self.priority):
+            return True
+        self.slots.give()
+        self.refused, self.enabled = True, False
+        return False
+
+    def _drop(self) -> None:
+        set_normal()
+        self.slots.give()
+        self.realtime = False
 
 
 _background: concurrent.futures.ThreadPoolExecutor | None = None

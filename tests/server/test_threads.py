@@ -19,7 +19,9 @@ from pliant.server.room import Room
 from pliant.server.scene import Scene
 from pliant.server.threads import (
     BACKGROUND_NICE,
+    PhysicsPriority,
     RealtimeGuard,
+    RealtimeSlots,
     in_background,
     realtime_now,
     set_normal,
@@ -165,7 +167,8 @@ def _until(cond: Callable[[], bool], what: str, timeout: float = 10.0) -> None:
 @granted
 def test_a_room_behind_real_time_gives_its_real_time_priority_back() -> None:
     clock = _Clock()
-    room = Room("behind", Scene(), clock=clock, sleep=clock.sleep)
+    slots = RealtimeSlots(1)
+    room = Room("behind", Scene(), clock=clock, sleep=clock.sleep, realtime_slots=slots)
     room.start()
     try:
         on_physics = room.call(lambda sim: realtime_now()).result(5)
@@ -178,15 +181,81 @@ def test_a_room_behind_real_time_gives_its_real_time_priority_back() -> None:
         assert room.call(lambda sim: realtime_now()).result(5)
     finally:
         room.stop()
+    assert slots.taken == 0  # given back when the thread ended
 
 
 @linux
 def test_a_room_configured_without_real_time_runs_normal() -> None:
     clock = _Clock()
-    room = Room("normal", Scene(), RoomConfig(realtime_priority=0), clock=clock, sleep=clock.sleep)
+    room = Room(
+        "normal",
+        Scene(),
+        RoomConfig(realtime_priority=0),
+        clock=clock,
+        sleep=clock.sleep,
+        realtime_slots=RealtimeSlots(1),
+    )
     room.start()
     try:
         assert not room.call(lambda sim: realtime_now()).result(5)
         assert not room.info()["physics_realtime"]
     finally:
         room.stop()
+
+
+def test_slots_are_taken_up_to_their_number_and_given_back() -> None:
+    slots = RealtimeSlots(2)
+    assert slots.take() and slots.take() and not slots.take()
+    slots.give()
+    assert slots.taken == 1 and slots.take()
+    assert RealtimeSlots().slots >= 1  # one core is left to the rest, but never zero slots
+
+
+@granted
+def test_a_physics_thread_without_a_free_slot_runs_normal_until_one_is_given_back() -> None:
+    slots = RealtimeSlots(1)
+    assert slots.take()  # another room holds the only slot
+
+    def life() -> list[bool]:
+        p = PhysicsPriority(5, slots, RealtimeGuard(window_s=0.1))
+        seen = [p.start(), realtime_now()]
+        for k in range(1, 60):  # asleep most of each tick: it would keep real time
+            p.tick(0.01 * k, 0.008)
+        seen.append(realtime_now())
+        slots.give()  # the other room is done
+        for k in range(60, 90):
+            p.tick(0.01 * k, 0.008)
+        seen += [p.realtime, realtime_now()]
+        p.stop()
+        seen.append(realtime_now())
+        return seen
+
+    start, at_start, waiting, got, on, stopped = on_a_thread(life)
+    assert not start and not at_start and not waiting
+    assert got and on  # asked again after a window, and this time a slot was free
+    assert not stopped and slots.taken == 0
+
+
+@granted
+def test_two_rooms_with_one_slot_take_turns() -> None:
+    slots = RealtimeSlots(1)
+    clocks = [_Clock(), _Clock()]
+    rooms = [
+        Room(f"r{k}", Scene(), clock=c, sleep=c.sleep, realtime_slots=slots)
+        for k, c in enumerate(clocks)
+    ]
+    for r in rooms:
+        r.start()
+    try:
+        _until(lambda: all(r.tick > 0 for r in rooms), "both rooms ticking")
+        held = [r.info()["physics_realtime"] for r in rooms]
+        assert sorted(held) == [False, True]  # one of them only
+        first = rooms[held.index(True)]
+        other = rooms[held.index(False)]
+        first.stop()
+        _until(lambda: other.info()["physics_realtime"], "the other room taking the slot")
+        assert other.call(lambda sim: realtime_now()).result(5)
+    finally:
+        for r in rooms:
+            r.stop()
+    assert slots.taken == 0
