@@ -7,14 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from pliant.bench import tables
-
-BUDGETS = {
-    "max_penetration_mm": 10.0,
-    "fidelity_rad_rms": 2e-3,
-    "latency_p99_ms": 100.0,
-    "up_kBps_per_client": 30.0,
-    "down_kBps_per_avatar": 8.0,
-}
+from pliant.bench.room import BUDGETS
 
 
 def _room(**extra: Any) -> dict[str, Any]:
