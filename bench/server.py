@@ -505,6 +505,30 @@ def run_ticks(
     return Timing(send_s, step_s, cpu, late, ncon, cross, sum(sim.resets.values()))
 
 
+def late_causes(late: Array, work: Array, h: float) -> dict[str, int]:
+    """Why each tick more than one step late was late, from the tick before it.
+
+    late[k]: tick k's start minus its deadline [s]; work[k]: how long tick k ran
+    [s]; consecutive ticks of one paced run. The tick before a late one was
+    already more than a step late ("catching_up": the same delay, still being
+    made up), or ran past this tick's deadline ("long_tick": its own work, or the
+    machine taking its core while it ran), or ended in time, slept, and woke too
+    late ("late_wake": the OS or the machine). The first tick has no tick before
+    it and is not counted.
+    """
+    causes = {"catching_up": 0, "long_tick": 0, "late_wake": 0}
+    for k in np.flatnonzero(late > h):
+        if k == 0:
+            continue
+        if late[k - 1] > h:
+            causes["catching_up"] += 1
+        elif late[k - 1] + work[k - 1] > h:
+            causes["long_tick"] += 1
+        else:
+            causes["late_wake"] += 1
+    return causes
+
+
 def paced_floor(
     steps: int,
     h: float,
@@ -771,8 +795,8 @@ def joins(
 
     swap_ticks: list[int] = []
 
-    def tick_loop() -> tuple[list[tuple[int, float]], int]:
-        late: list[tuple[int, float]] = []  # (tick, lateness [s])
+    def tick_loop() -> tuple[list[tuple[int, float, float]], int]:
+        late: list[tuple[int, float, float]] = []  # (tick, lateness, its work [s])
         ticks, joined_at = 0, 0
         thread = threading.Thread(target=worker, name="bench-compile", daemon=True)
         gc.collect()
@@ -780,9 +804,7 @@ def joins(
         gate.start()
         thread.start()
         while not stop.is_set():
-            now = clock()
-            if now >= window[0]:
-                late.append((ticks, now - deadline))
+            start = clock()
             while True:  # swaps waiting: install them at this tick boundary
                 try:
                     room, done = swaps.get_nowait()
@@ -800,9 +822,11 @@ def joins(
             if JOINER_ID in sim.room.avatars:
                 send(sim, [joiner], w.scripts, ticks - joined_at)
             sim.step()
+            now = clock()
+            if start >= window[0]:
+                late.append((ticks, start - deadline, now - start))
             ticks += 1
             deadline += h
-            now = clock()
             if now < deadline:
                 with gate.lend(deadline - now):
                     time.sleep(deadline - now)
@@ -828,10 +852,11 @@ def joins(
         return paced_floor(n, h, clock)
 
     floor = on_physics_thread(floor_loop) if like_room else floor_loop()
-    lat = np.array([x for _, x in late]) if late else np.zeros(1)
+    lat = np.array([x for _, x, _ in late]) if late else np.zeros(1)
+    work = np.array([x for _, _, x in late]) if late else np.zeros(1)
     # the ticks a swap made late: the swap runs on the tick thread at the start of a tick
     near = {t + d for t in swap_ticks for d in range(1, SWAP_TICKS + 1)}
-    other = [x for k, x in late if k not in near] or [0.0]
+    other = [x for k, x, _ in late if k not in near] or [0.0]
     return {
         "max_lateness_steps": float(lat.max()) / h,
         "max_lateness_steps_away_from_swaps": max(other) / h,
@@ -839,6 +864,12 @@ def joins(
         # ticks more than one step late, of all: the joins against the room alone
         "ticks_late_over_one_step": int((lat > h).sum()),
         "control_ticks_late_over_one_step": int((control.lateness_s > h).sum()),
+        # why those ticks were late, and the longest tick (its swap, commands and step)
+        "late_causes": late_causes(lat, work, h),
+        "control_late_causes": late_causes(control.lateness_s, control.tick_s, h),
+        "longest_tick_ms": 1e3 * float(work.max()),
+        "control_longest_tick_ms": 1e3 * float(control.tick_s.max()),
+        "median_tick_ms": 1e3 * float(np.median(work)),
         # the machine alone: the same schedule as long again with no work in a tick
         "floor_max_lateness_steps": float(floor.max()) / h,
         "floor_ticks_late_over_one_step": int((floor > h).sum()),

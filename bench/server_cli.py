@@ -67,6 +67,9 @@ def _run(args: argparse.Namespace) -> int:
             f"{j['timed_ticks']}; the room alone, as long: "
             f"{j['control_ticks_late_over_one_step']}, worst "
             f"{j['control_max_lateness_steps']:.2f} steps"
+            f"\n       why (the tick before): {_causes(j['late_causes'])}; the room alone: "
+            f"{_causes(j['control_late_causes'])}; longest tick {j['longest_tick_ms']:.1f} ms "
+            f"(alone {j['control_longest_tick_ms']:.1f} ms)"
             f"\n       a loop doing nothing on the same schedule: "
             f"{j['floor_ticks_late_over_one_step']}, worst "
             f"{j['floor_max_lateness_steps']:.2f} steps"
@@ -78,3 +81,7 @@ def _run(args: argparse.Namespace) -> int:
     )
     print(f"\nwrote {args.out / 'server.json'} and {args.out / 'server.png'}")
     return 0
+
+
+def _causes(c: dict[str, int]) -> str:
+    return ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in c.items())

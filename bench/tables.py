@@ -98,6 +98,14 @@ def server(d: dict[str, Any]) -> str:
         f"{j['floor_max_lateness_steps']:.2f} steps, "
         f"{j['floor_ticks_late_over_one_step']} ticks more than one step late."
     )
+    if "late_causes" in j:
+        rows.append(
+            "\nWhat came before each tick more than one step late (the joins; the room "
+            f"alone): {_causes(j['late_causes'])}; {_causes(j['control_late_causes'])}. "
+            f"The longest tick took {j['longest_tick_ms']:.1f} ms during the joins and "
+            f"{j['control_longest_tick_ms']:.1f} ms alone; the median tick "
+            f"{j['median_tick_ms']:.1f} ms."
+        )
     rec = d.get("records")
     if rec is not None:
         rows.append(
@@ -105,6 +113,15 @@ def server(d: dict[str, Any]) -> str:
             f"({rec['players']} players in steady playout, the step aside)."
         )
     return "\n".join(rows)
+
+
+def _causes(c: dict[str, int]) -> str:
+    names = {
+        "long_tick": "a tick that ran past the deadline",
+        "late_wake": "a late wake-up",
+        "catching_up": "a tick already late",
+    }
+    return ", ".join(f"{c[k]} {v}" for k, v in names.items())
 
 
 TABLES = {"tracking": tracking, "contact": contact, "room": room, "server": server}

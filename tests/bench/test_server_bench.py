@@ -76,6 +76,14 @@ def test_joins_report_the_worst_lateness_in_steps(report: tuple[dict[str, Any], 
         "floor_ticks_late_over_one_step",
     ):
         assert 0 <= j[key] <= j["timed_ticks"]
+    # each tick over one step late has a cause (the first timed tick has no tick before it)
+    for prefix in ("", "control_"):
+        causes = j[prefix + "late_causes"]
+        assert set(causes) == {"catching_up", "long_tick", "late_wake"}
+        late = j[prefix + "ticks_late_over_one_step"]
+        assert late - 1 <= sum(causes.values()) <= late
+        assert j[prefix + "longest_tick_ms"] > 0.0
+    assert 0.0 < j["median_tick_ms"] <= j["longest_tick_ms"]
     # and a loop doing nothing on that schedule, the machine's floor
     floor = j["floor_lateness_ms"]
     assert 0 <= floor["p50"] <= floor["p99"] <= floor["max"]
@@ -141,3 +149,18 @@ def test_the_floor_restarts_its_schedule_after_a_stall() -> None:
     late = server.paced_floor(3, h, clock, clock.sleep)
     assert late[1] == pytest.approx(server.STALL_S + 0.1)
     assert late[2] == pytest.approx(0.0)  # a new schedule from the stall on
+
+
+def test_a_late_tick_is_put_down_to_the_tick_before_it() -> None:
+    h = 0.002
+    late = np.array([0.0, 0.0, 0.0025, 0.001, 0.0, 0.003, 0.0045, 0.0])
+    work = np.array([0.001, 0.0035, 0.001, 0.001, 0.0005, 0.001, 0.001, 0.001])
+    # tick 2: tick 1 ran 3.5 ms, past tick 2's deadline; tick 5: tick 4 ended in time
+    # and slept; tick 6: tick 5 was late already
+    assert server.late_causes(late, work, h) == {"catching_up": 1, "long_tick": 1, "late_wake": 1}
+    # a late first tick has nothing before it
+    assert server.late_causes(np.array([0.005]), np.array([0.001]), h) == {
+        "catching_up": 0,
+        "long_tick": 0,
+        "late_wake": 0,
+    }

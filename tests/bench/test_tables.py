@@ -49,3 +49,51 @@ def test_tables_are_made_for_the_reports_there_are(tmp_path: Path) -> None:
     (tmp_path / "room" / "room.json").write_text(json.dumps(_room()))
     out = tables.tables(tmp_path)
     assert set(out) == {"room"} and out["room"] == tables.room(_room())
+
+
+def _joins(**extra: Any) -> dict[str, Any]:
+    return {
+        "joins": 10,
+        "room_avatars": 12,
+        "max_lateness_steps": 1.46,
+        "ticks_late_over_one_step": 7,
+        "timed_ticks": 2290,
+        "control_max_lateness_steps": 1.57,
+        "control_ticks_late_over_one_step": 2,
+        "floor_max_lateness_steps": 0.32,
+        "floor_ticks_late_over_one_step": 0,
+        **extra,
+    }
+
+
+def _server(joins: dict[str, Any]) -> dict[str, Any]:
+    run = {
+        "scenario": "pairs",
+        "avatars": 16,
+        "us_per_step": 905.0,
+        "realtime_factor": 2.21,
+        "lateness_ms": {"p99": 0.51},
+        "snapshot_us": 84.0,
+    }
+    return {"runs": [run], "joins": joins}
+
+
+def test_the_server_table_says_what_the_joins_came_to_and_why() -> None:
+    plain = tables.server(_server(_joins()))
+    assert "| pairs | 16 | 905 | 2.21 | 0.5 | 84 |" in plain
+    assert "worst tick was 1.46 steps late" in plain and "worst 0.32 steps" in plain
+    assert "What came before" not in plain  # an older report, without the causes
+    text = tables.server(
+        _server(
+            _joins(
+                late_causes={"catching_up": 3, "long_tick": 2, "late_wake": 1},
+                control_late_causes={"catching_up": 0, "long_tick": 1, "late_wake": 1},
+                longest_tick_ms=5.8,
+                control_longest_tick_ms=2.1,
+                median_tick_ms=0.9,
+            )
+        )
+    )
+    assert "2 a tick that ran past the deadline, 1 a late wake-up, 3 a tick already late;" in text
+    assert "The longest tick took 5.8 ms during the joins and 2.1 ms alone" in text
+    assert "the median tick 0.9 ms" in text
