@@ -115,17 +115,33 @@ SWITCH_INTERVAL_S = _threads.SWITCH_INTERVAL_S
 T = TypeVar("T")
 
 
+_pacing = threading.local()  # .priority: the running physics thread's PhysicsPriority
+
+
 def on_physics_thread(fn: Callable[[], T]) -> T:
-    """Run fn on a new thread set up like a room's physics thread; return its result."""
+    """Run fn on a new thread set up like a room's physics thread; return its result.
+
+    Its scheduling is a room's too (real-time where granted, one slot of its own),
+    and the paced loops tell it of every tick (`_keep_time`) as Room._loop does, so
+    that a run that falls behind real time gives its real-time priority up rather
+    than keep a core from everything else for the whole run.
+    """
     result: list[T] = []
     error: list[BaseException] = []
 
     def body() -> None:
-        _threads.set_up_physics_thread()
+        priority = _threads.PhysicsPriority(
+            _threads.PHYSICS_REALTIME_PRIORITY, _threads.RealtimeSlots(1)
+        )
+        priority.start()
+        _pacing.priority = priority
         try:
             result.append(fn())
         except BaseException as e:  # re-raised on the caller's thread
             error.append(e)
+        finally:
+            priority.stop()
+            _pacing.priority = None
 
     interval = sys.getswitchinterval()
     sys.setswitchinterval(min(interval, SWITCH_INTERVAL_S))
@@ -443,6 +459,14 @@ class Timing:
         return out
 
 
+def _keep_time(now: float, sleep_s: float) -> None:
+    """Tell this physics thread's scheduling of a tick (as Room._loop does); a no-op
+    on a thread that `on_physics_thread` did not start."""
+    priority = getattr(_pacing, "priority", None)
+    if priority is not None:
+        priority.tick(now, sleep_s)
+
+
 def run_ticks(
     sim: MainSimulation,
     slots: Sequence[Slot],
@@ -498,6 +522,7 @@ def run_ticks(
         if late is not None:
             deadline += h
             now = clock()
+            _keep_time(now, deadline - now)
             if now < deadline:
                 sleep(deadline - now)
             elif now - deadline > STALL_S:
@@ -549,6 +574,7 @@ def paced_floor(
         now = clock()
         late[k] = now - deadline
         deadline += h
+        _keep_time(now, deadline - now)
         if now < deadline:
             sleep(deadline - now)
         elif now - deadline > STALL_S:
@@ -827,6 +853,7 @@ def joins(
                 late.append((ticks, start - deadline, now - start))
             ticks += 1
             deadline += h
+            _keep_time(now, deadline - now)
             if now < deadline:
                 with gate.lend(deadline - now):
                     time.sleep(deadline - now)

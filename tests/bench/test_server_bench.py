@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 
 from pliant.bench import server
+from pliant.server import threads
 from pliant.shared.avatar import AvatarModel
 
 
@@ -164,3 +166,26 @@ def test_a_late_tick_is_put_down_to_the_tick_before_it() -> None:
         "long_tick": 0,
         "late_wake": 0,
     }
+
+
+def _realtime_granted() -> bool:
+    return server.on_physics_thread(threads.realtime_now)
+
+
+@pytest.mark.skipif(
+    not sys.platform.startswith("linux") or not _realtime_granted(),
+    reason="the OS does not grant SCHED_FIFO here",
+)
+def test_a_paced_run_that_falls_behind_gives_its_real_time_priority_up() -> None:
+    def behind() -> bool:
+        t = [0.0]
+
+        def clock() -> float:  # every reading 3 ms later: each tick overruns its 2 ms
+            t[0] += 0.003
+            return t[0]
+
+        server.paced_floor(600, 0.002, clock, lambda s: None)
+        return threads.realtime_now()
+
+    assert not server.on_physics_thread(behind)  # as the room's guard does it
+    assert not threads.realtime_now()  # and the caller's thread was never real-time
