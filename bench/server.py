@@ -32,15 +32,17 @@ deadline; lateness = tick start - deadline; more than STALL_S behind, the
 schedule restarts, as the room does). Paced runs use the room's thread
 set-up (`on_physics_thread`).
 
-`joins` (JSON "joins"): `JOIN_EVENTS` players join and leave a room of
-`JOIN_ROOM` avatars running paced in real time; each model is compiled on
-a worker thread (`sim.plan`) while the room ticks on, and swapped in at a
-tick boundary (`sim.swap`), as `pliant.server.room` does.
-`max_lateness_steps` is the worst tick lateness in steps over the joins;
-`control_max_lateness_steps` the same for the room alone, as long again;
-`ticks_late_over_one_step` and `control_ticks_late_over_one_step` count the
-ticks more than a step late in each (this machine is shared: the room alone
-has stalls of its own, so the counts say more than one worst tick).
+`joins` (JSON "joins"): `JOIN_EVENTS` players join and leave a running
+`Room` of `JOIN_ROOM` players, the server's own room with its physics thread,
+jitter buffers, background compiles and swaps (no network: the bench's clients
+push their recorded commands as Upstream batches from the asyncio side, as
+sessions do). `max_lateness_steps` is the worst tick lateness in steps over
+the joins (`Room.on_tick`); `control_max_lateness_steps` the same for the room
+with nobody joining, as long again; `ticks_late_over_one_step` and
+`control_ticks_late_over_one_step` count the ticks more than a step late in
+each, `late_causes` says what came before each of them, and `floor_*` is the
+same schedule with no work at all (this machine is shared: the room alone has
+stalls of its own, and so has a loop that does nothing).
 
 Writes server.json and server.png (realtime factor vs avatars, 1x and 2x lines).
 """
@@ -52,7 +54,6 @@ import gc
 import json
 import math
 import os
-import queue
 import sys
 import threading
 import time
@@ -67,8 +68,8 @@ import numpy.typing as npt
 
 from pliant.client.situations import SITUATIONS, STANCE, with_bones
 from pliant.server import threads as _threads
-from pliant.server.idle import IdleGate
-from pliant.server.room import Room
+from pliant.server.config import RoomConfig
+from pliant.server.room import Room, SwapEvent, TickEvent
 from pliant.server.room_model import AvatarEntry, Placement, RoomModel
 from pliant.server.scene import Scene
 from pliant.server.simulation import MainSimulation
@@ -98,7 +99,6 @@ PAIR_STAGGER_S = 0.37  # [s] between the starts of pairs that play the same situ
 JOIN_ROOM = 12  # avatars in the room while players join and leave
 JOIN_EVENTS = 10
 JOIN_HOLD_S = 0.25  # [s] a joiner stays, and the pause after it leaves
-JOINER_ID = 1000
 SWAP_TICKS = 5  # ticks after a swap that count as made late by it (joins report)
 STANCE_STEPS = 1000  # recorded steps of the stance (then its last command is held)
 STALL_S = 0.25  # [s] a paced loop this far behind restarts its clock (as Room._run)
@@ -749,169 +749,151 @@ def record_path(
     }
 
 
+ROOM_FEED_AHEAD = 20  # [steps] a bench client's records run this far ahead of its clock
+ROOM_FEED_PERIOD_S = 0.005  # how often the bench clients look whether a batch is due
+ROOM_SETTLE_S = 1.0  # [s] before timing: every jitter buffer settles on its lag
+BATCH = 10  # records per Upstream, as the clients send them
+
+
+def upstream(slot: Slot, scripts: dict[str, Script], first: int, n: int = BATCH) -> Upstream:
+    """The batch a client of `slot` sends for its steps first .. first + n - 1 (what
+    `send` hands the simulation directly, as records)."""
+    rows = []
+    for k in range(first, first + n):
+        i = k - slot.delay
+        sc = scripts[slot.script] if i >= 0 else scripts["stance"]
+        rows.append((sc, sc.index(i if i >= 0 else k)))
+    return Upstream(
+        first,
+        np.array([sc.target[i] for sc, i in rows]),
+        np.array([sc.k_stiff for sc, _ in rows]),
+        np.array([sc.torque[i] for sc, i in rows]),
+        np.array([sc.velocity[i] for sc, i in rows]),
+    )
+
+
 def joins(
     w: Workload,
     base: int = JOIN_ROOM,
     events: int = JOIN_EVENTS,
     hold_s: float = JOIN_HOLD_S,
-    like_room: bool = True,
-    clock: Clock = time.perf_counter,
 ) -> dict[str, Any]:
-    """Players join and leave a room running paced in real time.
+    """Players join and leave a running `Room`, the server's own (no network).
 
-    The room plays `pairs` with `base` avatars. `events` times, a player
-    joins (in the next free spot of the pair grid, holding the stance),
-    stays hold_s and leaves, hold_s before the next one. Each model is
-    compiled in a worker thread (`sim.plan`) while the tick thread runs on,
-    and swapped in at the start of a tick (`sim.swap`), as the room does.
-    Every tick from the first compile until 0.1 s after the last swap counts.
-    A control run follows: the same room paced as long again with nobody
-    joining (what the machine alone does to lateness).
-
-    like_room: give the threads the room's set-up (switch interval, OS
-    priorities; see `on_physics_thread`); False keeps the interpreter's and
-    the OS's defaults (for comparison).
+    The room holds `base` players in `pairs` whose clients send their recorded
+    commands as Upstream batches (BATCH records, ROOM_FEED_AHEAD steps ahead of
+    their own clocks) from the asyncio side, as sessions do; the room's physics
+    thread plays them through the jitter buffers. `events` times a player joins
+    (`Room.join`: the compile on the background thread, the swap at a tick
+    boundary), sends the stance for hold_s and leaves (`Room.leave`), hold_s before
+    the next one. Every tick from just before the first join until 0.1 s after the
+    last leave counts (`Room.on_tick`); then the same room runs as long again with
+    nobody joining (the control), and the floor loop as in the report's other runs.
     """
     h = w.h
     slots = pairs_layout(w.avatar, base + 1, w.kinds, h)
-    joiner = Slot(replace(slots[base].entry, player_id=JOINER_ID), "stance")
+    joiner = Slot(slots[base].entry, "stance")
     slots = slots[:base]
-    sim = build_room(slots, w.scripts, h)
-    swaps: queue.SimpleQueue[tuple[RoomModel, threading.Event]] = queue.SimpleQueue()
-    compile_s: list[float] = []
-    swap_s: list[float] = []
-    window = [math.inf, math.inf]  # first compile started, last swap done [clock s]
-    errors: list[BaseException] = []
-    stop = threading.Event()
-    gate = IdleGate()  # as the room lends its sleeps to the compile
-    retired: list[object] = []  # swapped-out models, freed on the worker
-
-    def worker() -> None:
-        if like_room:
-            _threads.set_up_background_thread()
-        try:
-            time.sleep(hold_s)
-            window[0] = clock()
-            for _ in range(events):
-                for join in (True, False):
-                    t0 = clock()
-                    wait = gate.wait if like_room else None
-                    if join:
-                        room = sim.plan(add=[joiner.entry], wait_idle=wait)
-                    else:
-                        room = sim.plan(remove=[JOINER_ID], wait_idle=wait)
-                    compile_s.append(clock() - t0)
-                    done = threading.Event()
-                    swaps.put((room, done))
-                    del room
-                    while not done.wait(0.05):
-                        if stop.is_set():
-                            return
-                    if like_room:
-                        gate.wait()
-                    retired.clear()
-                    if join:
-                        time.sleep(hold_s)
-            window[1] = clock()
-            time.sleep(0.1)
-        except BaseException as e:  # handed to the tick thread
-            errors.append(e)
-        finally:
-            stop.set()
-
+    spawns = [s.entry.placement for s in slots] + [joiner.entry.placement]
+    room = Room("bench-joins", Scene("bench"), RoomConfig(timestep=h), spawns=spawns)
+    ticks: list[TickEvent] = []
     swap_ticks: list[int] = []
+    swap_s: list[float] = []
+    recording = threading.Event()
 
-    def tick_loop() -> tuple[list[tuple[int, float, float]], int]:
-        late: list[tuple[int, float, float]] = []  # (tick, lateness, its work [s])
-        ticks, joined_at = 0, 0
-        thread = threading.Thread(target=worker, name="bench-compile", daemon=True)
-        gc.collect()
-        deadline = clock()
-        gate.start()
-        thread.start()
-        while not stop.is_set():
-            start = clock()
-            while True:  # swaps waiting: install them at this tick boundary
-                try:
-                    room, done = swaps.get_nowait()
-                except queue.Empty:
-                    break
-                t0 = clock()
-                retired.append(sim.swap(room))  # dropped by the worker, as the room does
-                swap_ticks.append(ticks)
-                if JOINER_ID in sim.room.avatars:
-                    sim.reset_avatar(JOINER_ID, w.scripts["stance"].qpos0)
-                    joined_at = ticks
-                swap_s.append(clock() - t0)
-                done.set()
-            send(sim, slots, w.scripts, ticks)
-            if JOINER_ID in sim.room.avatars:
-                send(sim, [joiner], w.scripts, ticks - joined_at)
-            sim.step()
-            now = clock()
-            if start >= window[0]:
-                late.append((ticks, start - deadline, now - start))
-            ticks += 1
-            deadline += h
-            _keep_time(now, deadline - now)
-            if now < deadline:
-                with gate.lend(deadline - now):
-                    time.sleep(deadline - now)
-            elif now - deadline > STALL_S:
-                deadline = now
-        gate.stop()
-        thread.join()
-        return late, ticks
+    def on_tick(e: TickEvent) -> None:
+        if recording.is_set():
+            ticks.append(e)
 
-    late, ticks = on_physics_thread(tick_loop) if like_room else tick_loop()
-    if errors:
-        raise errors[0]
-    # control: the same room as long again, paced the same way, nobody joining
-    n = max(len(late), 1)
+    def on_swap(e: SwapEvent) -> None:
+        swap_ticks.append(e.tick)
+        swap_s.append(e.seconds)
 
-    def control_loop() -> Timing:
-        return run_ticks(sim, slots, w.scripts, n, paced=True, start=ticks)
+    room.on_tick(on_tick)
+    room.on_swap(on_swap)
+    join_s: list[float] = []
+    window = [0, 0]  # ticks recorded: [joins, joins + control]
 
-    control = on_physics_thread(control_loop) if like_room else control_loop()
-    assert control.lateness_s is not None
+    async def scenario() -> None:
+        clients: dict[int, tuple[Slot, float, list[int]]] = {}  # id -> slot, t0, [sent]
 
-    def floor_loop() -> Array:
-        return paced_floor(n, h, clock)
+        def add(player_id: int, slot: Slot) -> None:
+            clients[player_id] = (slot, time.monotonic(), [0])
 
-    floor = on_physics_thread(floor_loop) if like_room else floor_loop()
-    lat = np.array([x for _, x, _ in late]) if late else np.zeros(1)
-    work = np.array([x for _, _, x in late]) if late else np.zeros(1)
-    # the ticks a swap made late: the swap runs on the tick thread at the start of a tick
+        async def feed() -> None:
+            while True:
+                now = time.monotonic()
+                for pid, (slot, t0, sent) in list(clients.items()):
+                    due = int((now - t0) / h) + ROOM_FEED_AHEAD
+                    while sent[0] + BATCH <= due:
+                        room.push(pid, upstream(slot, w.scripts, sent[0]), time.monotonic())
+                        sent[0] += BATCH
+                await asyncio.sleep(ROOM_FEED_PERIOD_S)
+
+        gc.collect()  # not while the room runs: a full collection holds the GIL 10+ ms
+        room.start()
+        feeder = asyncio.create_task(feed())
+        try:
+            for k, slot in enumerate(slots):
+                p = await room.join(f"p{k}", w.avatar, Method.PLIANT, "full")
+                add(p.player_id, slot)
+            await asyncio.sleep(ROOM_SETTLE_S)
+            recording.set()
+            for k in range(events):
+                t0 = time.perf_counter()
+                p = await room.join(f"joiner{k}", w.avatar, Method.PLIANT, "full")
+                join_s.append(time.perf_counter() - t0)
+                add(p.player_id, joiner)
+                await asyncio.sleep(hold_s)
+                del clients[p.player_id]
+                t0 = time.perf_counter()
+                await room.leave(p.player_id)
+                join_s.append(time.perf_counter() - t0)
+                await asyncio.sleep(hold_s if k < events - 1 else 0.1)
+            window[0] = len(ticks)
+            while len(ticks) < 2 * window[0]:  # the control: as long again, nobody joining
+                await asyncio.sleep(0.05)
+            recording.clear()
+            window[1] = len(ticks)
+        finally:
+            feeder.cancel()
+            room.stop()
+
+    asyncio.run(scenario())
+    joins_t, control_t = ticks[: window[0]], ticks[window[0] : window[1]]
+    lat = np.array([e.lateness for e in joins_t])
+    work = np.array([e.end - e.start for e in joins_t])
+    c_lat = np.array([e.lateness for e in control_t])
+    c_work = np.array([e.end - e.start for e in control_t])
+    floor = on_physics_thread(lambda: paced_floor(len(joins_t), h))
     near = {t + d for t in swap_ticks for d in range(1, SWAP_TICKS + 1)}
-    other = [x for k, x, _ in late if k not in near] or [0.0]
+    other = [e.lateness for e in joins_t if e.tick not in near] or [0.0]
     return {
+        "driver": "room",
         "max_lateness_steps": float(lat.max()) / h,
         "max_lateness_steps_away_from_swaps": max(other) / h,
-        "control_max_lateness_steps": float(control.lateness_s.max()) / h,
-        # ticks more than one step late, of all: the joins against the room alone
+        "control_max_lateness_steps": float(c_lat.max()) / h,
         "ticks_late_over_one_step": int((lat > h).sum()),
-        "control_ticks_late_over_one_step": int((control.lateness_s > h).sum()),
-        # why those ticks were late, and the longest tick (its swap, commands and step)
+        "control_ticks_late_over_one_step": int((c_lat > h).sum()),
         "late_causes": late_causes(lat, work, h),
-        "control_late_causes": late_causes(control.lateness_s, control.tick_s, h),
+        "control_late_causes": late_causes(c_lat, c_work, h),
         "longest_tick_ms": 1e3 * float(work.max()),
-        "control_longest_tick_ms": 1e3 * float(control.tick_s.max()),
+        "control_longest_tick_ms": 1e3 * float(c_work.max()),
         "median_tick_ms": 1e3 * float(np.median(work)),
-        # the machine alone: the same schedule as long again with no work in a tick
         "floor_max_lateness_steps": float(floor.max()) / h,
         "floor_ticks_late_over_one_step": int((floor > h).sum()),
         "floor_lateness_ms": _ms(floor),
-        "timed_ticks": len(late),
+        "timed_ticks": len(joins_t),
         "lateness_ms": _ms(lat),
-        "control_lateness_ms": _ms(control.lateness_s),
+        "control_lateness_ms": _ms(c_lat),
         "room_avatars": base,
         "joins": events,
         "leaves": events,
-        "compile_ms": {"mean": 1e3 * float(np.mean(compile_s)), "max": 1e3 * max(compile_s)},
+        "join_ms": {"mean": 1e3 * float(np.mean(join_s)), "max": 1e3 * max(join_s)},
         "swap_ms": {"mean": 1e3 * float(np.mean(swap_s)), "max": 1e3 * max(swap_s)},
-        "ticks": ticks,
-        "resets": sum(sim.resets.values()),
-        "like_room": like_room,
+        "ticks": len(ticks),
+        "resets": sum(room.sim.resets.values()),
+        "physics_realtime": bool(room.metrics.physics_realtime),
     }
 
 
@@ -1027,3 +1009,6 @@ def plot(path: Path, runs: Sequence[dict[str, Any]]) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+# appended to bench/server.py

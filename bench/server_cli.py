@@ -62,7 +62,7 @@ def _run(args: argparse.Namespace) -> int:
         print(
             f"\njoins: {j['joins']} joins and leaves in a room of {j['room_avatars']}: worst tick "
             f"{j['max_lateness_steps']:.2f} steps late ({j['lateness_ms']['max']:.2f} ms); "
-            f"compile {j['compile_ms']['max']:.0f} ms max, swap {j['swap_ms']['max']:.1f} ms max"
+            f"a join {j['join_ms']['max']:.0f} ms at most, swap {j['swap_ms']['max']:.1f} ms max"
             f"\n       ticks over one step late: {j['ticks_late_over_one_step']} of "
             f"{j['timed_ticks']}; the room alone, as long: "
             f"{j['control_ticks_late_over_one_step']}, worst "

@@ -76,6 +76,22 @@ class JoinError(PliantError):
 
 
 @dataclass(frozen=True)
+class TickEvent:
+    """One tick as the physics thread ran it (see `Room.on_tick`), on the room's clock
+    [s]: `start` before any membership change it installed, `end` after its step and
+    snapshot; `deadline` is when it was due to start."""
+
+    tick: int  # the simulation's tick count after it
+    start: float
+    end: float
+    deadline: float
+
+    @property
+    def lateness(self) -> float:
+        return self.start - self.deadline
+
+
+@dataclass(frozen=True)
 class SwapEvent:
     """A membership change as the physics thread made it (see `Room.on_swap`).
 
@@ -147,6 +163,7 @@ class Room:
         self._stop = threading.Event()
         self._listeners: list[Callable[[Snapshot], None]] = []
         self._swap_listeners: list[Callable[[SwapEvent], None]] = []
+        self._tick_listeners: list[Callable[[TickEvent], None]] = []
         self._pending_joined: list[int] = []
         self._pending_left: list[int] = []
         self._in_join = 0
@@ -192,6 +209,16 @@ class Room:
 
         def remove() -> None:
             self._swap_listeners = [f for f in self._swap_listeners if f is not listener]
+
+        return remove
+
+    def on_tick(self, listener: Callable[[TickEvent], None]) -> Callable[[], None]:
+        """Call `listener(event)` from the physics thread after every tick (for
+        benchmarks: it costs the tick a call). -> a function that removes it."""
+        self._tick_listeners = [*self._tick_listeners, listener]
+
+        def remove() -> None:
+            self._tick_listeners = [f for f in self._tick_listeners if f is not listener]
 
         return remove
 
@@ -255,6 +282,7 @@ class Room:
         deadline = self._clock()
         window_start, window_sim = deadline, float(self.sim.data.time)
         while not self._stop.is_set():
+            start = self._clock() if self._tick_listeners else 0.0
             self._run_jobs()
             now = self._clock()
             t0 = now
@@ -268,6 +296,9 @@ class Room:
                     next_snap = sim_time + snap_dt
                 self._emit()
             t1 = self._clock()
+            if self._tick_listeners:
+                tick = TickEvent(self.sim.tick, start, t1, deadline)
+                self._tell(self._tick_listeners, tick)
             deadline += h
             late = t1 - deadline
             with self.metrics.lock:

@@ -189,3 +189,17 @@ def test_a_paced_run_that_falls_behind_gives_its_real_time_priority_up() -> None
 
     assert not server.on_physics_thread(behind)  # as the room's guard does it
     assert not threads.realtime_now()  # and the caller's thread was never real-time
+
+
+def test_a_bench_client_sends_what_the_simulation_would_be_handed(avatar: AvatarModel) -> None:
+    w = server.prepare(avatar, 50)
+    slot = server.Slot(server.pairs_layout(avatar, 2, w.kinds, w.h)[0].entry, "hug", delay=3)
+    msg = server.upstream(slot, w.scripts, 0)
+    assert msg.first_step == 0 and msg.n == server.BATCH
+    stance, hug = w.scripts["stance"], w.scripts["hug"]
+    # steps 0..2 hold the stance; from step 3 on, the hug from its start (as `send`)
+    np.testing.assert_array_equal(msg.targets[:3], stance.target[:3])
+    np.testing.assert_array_equal(msg.targets[3:], hug.target[: server.BATCH - 3])
+    assert msg.torques is not None
+    np.testing.assert_array_equal(msg.torques[3], hug.torque[0])
+    assert msg.k_stiff.tolist() == [stance.k_stiff] * 3 + [hug.k_stiff] * (server.BATCH - 3)

@@ -4,6 +4,7 @@ tokens, leaving, dropping and resuming."""
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 import time
 import weakref
@@ -11,7 +12,7 @@ import weakref
 import numpy as np
 import pytest
 
-from pliant.server.room import Room, SwapEvent
+from pliant.server.room import Room, SwapEvent, TickEvent
 from pliant.server.room_model import Placement
 from pliant.server.scene import Scene
 from pliant.shared.avatar import AvatarModel
@@ -313,3 +314,25 @@ def test_a_thin_client_sends_targets_and_the_server_tracks_them(
         return angle
 
     assert wire.run(scenario()) == pytest.approx(1.0, abs=0.05)
+
+
+def test_tick_listeners_see_every_tick_on_its_schedule(wire) -> None:
+    room = Room("ticks", Scene())
+    seen: list[TickEvent] = []
+    remove = room.on_tick(seen.append)
+    room.start()
+    try:
+        wire.run(wire.until(lambda: len(seen) >= 50, what="50 ticks"))
+        remove()
+        n = len(seen)
+        time.sleep(0.05)
+        assert len(seen) <= n + 1  # removed (one may have been under way)
+    finally:
+        room.stop()
+    ticks = [e.tick for e in seen]
+    assert ticks == list(range(ticks[0], ticks[0] + len(ticks)))  # consecutive
+    h = room.config.timestep
+    for a, b in itertools.pairwise(seen):
+        assert b.deadline == pytest.approx(a.deadline + h) or b.deadline >= a.end  # a restart
+        assert a.start <= a.end <= b.start
+    assert all(e.lateness == e.start - e.deadline for e in seen)
