@@ -116,13 +116,11 @@ def realtime_now() -> bool:
     return policy == os.SCHED_FIFO
 
 
-def set_up_physics_thread(realtime_priority: int = PHYSICS_REALTIME_PRIORITY) -> bool:
-    """What a room's physics thread does first: a raised nice value and a 1 ns timer
-    slack, and SCHED_FIFO at `realtime_priority` (0: not asked for) where granted
-    (benchmarks that time a tick do the same). -> whether it runs real-time."""
+def set_up_physics_thread() -> None:
+    """What a physics thread asks for whatever its policy: a raised nice value and a
+    1 ns timer slack (real time is `PhysicsPriority`'s)."""
     set_thread_nice(PHYSICS_NICE)
     set_timer_slack(PHYSICS_TIMER_SLACK_NS)
-    return realtime_priority > 0 and set_realtime(realtime_priority)
 
 
 def set_up_background_thread() -> None:
@@ -231,17 +229,19 @@ class PhysicsPriority:
     ) -> None:
         self.priority = priority
         self.slots = slots
-        self.guard = guard or RealtimeGuard()
-        self.realtime = False
+        self.guard = guard or RealtimeGuard(realtime=False)
         self.refused = False  # the OS said no: normal scheduling for good
         self.enabled = priority > 0
 
+    @property
+    def realtime(self) -> bool:
+        """Whether the thread runs real-time now (the guard holds the state)."""
+        return self.guard.realtime
+
     def start(self) -> bool:
         """-> whether the thread runs real-time now."""
-        set_up_physics_thread(0)
-        if self.enabled:
-            self.realtime = self._ask()
-        self.guard.realtime = self.realtime
+        set_up_physics_thread()
+        self.guard.realtime = self.enabled and self._ask()
         return self.realtime
 
     def tick(self, now: float, sleep_s: float) -> bool:
@@ -252,8 +252,7 @@ class PhysicsPriority:
         if change is None:
             return False
         if change:
-            self.realtime = self._ask()
-            self.guard.realtime = self.realtime  # no slot: ask again after a window
+            self.guard.realtime = self._ask()  # no slot: ask again after a window
             return self.realtime
         self._drop()
         return True
@@ -274,7 +273,7 @@ class PhysicsPriority:
     def _drop(self) -> None:
         set_normal()
         self.slots.give()
-        self.realtime = False
+        self.guard.realtime = False
 
 
 _background: concurrent.futures.ThreadPoolExecutor | None = None

@@ -81,6 +81,8 @@ class JitterStats:
     # played, held, decayed, starved, late, skipped, repeated, missing, duplicate, resyncs
 
 
+_NO_STEP = 2**62  # later than any step: `_oldest` of an empty buffer
+
 _COUNTS: tuple[str, ...] = ("played", "held", "decayed", "starved", "late", "skipped")
 _COUNTS += ("repeated", "missing", "duplicate", "resyncs")
 
@@ -125,7 +127,7 @@ class JitterBuffer:
         self.capacity = capacity
         self.resync_after = resync_after
         self._records: dict[int, tuple[Record, float]] = {}  # step -> (record, arrival [s])
-        self._oldest = 2**62  # no step in _records is older (a bound: pop scans below it)
+        self._oldest = _NO_STEP  # no step in _records is older (a bound: pop scans below it)
         self._pending: list[tuple[int, float]] = []  # (first step, arrival [s]) not yet seen
         self._ref: tuple[int, float] | None = None  # (tick, time [s]) of the last pop
         self._anchored = False
@@ -178,7 +180,7 @@ class JitterBuffer:
         self._missing_run = 0
         self._pending.clear()
         self._records.clear()
-        self._oldest = 2**62
+        self._oldest = _NO_STEP
         self._played_step = None
         self._counts["resyncs"] += 1
 
@@ -218,7 +220,7 @@ class JitterBuffer:
             stale = [s for s in self._records if s < step]
             for s in stale:
                 del self._records[s]
-            self._oldest = min(self._records, default=2**62)
+            self._oldest = min(self._records, default=_NO_STEP)
         self._counts["skipped"] += len(stale)
         if previous is not None and self._last is not None:
             self._counts["missing"] += max(0, step - previous - 1 - len(stale))

@@ -109,12 +109,18 @@ def test_a_join_leaves_everyone_elses_state_exactly_as_it_was(avatar: AvatarMode
     np.testing.assert_allclose(sim.qpos(1), twin.qpos(1), atol=1e-9)
 
 
-def test_a_diverging_avatar_is_reset_alone(avatar: AvatarModel) -> None:
+def _two_standing(avatar: AvatarModel, x2: float) -> MainSimulation:
+    """Avatars 1 at the origin and 2 at (x2, 0), ten steps in."""
     sim = MainSimulation(Scene())
     sim.add_avatar(AvatarEntry(1, avatar))
-    sim.add_avatar(AvatarEntry(2, avatar, placement=Placement(2.0, 0.0, 0.0)))
+    sim.add_avatar(AvatarEntry(2, avatar, placement=Placement(x2, 0.0, 0.0)))
     for _ in range(10):
         sim.step()
+    return sim
+
+
+def test_a_diverging_avatar_is_reset_alone(avatar: AvatarModel) -> None:
+    sim = _two_standing(avatar, 2.0)
     other = sim.qpos(2)
     sim.data.qvel[sim.index(1).dofs][10] = 1e6  # a blow-up
     sim.step()
@@ -125,11 +131,7 @@ def test_a_diverging_avatar_is_reset_alone(avatar: AvatarModel) -> None:
 
 
 def test_a_reset_never_puts_an_avatar_inside_another(avatar: AvatarModel) -> None:
-    sim = MainSimulation(Scene())
-    sim.add_avatar(AvatarEntry(1, avatar))
-    sim.add_avatar(AvatarEntry(2, avatar, placement=Placement(0.9, 0.0, 0.0)))
-    for _ in range(10):
-        sim.step()
+    sim = _two_standing(avatar, 0.9)
     into = np.zeros(avatar.nv)
     into[avatar.joint_names.index("hips_tx")] = 0.9  # a target where avatar 2 stands
     sim.set_command(1, into)
