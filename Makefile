@@ -10,15 +10,20 @@ export PYOPENGL_PLATFORM ?= osmesa
 
 .PHONY: demo test lint typecheck bench venv sysdeps web clean
 
-$(VENV)/.installed: pyproject.toml
-	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip setuptools
-	$(PY) -m pip install -q -e '.[dev]' --config-settings editable_mode=strict
-	touch $@
+# The install's own chatter (setuptools warnings) goes to a log, shown only on failure.
+$(VENV)/.installed: pyproject.toml constraints.txt
+	@echo "setting up $(VENV) (log: $(VENV)/install.log)"
+	@$(PYTHON) -m venv $(VENV)
+	@{ $(PY) -m pip install --upgrade pip setuptools && \
+	   $(PY) -m pip install -c constraints.txt -e '.[dev]' --config-settings editable_mode=strict; } > $(VENV)/install.log 2>&1 || \
+	   { tail -n 40 $(VENV)/install.log; exit 1; }
+	@touch $@
 
-# A strict editable install links each file; re-link so new modules are seen.
+# A strict editable install links each file (mypy reads the links; the lenient mode's
+# import hook it cannot follow): re-link, quietly, so that new modules are seen.
 venv: $(VENV)/.installed
-	@$(PY) -m pip install -q --no-deps --no-build-isolation -e . --config-settings editable_mode=strict
+	@$(PY) -m pip install --no-deps --no-build-isolation -e . --config-settings editable_mode=strict \
+	   > $(VENV)/relink.log 2>&1 || { tail -n 40 $(VENV)/relink.log; exit 1; }
 
 sysdeps:
 	@bash docker/sysdeps.sh

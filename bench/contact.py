@@ -27,12 +27,12 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from pliant.client.driver import MethodDriver
 from pliant.client.situations import SITUATIONS, Situation
-from pliant.server.room_model import AvatarEntry, Placement
 from pliant.server.simulation import MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel, build_avatar
 from pliant.shared.config import Method
-from pliant.shared.control.driver import MethodDriver
+from pliant.shared.room.model import AvatarEntry, Placement
 
 Array = npt.NDArray[np.float64]
 

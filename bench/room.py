@@ -30,10 +30,10 @@ from pliant.client.bot import make_bots, run_bots
 from pliant.client.player import Player
 from pliant.client.reconstruct import qpos_from_bodies
 from pliant.client.scenarios import scenario
-from pliant.server.room_model import AvatarEntry, Placement, compile_room
-from pliant.server.scene import Scene
 from pliant.shared.avatar import build_avatar
 from pliant.shared.protocol import Snapshot
+from pliant.shared.room.model import AvatarEntry, Placement, compile_room
+from pliant.shared.room.scene import Scene
 
 Array = npt.NDArray[np.float64]
 

@@ -66,21 +66,21 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from pliant.client.driver import MethodDriver
+from pliant.client.motion.library import builtin_clip
+from pliant.client.motion.pose import MotionSource, Pose
+from pliant.client.motion.scripted import Keyframe, KeyframeMotion
 from pliant.client.situations import SITUATIONS, STANCE, with_bones
 from pliant.server import threads as _threads
 from pliant.server.config import RoomConfig
 from pliant.server.room import Room, SwapEvent, TickEvent
-from pliant.server.room_model import AvatarEntry, Placement, RoomModel
-from pliant.server.scene import Scene
 from pliant.server.simulation import MainSimulation
 from pliant.server.snapshot import build_snapshot
 from pliant.shared.avatar import TIMESTEP, AvatarModel, build_avatar
 from pliant.shared.config import Method
-from pliant.shared.control.driver import MethodDriver
-from pliant.shared.motion.library import builtin_clip
-from pliant.shared.motion.pose import MotionSource, Pose
-from pliant.shared.motion.scripted import Keyframe, KeyframeMotion
 from pliant.shared.protocol import PlayoutStatus, Upstream
+from pliant.shared.room.model import AvatarEntry, Placement, RoomModel
+from pliant.shared.room.scene import Scene
 
 Array = npt.NDArray[np.float64]
 

@@ -15,14 +15,14 @@ import numpy as np
 import numpy.typing as npt
 
 from pliant.bench.metrics import lag_ms, overshoot_deg, rms_deg, settle_s
-from pliant.server.room_model import AvatarEntry
-from pliant.server.scene import Scene
+from pliant.client.driver import MethodDriver
+from pliant.client.motion.pose import MotionSource
+from pliant.client.motion.scripted import ShoulderSweep
 from pliant.server.simulation import MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel, build_avatar
 from pliant.shared.config import Method
-from pliant.shared.control.driver import MethodDriver
-from pliant.shared.motion.pose import MotionSource
-from pliant.shared.motion.scripted import ShoulderSweep
+from pliant.shared.room.model import AvatarEntry
+from pliant.shared.room.scene import Scene
 
 Array = npt.NDArray[np.float64]
 

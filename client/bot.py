@@ -5,11 +5,11 @@ from __future__ import annotations
 import asyncio
 from collections.abc import Sequence
 
+from pliant.client.motion.pose import MotionSource
 from pliant.client.player import Player, PlayerOptions, PlayerStats
 from pliant.client.sources import make_source
 from pliant.shared.avatar import build_avatar
 from pliant.shared.config import Method
-from pliant.shared.motion.pose import MotionSource
 
 SCENES = ("paper-loop", "sweep", "9kg", "1.5kg", "hit", "slap", "stroke", "hug", "bump", "wall")
 

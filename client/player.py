@@ -19,13 +19,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from pliant.client.motion.pose import MotionSource
+from pliant.client.motion.sampling import TargetStream
 from pliant.client.net import ConnectionRefused, Link, ServerGone
 from pliant.shared.avatar import TIMESTEP, AvatarDescription, AvatarModel, build_avatar
 from pliant.shared.config import Method, check_k_stiff
 from pliant.shared.control.tracker import PliantTracker
 from pliant.shared.errors import PliantError
-from pliant.shared.motion.pose import MotionSource
-from pliant.shared.motion.sampling import TargetStream
 from pliant.shared.protocol import (
     Bye,
     ContactEvent,

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from pliant.server.room_model import Placement
+from pliant.client.motion.pose import Pose
+from pliant.client.motion.qpos_pose import pose_to_qpos
 from pliant.shared.avatar import AvatarModel
-from pliant.shared.motion.pose import Pose
+from pliant.shared.room.model import Placement
 from pliant.shared.rotations import quat_conj, quat_from_axis_angle, quat_mul, quat_rotate
 from pliant.shared.skeleton import BONE_PARENTS
 
@@ -38,4 +39,4 @@ def qpos_from_bodies(
         parent = BONE_PARENTS[name]
         rots[name] = q if parent is None else quat_mul(quat_conj(world[parent]), q)
     root = quat_rotate(inv, positions[0] - np.array([placement.x, placement.y, 0.0]))
-    return avatar.pose_to_qpos(Pose(root, rots), near)
+    return pose_to_qpos(avatar, Pose(root, rots), near)

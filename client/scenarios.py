@@ -14,12 +14,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from pliant.client.motion.pose import MotionSource
+from pliant.client.motion.scripted import Keyframe, KeyframeMotion, ShoulderSweep
 from pliant.client.situations import SITUATIONS, STANCE, Situation
-from pliant.server.room_model import Placement
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.errors import ConfigError
-from pliant.shared.motion.pose import MotionSource
-from pliant.shared.motion.scripted import Keyframe, KeyframeMotion, ShoulderSweep
+from pliant.shared.room.model import Placement
 
 LOOP_SCENES = ("hit", "slap", "stroke", "hug")
 OTHER_SPAWN = Placement(1.0, 0.0, math.pi)  # the other player in paper-loop

@@ -17,11 +17,12 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from pliant.server.room_model import Placement
-from pliant.server.scene import Prop, Scene
+from pliant.client.motion.pose import MotionSource
+from pliant.client.motion.qpos_pose import pose_to_qpos
+from pliant.client.motion.scripted import Keyframe, KeyframeMotion
 from pliant.shared.avatar import AvatarModel
-from pliant.shared.motion.pose import MotionSource
-from pliant.shared.motion.scripted import Keyframe, KeyframeMotion
+from pliant.shared.room.model import Placement
+from pliant.shared.room.scene import Prop, Scene
 
 Array = npt.NDArray[np.float64]
 
@@ -76,7 +77,7 @@ class Situation:
 def _geom_center(avatar: AvatarModel, motion: MotionSource, t: float, body: str) -> Array:
     m = mujoco.MjModel.from_xml_string(avatar.mjcf)
     d = mujoco.MjData(m)
-    d.qpos[:] = avatar.pose_to_qpos(motion.pose_at(t))
+    d.qpos[:] = pose_to_qpos(avatar, motion.pose_at(t))
     mujoco.mj_kinematics(m, d)
     out: Array = d.geom_xpos[m.geom(f"{body}_geom").id].copy()
     return out

@@ -17,9 +17,9 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from pliant.client.motion.pose import Clip, MotionSource, Pose
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.errors import ConfigError
-from pliant.shared.motion.pose import Clip, MotionSource, Pose
 from pliant.shared.skeleton import Skeleton
 
 
@@ -43,7 +43,7 @@ class LiveVmc:
 
     def __init__(self, host: str, port: int, skeleton: Skeleton) -> None:
         from pliant.client.input.vmc import VmcReceiver
-        from pliant.shared.motion.scripted import rest_pose
+        from pliant.client.motion.scripted import rest_pose
 
         self.receiver = VmcReceiver(host, port).start()
         self._rest = rest_pose(skeleton)
@@ -71,17 +71,17 @@ def make_source(
     skel = avatar.description.skeleton
     source: MotionSource
     if kind == "clip":
-        from pliant.shared.motion.library import builtin_clip
+        from pliant.client.motion.library import builtin_clip
 
         source = builtin_clip(arg, skel, loop=loop)
     elif kind == "file":
         path = Path(arg)
         if path.suffix.lower() == ".bvh":
-            from pliant.shared.motion.bvh import load_bvh
+            from pliant.client.motion.bvh import load_bvh
 
             source = _looped(load_bvh(path, skel), loop)
         else:
-            from pliant.shared.motion.deepmimic import load_deepmimic
+            from pliant.client.motion.deepmimic import load_deepmimic
 
             source = _looped(load_deepmimic(path, skel), loop)
     elif kind == "vmc":
@@ -95,7 +95,7 @@ def make_source(
 
         source = role_motion(arg, "actor", avatar)
     elif kind == "threepoint":
-        from pliant.shared.motion.threepoint import ThreePointMotion, scripted_three_point
+        from pliant.client.motion.threepoint import ThreePointMotion, scripted_three_point
 
         source = ThreePointMotion(scripted_three_point(arg, avatar), avatar)
     else:

@@ -15,10 +15,10 @@ import mujoco
 
 from pliant.client.player import Player
 from pliant.client.reconstruct import qpos_from_bodies
-from pliant.server.room_model import AvatarEntry, Placement, RoomModel, compile_room
-from pliant.server.scene import Scene
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.protocol import Snapshot
+from pliant.shared.room.model import AvatarEntry, Placement, RoomModel, compile_room
+from pliant.shared.room.scene import Scene
 
 
 @dataclass

@@ -6,8 +6,8 @@ import asyncio
 
 import numpy as np
 
+from pliant.client.motion.pose import Pose
 from pliant.client.player import Player
-from pliant.shared.motion.pose import Pose
 from pliant.shared.protocol import AvatarBodies
 from pliant.shared.rotations import quat_conj, quat_mul
 from pliant.shared.skeleton import BONE_PARENTS

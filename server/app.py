@@ -29,11 +29,11 @@ from pliant.server.config import RoomConfig, ServerConfig
 from pliant.server.gcwatch import GC_PAUSES
 from pliant.server.metrics import render
 from pliant.server.room import Room
-from pliant.server.room_model import Placement
-from pliant.server.scene import Scene
 from pliant.server.session import AvatarCache, Session
 from pliant.shared.errors import ConfigError, PliantError
 from pliant.shared.protocol import MAX_MESSAGE_BYTES, Limits, Snapshot, broadcast
+from pliant.shared.room.model import Placement
+from pliant.shared.room.scene import Scene
 
 log = logging.getLogger("pliant.server")
 

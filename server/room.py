@@ -38,12 +38,9 @@ import numpy.typing as npt
 
 from pliant.server.auth import Tokens
 from pliant.server.config import RoomConfig
-from pliant.server.geometry import room_geometry
 from pliant.server.idle import IdleGate
 from pliant.server.metrics import RoomMetrics
 from pliant.server.player import Player
-from pliant.server.room_model import AvatarEntry, Placement, RoomModel
-from pliant.server.scene import Scene
 from pliant.server.simulation import MainSimulation
 from pliant.server.snapshot import build_snapshot
 from pliant.server.threads import (
@@ -59,6 +56,9 @@ from pliant.shared.config import Method
 from pliant.shared.control.tracker import PliantTracker
 from pliant.shared.errors import ConfigError, PliantError
 from pliant.shared.protocol import JitterBuffer, Snapshot, Upstream
+from pliant.shared.room.geometry import room_geometry
+from pliant.shared.room.model import AvatarEntry, Placement, RoomModel
+from pliant.shared.room.scene import Scene
 
 Clock = Callable[[], float]
 Array = npt.NDArray[np.float64]

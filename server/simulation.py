@@ -4,7 +4,7 @@
 never reaches inside; it hands over per-avatar commands and reads poses.
 
 Joining and leaving rebuild the model (`plan`: `compile_room` in
-room_model.py, pure, run off the tick thread) and `swap` it in at a tick
+shared/room/model.py, pure, run off the tick thread) and `swap` it in at a tick
 boundary, copying the state of every avatar and prop that stays bit for bit
 (qpos, qvel, warm start, applied forces, controls), so that nobody else is
 disturbed. The copy is a few array gathers along index maps that `plan`
@@ -30,19 +30,19 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from pliant.server.room_model import (
+from pliant.shared.avatar import TIMESTEP
+from pliant.shared.config import Method, check_k_stiff
+from pliant.shared.control.servo import set_servo_gains
+from pliant.shared.errors import ConfigError
+from pliant.shared.gains import stiffened
+from pliant.shared.room.model import (
     AvatarEntry,
     AvatarIndex,
     RoomModel,
     carry_map,
     compile_room,
 )
-from pliant.server.scene import Scene
-from pliant.shared.avatar import TIMESTEP
-from pliant.shared.config import Method, check_k_stiff
-from pliant.shared.control.servo import set_servo_gains
-from pliant.shared.errors import ConfigError
-from pliant.shared.gains import stiffened
+from pliant.shared.room.scene import Scene
 
 Array = npt.NDArray[np.float64]
 

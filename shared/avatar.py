@@ -41,7 +41,6 @@ from pliant.shared.config import GainConfig
 from pliant.shared.errors import ConfigError, SkeletonError
 from pliant.shared.gains import avatar_gains
 from pliant.shared.joints import AXES, ROOT_HINGES, ROOT_SLIDES, hinges_of, joint_name
-from pliant.shared.motion.pose import Pose
 from pliant.shared.rotations import EulerBatch
 from pliant.shared.skeleton import Bone, Skeleton, default_skeleton
 
@@ -172,31 +171,15 @@ class AvatarModel:
     def spec(self) -> mujoco.MjSpec:
         return mujoco.MjSpec.from_string(self.mjcf)
 
-    def pose_to_qpos(self, pose: Pose, near: Array | None = None) -> Array:
-        """Joint targets (nv,) for a pose, clamped to the joint ranges.
-
-        near: the previous targets (nv,), when following a motion: each
-        bone's Euler angles then stay on the branch closest to them, and the
-        unlimited root hinges unwrap instead of jumping by 2 pi.
-        """
-        bones = self.description.skeleton.names
-        quats = np.array([pose.rotation(b) for b in bones])
-        q = np.empty(self.nv)
-        q[:3] = pose.root_position - np.asarray(self.description.skeleton.bone("hips").offset)
-        angles = self._euler(quats)
-        if near is not None:
-            angles = self._euler.closest(angles, near[3:], self._unlimited)
-        q[3:] = angles
-        return self.clamp(q)
-
     @functools.cached_property
-    def _euler(self) -> EulerBatch:
+    def euler(self) -> EulerBatch:
+        """Bone rotations <-> this avatar's hinge angles (root hinges first)."""
         bones = self.description.skeleton.names
         axes = ["".join(ROOT_HINGES)] + ["".join(h.axis for h in hinges_of(b)) for b in bones[1:]]
         return EulerBatch(axes)
 
     @functools.cached_property
-    def _unlimited(self) -> Array:
+    def unlimited_hinges(self) -> Array:
         """(nv - 3,) which hinges have no range (the root's), for unwrapping."""
         return np.array([d.range is None for d in self.dofs[3:]])
 

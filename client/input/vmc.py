@@ -22,7 +22,7 @@ from above) becomes (cos 45, 0, 0, -sin 45): -90 deg about Pliant +Z, which turn
 
 VMC bone rotations are Unity localRotations of a normalised VRM humanoid, whose rest is a
 T pose with bone frames aligned with the world, so after the change of axes they are
-Pliant's local rotations (`pliant.shared.motion.pose`). Pliant's pose holds the hips'
+Pliant's local rotations (`pliant.client.motion.pose`). Pliant's pose holds the hips'
 world pose: Root/Pos composed with the Hips' local pose. Other bones' local positions are
 skeleton offsets, not pose, and are not read.
 """
@@ -46,7 +46,7 @@ from pythonosc.osc_message_builder import OscMessageBuilder
 from pythonosc.osc_packet import OscPacket
 from pythonosc.osc_server import BlockingOSCUDPServer
 
-from pliant.shared.motion.pose import Pose
+from pliant.client.motion.pose import Pose
 from pliant.shared.rotations import IDENTITY, quat_mul, quat_rotate
 from pliant.shared.skeleton import BONE_NAMES, Skeleton, default_skeleton
 

@@ -10,11 +10,11 @@ import numpy as np
 from pliant.client.input.gamepad import KeyboardStiffness
 from pliant.client.keys import read_keys
 from pliant.client.viewer import RoomView
-from pliant.server.room_model import AvatarEntry, Placement
-from pliant.server.scene import Scene
 from pliant.server.simulation import MainSimulation
 from pliant.server.snapshot import build_snapshot
 from pliant.shared.avatar import AvatarModel
+from pliant.shared.room.model import AvatarEntry, Placement
+from pliant.shared.room.scene import Scene
 
 
 def test_the_view_poses_every_avatar_where_the_snapshot_says(avatar: AvatarModel) -> None:

@@ -19,8 +19,8 @@ from pliant.client.bot import make_bots
 from pliant.client.player import Player, PlayerOptions
 from pliant.client.reconstruct import qpos_from_bodies
 from pliant.client.scenarios import role_motion, scenario
-from pliant.server.room_model import Placement
 from pliant.shared.avatar import build_avatar
+from pliant.shared.room.model import Placement
 
 pytestmark = pytest.mark.slow
 

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 
 from pliant.server.room import Room, SwapEvent, TickEvent
-from pliant.server.room_model import Placement
-from pliant.server.scene import Scene
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.config import Method
 from pliant.shared.protocol import Bye, Hello, Refuse, Snapshot, Upstream, Welcome
+from pliant.shared.room.model import Placement
+from pliant.shared.room.scene import Scene
 
 
 def swaps_of_a_moving_room(avatar: AvatarModel, wire) -> tuple[Room, list[SwapEvent], Snapshot]:

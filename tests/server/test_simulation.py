@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pliant.server.room_model import AvatarEntry, Placement
-from pliant.server.scene import Prop, Scene
+from pliant.client.driver import MethodDriver
+from pliant.client.motion.scripted import Keyframe, KeyframeMotion
 from pliant.server.simulation import MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel
 from pliant.shared.config import Method
-from pliant.shared.control.driver import MethodDriver
 from pliant.shared.errors import ConfigError
-from pliant.shared.motion.scripted import Keyframe, KeyframeMotion
+from pliant.shared.room.model import AvatarEntry, Placement
+from pliant.shared.room.scene import Prop, Scene
 
 # The right arm swings forward through a fixed post standing where the hand passes.
 SWING = KeyframeMotion(

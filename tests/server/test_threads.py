@@ -16,7 +16,6 @@ import pytest
 
 from pliant.server.config import RoomConfig
 from pliant.server.room import Room
-from pliant.server.scene import Scene
 from pliant.server.threads import (
     BACKGROUND_NICE,
     PhysicsPriority,
@@ -29,6 +28,7 @@ from pliant.server.threads import (
     set_thread_nice,
     set_timer_slack,
 )
+from pliant.shared.room.scene import Scene
 
 T = TypeVar("T")
 linux = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux thread calls")

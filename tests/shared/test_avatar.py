@@ -9,10 +9,11 @@ import mujoco
 import numpy as np
 import pytest
 
+from pliant.client.motion.qpos_pose import pose_to_qpos
+from pliant.client.motion.scripted import Keyframe, KeyframeMotion
 from pliant.shared.anthropometry import MASS_PERCENT, segment_masses
 from pliant.shared.avatar import AvatarDescription, AvatarModel, build_avatar
 from pliant.shared.errors import ConfigError, SkeletonError
-from pliant.shared.motion.scripted import Keyframe, KeyframeMotion
 from pliant.shared.skeleton import Bone, Skeleton, default_skeleton
 
 
@@ -90,7 +91,7 @@ def test_a_hand_can_touch_the_own_chest_but_neighbours_do_not_collide(avatar: Av
     motion = KeyframeMotion(
         (Keyframe(0.0, {"rightUpperArm": [-60, 0, 70], "rightLowerArm": [150, 0]}),)
     )
-    data.qpos[:] = avatar.pose_to_qpos(motion.pose_at(0.0))
+    data.qpos[:] = pose_to_qpos(avatar, motion.pose_at(0.0))
     mujoco.mj_forward(model, data)
     pairs = set()
     for c in data.contact[: data.ncon]:
@@ -106,7 +107,7 @@ def test_a_hand_can_touch_the_own_chest_but_neighbours_do_not_collide(avatar: Av
 
 def test_pose_targets_are_clamped_to_joint_ranges(avatar: AvatarModel) -> None:
     motion = KeyframeMotion((Keyframe(0.0, {"leftLowerLeg": [-90]}),))  # a knee bent backwards
-    q = avatar.pose_to_qpos(motion.pose_at(0.0))
+    q = pose_to_qpos(avatar, motion.pose_at(0.0))
     j = avatar.joint_names.index("leftLowerLeg_ry")
     assert q[j] == pytest.approx(0.0)
 

@@ -18,7 +18,7 @@ from pliant.client.input.vmc import (
     unity_to_pliant_position,
     unity_to_pliant_quat,
 )
-from pliant.shared.motion.pose import Pose
+from pliant.client.motion.pose import Pose
 from pliant.shared.rotations import quat_rotate, quat_to_mat
 from pliant.shared.skeleton import BONE_NAMES
 

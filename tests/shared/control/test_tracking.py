@@ -6,16 +6,16 @@ import mujoco
 import numpy as np
 import pytest
 
-from pliant.server.room_model import AvatarEntry
-from pliant.server.scene import Scene
+from pliant.client.driver import MethodDriver
+from pliant.client.motion.library import builtin_clip
+from pliant.client.motion.sampling import TargetStream
+from pliant.client.motion.scripted import Keyframe, KeyframeMotion
 from pliant.server.simulation import MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel
 from pliant.shared.config import Method
-from pliant.shared.control.driver import MethodDriver
 from pliant.shared.control.tracking import TrackingSimulation
-from pliant.shared.motion.library import builtin_clip
-from pliant.shared.motion.sampling import TargetStream
-from pliant.shared.motion.scripted import Keyframe, KeyframeMotion
+from pliant.shared.room.model import AvatarEntry
+from pliant.shared.room.scene import Scene
 
 
 def test_tracking_simulation_is_stable_at_x1000_over_10_s_of_a_real_clip(

@@ -10,17 +10,17 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from pliant.shared.avatar import AvatarModel, build_avatar
-from pliant.shared.errors import MotionError
-from pliant.shared.motion.qpos_pose import bone_hinges, qpos_to_pose
-from pliant.shared.motion.sampling import TargetStream
-from pliant.shared.motion.threepoint import (
+from pliant.client.motion.qpos_pose import bone_hinges, pose_to_qpos, qpos_to_pose
+from pliant.client.motion.sampling import TargetStream
+from pliant.client.motion.threepoint import (
     ThreePointIK,
     ThreePointMotion,
     ThreePointSample,
     scripted_three_point,
     sites_sample,
 )
+from pliant.shared.avatar import AvatarModel, build_avatar
+from pliant.shared.errors import MotionError
 
 Array = npt.NDArray[np.float64]
 
@@ -162,7 +162,7 @@ def test_qpos_pose_round_trip(avatar: AvatarModel) -> None:
         q = rng.uniform(np.maximum(lo, -math.pi + 1e-3), np.minimum(hi, math.pi - 1e-3))
         q[:3] = rng.uniform(-1.0, 1.0, 3)
         q[middle] = np.clip(q[middle], -lim80, lim80)
-        back = avatar.pose_to_qpos(qpos_to_pose(avatar, q))
+        back = pose_to_qpos(avatar, qpos_to_pose(avatar, q))
         np.testing.assert_allclose(back, q, atol=1e-9)
     with pytest.raises(MotionError, match="not finite"):
         qpos_to_pose(avatar, np.full(avatar.nv, np.nan))

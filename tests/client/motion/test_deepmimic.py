@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pliant.client.motion.deepmimic import MAPPING, deepmimic_source, load_deepmimic
+from pliant.client.motion.fk import clip_joint_positions, clip_tip_positions
+from pliant.client.motion.pose import Clip, compose_world
+from pliant.client.motion.quat_batch import qmul
+from pliant.client.motion.retarget import retarget
 from pliant.shared.errors import MotionError
-from pliant.shared.motion.deepmimic import MAPPING, deepmimic_source, load_deepmimic
-from pliant.shared.motion.fk import clip_joint_positions, clip_tip_positions
-from pliant.shared.motion.pose import Clip, compose_world
-from pliant.shared.motion.quat_batch import qmul
-from pliant.shared.motion.retarget import retarget
 from pliant.shared.skeleton import default_skeleton
 
 MOCAP = Path(__file__).resolve().parents[3].parent / "shared" / "mocap" / "deepmimic"

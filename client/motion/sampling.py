@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from pliant.client.motion.pose import MotionSource
+from pliant.client.motion.qpos_pose import pose_to_qpos
 from pliant.shared.avatar import AvatarModel
-from pliant.shared.motion.pose import MotionSource
 
 Array = npt.NDArray[np.float64]
 
@@ -29,7 +30,7 @@ class TargetStream:
         self._window: tuple[float, Array, Array, Array] | None = None  # t, q(t-h), q(t), q(t+h)
 
     def _sample(self, t: float, near: Array | None) -> Array:
-        return self.avatar.pose_to_qpos(self.source.pose_at(self.t0 + t), near)
+        return pose_to_qpos(self.avatar, self.source.pose_at(self.t0 + t), near)
 
     def at(self, t: float) -> tuple[Array, Array]:
         """Target and target velocity at time t [s] (relative to the stream's start)."""

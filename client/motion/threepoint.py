@@ -23,10 +23,9 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from pliant.shared.avatar import AvatarModel
-from pliant.shared.motion.pose import Pose
-from pliant.shared.motion.qpos_pose import qpos_to_pose
-from pliant.shared.motion.threepoint_devices import (
+from pliant.client.motion.pose import Pose
+from pliant.client.motion.qpos_pose import qpos_to_pose
+from pliant.client.motion.threepoint_devices import (
     DEVICES,
     SITES,
     ThreePointSample,
@@ -34,7 +33,8 @@ from pliant.shared.motion.threepoint_devices import (
     sites_sample,
     standing_qpos,
 )
-from pliant.shared.motion.threepoint_tracks import ScriptedThreePoint
+from pliant.client.motion.threepoint_tracks import ScriptedThreePoint
+from pliant.shared.avatar import AvatarModel
 from pliant.shared.rotations import quat_from_axis_angle, quat_mul, quat_to_mat
 
 __all__ = [

@@ -12,11 +12,11 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from pliant.client.motion.pose import MotionSource
+from pliant.client.motion.sampling import TargetStream
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.config import Method, check_k_stiff
 from pliant.shared.control.tracker import PliantTracker
-from pliant.shared.motion.pose import MotionSource
-from pliant.shared.motion.sampling import TargetStream
 
 Array = npt.NDArray[np.float64]
 

@@ -16,7 +16,7 @@ third of the chest rotation each, so the neck and head keep their world
 orientation), neck -> neck, hips / knees / ankles -> upper legs / lower legs
 / feet, shoulders / elbows -> upper arms / lower arms. Head, shoulders
 (clavicles), hands and toes are not driven (identity). The arms get the
-usual rest-pose correction (`pliant.shared.motion.retarget`); lengths are
+usual rest-pose correction (`pliant.client.motion.retarget`); lengths are
 scaled by the ratio of leg lengths.
 """
 
@@ -30,10 +30,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from pliant.client.motion.pose import Clip
+from pliant.client.motion.quat_batch import qaxis, qpow
+from pliant.client.motion.retarget import SourceMotion, retarget
 from pliant.shared.errors import MotionError
-from pliant.shared.motion.pose import Clip
-from pliant.shared.motion.quat_batch import qaxis, qpow
-from pliant.shared.motion.retarget import SourceMotion, retarget
 from pliant.shared.skeleton import BONE_NAMES, Skeleton, default_skeleton
 
 Array = npt.NDArray[np.float64]

@@ -10,18 +10,18 @@ import mujoco
 import numpy as np
 import pytest
 
-from pliant.server.room_model import (
+from pliant.server.simulation import MainSimulation
+from pliant.shared.avatar import AvatarModel
+from pliant.shared.config import Method
+from pliant.shared.errors import ConfigError
+from pliant.shared.room.model import (
     AvatarEntry,
     Placement,
     compile_room,
     method_gains,
     room_xml,
 )
-from pliant.server.scene import Prop, Scene
-from pliant.server.simulation import MainSimulation
-from pliant.shared.avatar import AvatarModel
-from pliant.shared.config import Method
-from pliant.shared.errors import ConfigError
+from pliant.shared.room.scene import Prop, Scene
 from pliant.shared.rotations import quat_from_axis_angle
 
 CUBE = Scene("cube", (Prop("cube", "box", (0.1, 0.1, 0.1), (3.0, 0.0, 0.1), vel=(0.2, 0, 0)),))

@@ -39,10 +39,10 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from pliant.client.motion.fk import batch_positions
+from pliant.client.motion.pose import Clip
+from pliant.client.motion.quat_batch import qaxis, qbetween, qconj, qmul, qnormalize, qrot
 from pliant.shared.errors import MotionError
-from pliant.shared.motion.fk import batch_positions
-from pliant.shared.motion.pose import Clip
-from pliant.shared.motion.quat_batch import qaxis, qbetween, qconj, qmul, qnormalize, qrot
 from pliant.shared.rotations import mat_to_quat
 from pliant.shared.skeleton import BONE_PARENTS, Skeleton
 

@@ -1,9 +1,9 @@
-"""From joint coordinates back to a Pose: the inverse of `AvatarModel.pose_to_qpos`.
+"""Poses <-> joint coordinates: `pose_to_qpos` and its inverse `qpos_to_pose`.
 
 Every bone's local rotation is the intrinsic composition of its hinges in
 the order of joints.py, R = R(a1, q1) R(a2, q2) ...; the root's rotation is
 that of its hinges z, y, x, and its position is the hips' rest position
-plus the three slides. `avatar.pose_to_qpos(qpos_to_pose(avatar, q))`
+plus the three slides. `pose_to_qpos(avatar, qpos_to_pose(avatar, q))`
 gives q back for q inside the joint ranges as long as every bone's middle
 Euler angle stays away from +/-90 deg (root included).
 """
@@ -13,12 +13,30 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from pliant.client.motion.pose import Pose
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.errors import MotionError
-from pliant.shared.motion.pose import Pose
 from pliant.shared.rotations import quat_from_euler
 
 Array = npt.NDArray[np.float64]
+
+
+def pose_to_qpos(avatar: AvatarModel, pose: Pose, near: Array | None = None) -> Array:
+    """Joint targets (nv,) for a pose, clamped to the avatar's joint ranges.
+
+    near: the previous targets (nv,), when following a motion: each
+    bone's Euler angles then stay on the branch closest to them, and the
+    unlimited root hinges unwrap instead of jumping by 2 pi.
+    """
+    bones = avatar.description.skeleton.names
+    quats = np.array([pose.rotation(b) for b in bones])
+    q = np.empty(avatar.nv)
+    q[:3] = pose.root_position - np.asarray(avatar.description.skeleton.bone("hips").offset)
+    angles = avatar.euler(quats)
+    if near is not None:
+        angles = avatar.euler.closest(angles, near[3:], avatar.unlimited_hinges)
+    q[3:] = angles
+    return avatar.clamp(q)
 
 
 def bone_hinges(avatar: AvatarModel) -> list[tuple[str, str, list[int]]]:

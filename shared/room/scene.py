@@ -120,8 +120,8 @@ class Scene:
 
     @classmethod
     def builtin(cls, name: str) -> Scene:
-        """A scene shipped with the server (server/scenes/NAME.json)."""
-        files = resources.files("pliant.server") / "scenes"
+        """A scene shipped with the server (shared/room/scenes/NAME.json)."""
+        files = resources.files("pliant.shared.room") / "scenes"
         f = files / f"{name}.json"
         if not f.is_file():
             known = sorted(

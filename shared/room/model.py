@@ -29,12 +29,12 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from pliant.server.scene import Scene, add_scene
 from pliant.shared.avatar import TIMESTEP, AvatarModel
 from pliant.shared.config import GainConfig, Method, check_range, gains_for_method
 from pliant.shared.control.servo import set_servo_gains
 from pliant.shared.errors import ConfigError
 from pliant.shared.gains import avatar_gains
+from pliant.shared.room.scene import Scene, add_scene
 from pliant.shared.rotations import quat_from_axis_angle
 
 Array = npt.NDArray[np.float64]

@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from pliant.client.motion.pose import Pose
 from pliant.shared.errors import MotionError
-from pliant.shared.motion.pose import Pose
 from pliant.shared.rotations import IDENTITY, quat_from_euler
 from pliant.shared.skeleton import Skeleton, default_skeleton
 

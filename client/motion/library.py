@@ -1,12 +1,12 @@
-"""Motion clips that ship with Pliant (shared/clips/, DeepMimic format, zlib licence)."""
+"""Motion clips that ship with Pliant (client/clips/, DeepMimic format, zlib licence)."""
 
 from __future__ import annotations
 
 from importlib import resources
 
+from pliant.client.motion.deepmimic import load_deepmimic
+from pliant.client.motion.pose import Clip
 from pliant.shared.errors import MotionError
-from pliant.shared.motion.deepmimic import load_deepmimic
-from pliant.shared.motion.pose import Clip
 from pliant.shared.skeleton import Skeleton
 
 CLIPS = {
@@ -23,7 +23,7 @@ def builtin_clip(name: str, skeleton: Skeleton | None = None, loop: bool | None 
         fname = CLIPS[name]
     except KeyError:
         raise MotionError(f"unknown clip {name!r}; bundled clips: {sorted(CLIPS)}") from None
-    with resources.as_file(resources.files("pliant.shared") / "clips" / fname) as path:
+    with resources.as_file(resources.files("pliant.client") / "clips" / fname) as path:
         clip = load_deepmimic(path, skeleton)
     if loop is not None and loop != clip.loop:
         clip = Clip(

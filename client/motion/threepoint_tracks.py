@@ -19,14 +19,14 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from pliant.shared.avatar import AvatarModel, build_avatar
-from pliant.shared.errors import MotionError
-from pliant.shared.motion.threepoint_devices import (
+from pliant.client.motion.threepoint_devices import (
     ThreePointSample,
     site_model,
     sites_sample,
     standing_qpos,
 )
+from pliant.shared.avatar import AvatarModel, build_avatar
+from pliant.shared.errors import MotionError
 
 Array = npt.NDArray[np.float64]
 

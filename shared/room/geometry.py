@@ -6,7 +6,7 @@ from typing import Any
 
 import mujoco
 
-from pliant.server.room_model import RoomModel
+from pliant.shared.room.model import RoomModel
 
 _TYPES = {
     int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsule",

@@ -7,18 +7,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pliant.shared.errors import MotionError
-from pliant.shared.motion.bone_map import default_mapping
-from pliant.shared.motion.bvh import load_bvh, read_bvh
-from pliant.shared.motion.fk import (
+from pliant.client.motion.bone_map import default_mapping
+from pliant.client.motion.bvh import load_bvh, read_bvh
+from pliant.client.motion.fk import (
     clip_joint_positions,
     clip_tip_positions,
     world_joint_positions,
     world_tip_positions,
 )
-from pliant.shared.motion.pose import Clip, Pose
-from pliant.shared.motion.quat_batch import qaxis, qmul, qnormalize, qrot
-from pliant.shared.motion.retarget import SourceMotion, retarget
+from pliant.client.motion.pose import Clip, Pose
+from pliant.client.motion.quat_batch import qaxis, qmul, qnormalize, qrot
+from pliant.client.motion.retarget import SourceMotion, retarget
+from pliant.shared.errors import MotionError
 from pliant.shared.rotations import mat_to_quat, quat_from_axis_angle
 from pliant.shared.skeleton import Bone, Skeleton, default_skeleton
 

@@ -3,7 +3,7 @@
 A bone's joint sits at its parent's joint plus the parent's world rotation
 applied to the bone's rest offset; the hips joint sits at the root position.
 Rotations of bones the skeleton lacks are ignored; bones a pose does not
-drive count as identity (see `pliant.shared.motion.pose`).
+drive count as identity (see `pliant.client.motion.pose`).
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from collections.abc import Mapping
 import numpy as np
 import numpy.typing as npt
 
-from pliant.shared.motion.pose import Clip, Pose
-from pliant.shared.motion.quat_batch import qmul, qrot
+from pliant.client.motion.pose import Clip, Pose
+from pliant.client.motion.quat_batch import qmul, qrot
 from pliant.shared.skeleton import Skeleton
 
 Array = npt.NDArray[np.float64]

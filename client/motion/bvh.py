@@ -21,11 +21,11 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from pliant.client.motion.bone_map import default_mapping
+from pliant.client.motion.pose import Clip
+from pliant.client.motion.quat_batch import qfrom_euler
+from pliant.client.motion.retarget import SourceMotion, retarget
 from pliant.shared.errors import MotionError
-from pliant.shared.motion.bone_map import default_mapping
-from pliant.shared.motion.pose import Clip
-from pliant.shared.motion.quat_batch import qfrom_euler
-from pliant.shared.motion.retarget import SourceMotion, retarget
 from pliant.shared.skeleton import Skeleton, default_skeleton
 
 Array = npt.NDArray[np.float64]
@@ -393,7 +393,7 @@ def load_bvh(
     mapping: source joint name -> VRM bone name; default: `default_mapping`
     for the file's joint names (CMU cgspeed, CMU ASF-style or Mixamo names).
     Joints left out are folded into their next mapped descendant. See
-    `pliant.shared.motion.retarget.retarget` for axes, scale and rest pose.
+    `pliant.client.motion.retarget.retarget` for axes, scale and rest pose.
 
     Raises:
         MotionError: the file is unusable, or mapping names a joint the file lacks.

@@ -12,8 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
+from pliant.client.motion.bvh import CHANNEL_NAMES, BvhFile, BvhJoint, load_bvh, parse_bvh, read_bvh
 from pliant.shared.errors import MotionError
-from pliant.shared.motion.bvh import CHANNEL_NAMES, BvhFile, BvhJoint, load_bvh, parse_bvh, read_bvh
 from pliant.shared.rotations import quat_from_euler
 
 MOCAP = Path(__file__).resolve().parents[3].parent / "shared" / "mocap"
