@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 from pathlib import Path
 from typing import Any
@@ -27,11 +28,8 @@ def register(sub: Any) -> None:
     tb.add_argument("--out", type=Path, default=Path("out"))
     tb.set_defaults(run=_tables)
 
-    for name in ("server", "room"):
-        try:
-            module = __import__(f"pliant.bench.{name}_cli", fromlist=["register"])
-        except ModuleNotFoundError:
-            continue
+    for name in ("server", "room"):  # a missing dependency fails here, loudly
+        module = importlib.import_module(f"pliant.bench.{name}_cli")
         module.register(bs)
 
 

@@ -8,6 +8,7 @@ client code.
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import sys
 from collections.abc import Sequence
@@ -30,11 +31,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
     bench.register(sub)
+    # imported eagerly: a missing dependency is an install error, said at once, never a
+    # subcommand that silently disappears from --help
     for name in ("server", "client", "bot", "demo"):
-        try:
-            module = __import__(f"pliant.cli.{name}", fromlist=["register"])
-        except ModuleNotFoundError:
-            continue
+        module = importlib.import_module(f"pliant.cli.{name}")
         module.register(sub)
     return parser
 
