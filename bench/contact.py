@@ -29,7 +29,7 @@ import numpy.typing as npt
 
 from pliant.client.driver import MethodDriver
 from pliant.client.situations import SITUATIONS, Situation
-from pliant.server.simulation import MainSimulation
+from pliant.server.simulation import Command, MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel, build_avatar
 from pliant.shared.config import Method
 from pliant.shared.room.model import AvatarEntry, Placement
@@ -85,8 +85,9 @@ def run_situation(
     peak_speed = 0.0
     for k in range(n):
         ca, cb = actor.next(), other.next()
-        sim.set_command(1, ca.target, ca.torque, ca.k_stiff, ca.target_velocity)
-        sim.set_command(2, cb.target, cb.torque, cb.k_stiff, cb.target_velocity)
+        for pid, c in ((1, ca), (2, cb)):
+            cmd = Command.check(avatar, c.target, c.torque, c.k_stiff, c.target_velocity)
+            sim.set_command(pid, cmd)
         if launch is not None and cube_vel is not None:
             if k * timestep < launch:
                 sim.data.qpos[qa : qa + 7] = cube_q0

@@ -74,10 +74,10 @@ from pliant.client.situations import SITUATIONS, STANCE, with_bones
 from pliant.server import threads as _threads
 from pliant.server.config import RoomConfig
 from pliant.server.room import Room, SwapEvent, TickEvent
-from pliant.server.simulation import MainSimulation
+from pliant.server.simulation import Command, MainSimulation
 from pliant.server.snapshot import build_snapshot
 from pliant.shared.avatar import TIMESTEP, AvatarModel, build_avatar
-from pliant.shared.config import Method
+from pliant.shared.config import UNIT_K_STIFF, Method
 from pliant.shared.protocol import PlayoutStatus, Upstream
 from pliant.shared.room.model import AvatarEntry, Placement, RoomModel
 from pliant.shared.room.scene import Scene
@@ -214,7 +214,7 @@ def record(
         torque,
         velocity,
         drv.initial_qpos.copy(),
-        drv.k_stiff,
+        UNIT_K_STIFF,  # what drv.next() runs at
         time.perf_counter() - t0,
         min(period, steps),
     )
@@ -427,7 +427,8 @@ def send(sim: MainSimulation, slots: Sequence[Slot], scripts: dict[str, Script],
         i = k - s.delay
         sc = scripts[s.script] if i >= 0 else scripts["stance"]
         i = sc.index(i if i >= 0 else k)
-        sim.set_command(s.entry.player_id, sc.target[i], sc.torque[i], sc.k_stiff, sc.velocity[i])
+        cmd = Command.check(s.entry.avatar, sc.target[i], sc.torque[i], sc.k_stiff, sc.velocity[i])
+        sim.set_command(s.entry.player_id, cmd)
 
 
 @dataclass

@@ -18,7 +18,7 @@ from pliant.bench.metrics import lag_ms, overshoot_deg, rms_deg, settle_s
 from pliant.client.driver import MethodDriver
 from pliant.client.motion.pose import MotionSource
 from pliant.client.motion.scripted import ShoulderSweep
-from pliant.server.simulation import MainSimulation
+from pliant.server.simulation import Command, MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel, build_avatar
 from pliant.shared.config import Method
 from pliant.shared.room.model import AvatarEntry
@@ -64,7 +64,9 @@ def run_variant(
     qs = np.empty((n, avatar.nv))
     for k in range(n):
         cmd = drv.next()
-        sim.set_command(1, cmd.target, cmd.torque, cmd.k_stiff, cmd.target_velocity)
+        sim.set_command(
+            1, Command.check(avatar, cmd.target, cmd.torque, cmd.k_stiff, cmd.target_velocity)
+        )
         qs[k] = sim.qpos(1)
         inp[k], out[k] = cmd.target[j], qs[k, j]
         sim.step()

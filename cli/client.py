@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from pliant.client.player import Player, PlayerOptions
     from pliant.client.sources import make_source
     from pliant.shared.avatar import build_avatar
-    from pliant.shared.config import Method
+    from pliant.shared.config import KStiff, Method
 
     if args.list_devices:
         try:
@@ -88,10 +88,11 @@ def run(args: argparse.Namespace) -> int:
         stiffness = FixedStiffness.from_text(args.k_stiff)
     pad_for_rumble = stiffness if isinstance(stiffness, GamepadManager) else None
 
-    def k() -> float:
+    def k() -> KStiff:
         if pad_for_rumble is not None:
             pad_for_rumble.poll()
-        return float(stiffness.k_stiff())
+        value: KStiff = stiffness.k_stiff()  # checked by its source
+        return value
 
     def contact(events: list[Any]) -> None:
         if pad_for_rumble is not None:

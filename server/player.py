@@ -10,6 +10,7 @@ from pliant.shared.avatar import AvatarModel
 from pliant.shared.config import Method
 from pliant.shared.control.tracker import PliantTracker
 from pliant.shared.protocol import JitterBuffer, PlayoutStatus
+from pliant.shared.protocol.messages import Mode, PlayerId
 
 
 @dataclass
@@ -25,11 +26,11 @@ class Player:
             a connection's end (Bye, drop) only counts while its generation is current.
     """
 
-    player_id: int
+    player_id: PlayerId
     name: str
     avatar: AvatarModel
     method: Method
-    mode: str
+    mode: Mode
     jitter: JitterBuffer
     resume_id: str = field(default_factory=lambda: secrets.token_urlsafe(16))
     tracker: PliantTracker | None = None

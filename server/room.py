@@ -41,7 +41,7 @@ from pliant.server.config import RoomConfig
 from pliant.server.idle import IdleGate
 from pliant.server.metrics import RoomMetrics
 from pliant.server.player import Player
-from pliant.server.simulation import MainSimulation
+from pliant.server.simulation import Command, MainSimulation
 from pliant.server.snapshot import build_snapshot
 from pliant.server.threads import (
     REALTIME_SLOTS,
@@ -56,6 +56,7 @@ from pliant.shared.config import Method
 from pliant.shared.control.tracker import PliantTracker
 from pliant.shared.errors import ConfigError, PliantError
 from pliant.shared.protocol import JitterBuffer, Snapshot, Upstream
+from pliant.shared.protocol.messages import Mode, PlayerId
 from pliant.shared.room.geometry import room_geometry
 from pliant.shared.room.model import AvatarEntry, Placement, RoomModel
 from pliant.shared.room.scene import Scene
@@ -366,26 +367,16 @@ class Room:
             if rec is None:
                 continue
             try:
-                targets = rec.targets
+                cmd = Command.of_record(p.avatar, rec)  # checked on arrival; clamped here
                 if not p.placed:
-                    targets = p.avatar.clamp(targets)
-                    sim.reset_avatar(p.player_id, targets)
+                    sim.reset_avatar(p.player_id, cmd.target)
                     if p.tracker is not None:
-                        p.tracker.reset(targets)
+                        p.tracker.reset(cmd.target)
                     p.placed = True
-                if p.tracker is None:  # the record, validated on arrival (protocol layer)
-                    sim.set_command(
-                        p.player_id,
-                        targets,
-                        rec.torques,
-                        rec.k_stiff,
-                        rec.target_velocities,
-                        checked=True,
-                    )
-                    continue
-                targets = p.avatar.clamp(targets)
-                torque = p.tracker.step(targets, rec.k_stiff, rec.target_velocities).torque
-                sim.set_command(p.player_id, targets, torque, rec.k_stiff, rec.target_velocities)
+                if p.tracker is not None:  # thin: the room tracks, on the clamped targets
+                    tracked = p.tracker.step(cmd.target, cmd.k_stiff, cmd.target_velocity)
+                    cmd = cmd.with_torque(p.avatar, tracked.torque)
+                sim.set_command(p.player_id, cmd)
             except ConfigError:
                 with self.metrics.lock:
                     self.metrics.rejected += 1
@@ -446,7 +437,7 @@ class Room:
         with self.metrics.lock:
             self.metrics.players = len(self.players)
 
-    async def join(self, name: str, avatar: AvatarModel, method: Method, mode: str) -> Player:
+    async def join(self, name: str, avatar: AvatarModel, method: Method, mode: Mode) -> Player:
         """Add a player's avatar to the running room (refusals raise JoinError)."""
         async with self._lock_membership():
             with self._lock:
@@ -458,7 +449,9 @@ class Room:
             entry = AvatarEntry(pid, avatar, method, self._free_spawn())
             h = self.config.timestep
             tracker = PliantTracker(avatar) if mode == "thin" and method is Method.PLIANT else None
-            player = Player(pid, name, avatar, method, mode, JitterBuffer(h), tracker=tracker)
+            player = Player(
+                PlayerId(pid), name, avatar, method, mode, JitterBuffer(h), tracker=tracker
+            )
             with self._lock:
                 self._next_id += 1
                 self.players[pid] = player
@@ -524,7 +517,7 @@ class Room:
                 and p.disconnected_at is not None
                 and now - p.disconnected_at >= self.config.resume_s
             ]
-        removed = []
+        removed: list[int] = []
         for pid, generation in gone:
             with self._lock:
                 p = self.players.get(pid)
@@ -603,5 +596,5 @@ class Room:
 
     def geometry(self) -> dict[str, Any]:
         with self._lock:
-            names = {p.player_id: p.name for p in self.players.values()}
+            names: dict[int, str] = {p.player_id: p.name for p in self.players.values()}
         return room_geometry(self.sim.room, names)

@@ -30,11 +30,12 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from pliant.shared.avatar import TIMESTEP
-from pliant.shared.config import Method, check_k_stiff
+from pliant.shared.avatar import TIMESTEP, AvatarModel
+from pliant.shared.config import UNIT_K_STIFF, KStiff, Method, check_k_stiff
 from pliant.shared.control.servo import set_servo_gains
 from pliant.shared.errors import ConfigError
 from pliant.shared.gains import stiffened
+from pliant.shared.protocol.jitter import Record
 from pliant.shared.room.model import (
     AvatarEntry,
     AvatarIndex,
@@ -50,14 +51,63 @@ MAX_SPEED = 100.0  # [m/s or rad/s] beyond this an avatar counts as diverged
 MAX_PLACE_OVERLAP = 0.02  # [m] a reset never puts an avatar deeper into another
 
 
-@dataclass
+@dataclass(frozen=True)
 class Command:
-    """The latest instruction for an avatar."""
+    """What an avatar does from the next step on, checked and clamped for its avatar.
+
+    Attributes:
+        target: (nv,) servo targets [rad | m], within the avatar's joint limits.
+        torque: (nv,) feedforward torque [N m | N], within its torque bounds; None: none.
+        k_stiff: the main gains' multiplier, checked.
+        target_velocity: (nv,) [rad/s | m/s] (ONEWAY sets the velocity to it), or None.
+    All arrays are finite float64. Made by `check` (any values: validated, then clamped)
+    or `of_record` (a record the protocol layer checked on arrival: only clamped).
+    """
 
     target: Array
-    torque: Array | None = None
-    k_stiff: float = 1.0
-    target_velocity: Array | None = None
+    torque: Array | None
+    k_stiff: KStiff
+    target_velocity: Array | None
+
+    @classmethod
+    def check(
+        cls,
+        avatar: AvatarModel,
+        target: Array,
+        torque: Array | None = None,
+        k_stiff: float = UNIT_K_STIFF,
+        target_velocity: Array | None = None,
+    ) -> Command:
+        """A command from values nobody checked; ConfigError names what is wrong."""
+        n = avatar.nv
+        return cls.of_record(
+            avatar,
+            Record(
+                _finite(target, n, "target"),
+                check_k_stiff(k_stiff),
+                None if torque is None else _finite(torque, n, "torque"),
+                None if target_velocity is None else _finite(target_velocity, n, "target velocity"),
+            ),
+        )
+
+    @classmethod
+    def of_record(cls, avatar: AvatarModel, record: Record) -> Command:
+        """A command from a checked record (its arrays finite float64 of the avatar's nv,
+        as the room's records are: the protocol layer checked them, the room their widths);
+        the target and torque are clamped here, once."""
+        torque = record.torques
+        if torque is not None:
+            lo, hi = avatar.torque_bounds
+            torque = np.minimum(np.maximum(torque, lo), hi)
+        return cls(avatar.clamp(record.targets), torque, record.k_stiff, record.target_velocities)
+
+    def with_torque(self, avatar: AvatarModel, torque: Array) -> Command:
+        """This command with a feedforward torque (nv,) computed on this side (a thin
+        client's, by the room's tracker): clamped; ConfigError if it is not finite."""
+        if not np.isfinite(torque).all():
+            raise ConfigError("the tracking torque is not finite")
+        lo, hi = avatar.torque_bounds
+        return replace(self, torque=np.minimum(np.maximum(torque, lo), hi))
 
 
 def _finite(x: Array, n: int, what: str) -> Array:
@@ -159,36 +209,10 @@ class MainSimulation:
         except KeyError:
             raise ConfigError(f"no avatar for player {player_id} in this room") from None
 
-    def set_command(
-        self,
-        player_id: int,
-        target: Array,
-        torque: Array | None = None,
-        k_stiff: float = 1.0,
-        target_velocity: Array | None = None,
-        *,
-        checked: bool = False,
-    ) -> None:
-        """Set what an avatar does from the next step on (validated; torques clamped).
-
-        checked: the caller vouches that every array is a finite float64 (nv,) and
-            k_stiff is in range (the room's records, which the protocol layer
-            validated on arrival); they are then only clamped. Half the cost of a
-            command, which the room pays for every avatar every tick."""
-        idx = self.index(player_id)
-        av = idx.entry.avatar
-        if not checked:
-            n = av.nv
-            target = _finite(target, n, "target")
-            if torque is not None:
-                torque = _finite(torque, n, "torque")
-            if target_velocity is not None:
-                target_velocity = _finite(target_velocity, n, "target velocity")
-            k_stiff = check_k_stiff(k_stiff)
-        if torque is not None:
-            lo, hi = av.torque_bounds
-            torque = np.minimum(np.maximum(torque, lo), hi)
-        self.commands[player_id] = Command(av.clamp(target), torque, k_stiff, target_velocity)
+    def set_command(self, player_id: int, command: Command) -> None:
+        """Set what an avatar does from the next step on (a checked `Command`)."""
+        self.index(player_id)
+        self.commands[player_id] = command
 
     def _apply(self) -> None:
         m, d = self.room.model, self.data

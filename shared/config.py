@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields, replace
 from enum import StrEnum
+from typing import NewType
 
 from pliant.shared.errors import ConfigError
 
@@ -81,14 +82,24 @@ class GainConfig:
 #: The paper's PD-STRONG baseline.
 PD_STRONG_P_RATIO = 2100.0
 
+#: The range of k_stiff, the performer's multiplier of the main gains (the paper maps an
+#: analog trigger onto [1, 9]). The one definition: the protocol, the gamepad and the
+#: control law all read it from here.
 K_STIFF_MIN = 1.0
 K_STIFF_MAX = 9.0
 
+KStiff = NewType("KStiff", float)
+"""A k_stiff known to lie in [K_STIFF_MIN, K_STIFF_MAX]: made by `check_k_stiff` where a
+value enters (a command line, a trigger, the wire), then carried unchecked to the servo."""
 
-def check_k_stiff(k: float) -> float:
-    """k_stiff multiplies the main simulation's gains; the paper maps a trigger onto [1, 9]."""
+#: k_stiff = 1: the main gains as they are.
+UNIT_K_STIFF = KStiff(K_STIFF_MIN)
+
+
+def check_k_stiff(k: float) -> KStiff:
+    """k as a KStiff, or ConfigError naming k_stiff and the range."""
     check_range("k_stiff", k, K_STIFF_MIN, K_STIFF_MAX)
-    return float(k)
+    return KStiff(float(k))
 
 
 def gains_for_method(method: Method, base: GainConfig) -> GainConfig:

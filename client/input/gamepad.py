@@ -39,10 +39,8 @@ from pliant.client.input.gamepad_reports import (
     rumble_report,
     switch_pro_init_reports,
 )
+from pliant.shared.config import K_STIFF_MAX, K_STIFF_MIN, UNIT_K_STIFF, KStiff, check_k_stiff
 from pliant.shared.errors import ConfigError, PliantError
-
-K_STIFF_MIN = 1.0
-K_STIFF_MAX = 9.0
 
 #: Sony feature report 0x05 (calibration, 41 B): reading it switches a DualShock 4 or
 #: DualSense on Bluetooth from the short 0x01 report to the full one (hid-playstation.c).
@@ -89,10 +87,10 @@ def load_hid() -> HidModule:
     return cast(HidModule, hid)
 
 
-def k_stiff_from_trigger(value: float) -> float:
-    """A trigger position in [0, 1] (clamped) mapped linearly onto k_stiff in [1, 9]."""
+def k_stiff_from_trigger(value: float) -> KStiff:
+    """A trigger position in [0, 1] (clamped) mapped linearly onto k_stiff's range."""
     t = 0.0 if not math.isfinite(value) else min(max(value, 0.0), 1.0)
-    return K_STIFF_MIN + (K_STIFF_MAX - K_STIFF_MIN) * t
+    return KStiff(K_STIFF_MIN + (K_STIFF_MAX - K_STIFF_MIN) * t)  # in range by construction
 
 
 def _supported_names() -> str:
@@ -171,9 +169,9 @@ class RumbleResult:
 
 
 class StiffnessSource(Protocol):
-    """Anything that gives the current k_stiff in [1, 9] and says where it comes from."""
+    """Anything that gives the current k_stiff (checked) and says where it comes from."""
 
-    def k_stiff(self) -> float: ...
+    def k_stiff(self) -> KStiff: ...
 
     @property
     def status(self) -> str: ...
@@ -256,10 +254,10 @@ class GamepadManager:
             return f"connected: {self._info.name} ({self._transport.value})"
         return self._detail
 
-    def k_stiff(self) -> float:
+    def k_stiff(self) -> KStiff:
         """k_stiff in [1, 9] from the chosen trigger; 1 while no controller is open."""
         if self._connection is not ConnectionState.CONNECTED:
-            return K_STIFF_MIN
+            return UNIT_K_STIFF
         s = self._state
         return k_stiff_from_trigger(s.right_trigger if self._trigger == "right" else s.left_trigger)
 
@@ -487,15 +485,14 @@ class GamepadManager:
             self._connection, self._detail = ConnectionState.NO_DEVICE, "gamepad closed"
 
 
-def parse_k_stiff(text: str) -> float:
-    """A k_stiff given on the command line: a number from 1 to 9."""
+def parse_k_stiff(text: str) -> KStiff:
+    """A k_stiff given on the command line: a number in k_stiff's range."""
     try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and K_STIFF_MIN <= value <= K_STIFF_MAX):
-        raise ConfigError(f"k_stiff must be a number from 1 to 9, got {text!r}")
-    return value
+        return check_k_stiff(float(text))
+    except (ValueError, ConfigError):
+        raise ConfigError(
+            f"k_stiff must be a number from {K_STIFF_MIN:g} to {K_STIFF_MAX:g}, got {text!r}"
+        ) from None
 
 
 class KeyboardStiffness:
@@ -507,11 +504,11 @@ class KeyboardStiffness:
     def feed(self, key: str) -> bool:
         """Take one typed character; True when it was a digit 1..9 and set k_stiff."""
         if len(key) == 1 and "1" <= key <= "9":
-            self._value = float(key)
+            self._value = check_k_stiff(float(key))
             return True
         return False
 
-    def k_stiff(self) -> float:
+    def k_stiff(self) -> KStiff:
         return self._value
 
     @property
@@ -529,7 +526,7 @@ class FixedStiffness:
     def from_text(cls, text: str) -> FixedStiffness:
         return cls(parse_k_stiff(text))
 
-    def k_stiff(self) -> float:
+    def k_stiff(self) -> KStiff:
         return self._value
 
     @property

@@ -35,7 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pliant.shared.avatar import AvatarModel
-from pliant.shared.config import check_k_stiff
+from pliant.shared.config import UNIT_K_STIFF, KStiff
 from pliant.shared.control.pd import pd_force
 from pliant.shared.control.servo import set_servo_gains
 from pliant.shared.gains import stiffened
@@ -63,7 +63,7 @@ class FeedforwardSolver:
             self._k_stiff = k
 
     def torque(
-        self, q: Array, v: Array, v_next: Array, target: Array, k_stiff: float = 1.0
+        self, q: Array, v: Array, v_next: Array, target: Array, k_stiff: KStiff = UNIT_K_STIFF
     ) -> Array:
         """The feedforward torque tau (nv,) for one tracking step (see module doc).
 
@@ -71,9 +71,9 @@ class FeedforwardSolver:
             q, v: tracking state before the step, (nv,) [rad | m], [rad/s | m/s].
             v_next: tracking velocity after the step, (nv,).
             target: the servo target of this step, (nv,).
-            k_stiff: the main gains' multiplier in [1, 9].
+            k_stiff: the main gains' multiplier (checked where it entered).
         """
-        self._set_k_stiff(check_k_stiff(k_stiff))
+        self._set_k_stiff(k_stiff)
         d = self.data
         d.qpos[:] = q
         d.qvel[:] = v

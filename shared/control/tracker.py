@@ -13,7 +13,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pliant.shared.avatar import AvatarModel
-from pliant.shared.config import check_k_stiff
+from pliant.shared.config import UNIT_K_STIFF, KStiff
 from pliant.shared.control.feedforward import FeedforwardSolver
 from pliant.shared.control.tracking import TrackingSimulation
 
@@ -28,7 +28,7 @@ class TrackingRecord:
         step: the tracking simulation's step index.
         target: (nv,) servo targets [rad | m], root first.
         torque: (nv,) feedforward torque [N m | N].
-        k_stiff: gain multiplier in [1, 9].
+        k_stiff: gain multiplier, checked where it entered.
         q: (nv,) the tracking simulation's state before the step (what the
             main simulation reproduces in free space).
     """
@@ -36,7 +36,7 @@ class TrackingRecord:
     step: int
     target: Array
     torque: Array
-    k_stiff: float
+    k_stiff: KStiff
     q: Array
 
 
@@ -57,13 +57,17 @@ class PliantTracker:
         self.tracking.reset(q, v)
 
     def step(
-        self, target: Array, k_stiff: float = 1.0, target_velocity: Array | None = None
+        self,
+        target: Array,
+        k_stiff: KStiff = UNIT_K_STIFF,
+        target_velocity: Array | None = None,
     ) -> TrackingRecord:
-        """Advance the tracking simulation one step and return the main simulation's record."""
-        k = check_k_stiff(k_stiff)
+        """Advance the tracking simulation one step and return the main simulation's record.
+
+        target, target_velocity: (nv,); k_stiff: checked by whoever made it (a KStiff)."""
         target = np.asarray(target, dtype=np.float64)
         ts = self.tracking.step(target, target_velocity)
-        tau = self.solver.torque(ts.q, ts.v, ts.v_next, target, k)
-        rec = TrackingRecord(self.step_index, target.copy(), tau, k, ts.q)
+        tau = self.solver.torque(ts.q, ts.v, ts.v_next, target, k_stiff)
+        rec = TrackingRecord(self.step_index, target.copy(), tau, k_stiff, ts.q)
         self.step_index += 1
         return rec

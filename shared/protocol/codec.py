@@ -29,10 +29,8 @@ from pliant.shared.protocol.messages import (
     MAX_AVATARS,
     MAX_BODIES,
     MAX_CONTACTS,
-    MAX_DOF,
     MAX_PLAYER_ID,
     MAX_PROPS,
-    MAX_RECORDS,
     MAX_STEP,
     MESSAGE_TYPES,
     PROTOCOL_VERSION,
@@ -50,6 +48,7 @@ from pliant.shared.protocol.messages import (
     Snapshot,
     Upstream,
     Welcome,
+    check_upstream_counts,
 )
 
 Array = npt.NDArray[np.float64]
@@ -361,12 +360,9 @@ def _dec_welcome(f: _Fields, _: Any) -> Decoded:
 def _dec_upstream(f: _Fields, history: up.UpstreamHistory | None) -> Decoded:
     first_step = check_int(f.get("first_step"), "Upstream.first_step", 0, MAX_STEP)
     n = check_int(f.get("n"), "Upstream.n", 0, 2**31)
-    if n > MAX_RECORDS:
-        raise ProtocolError(ErrorCode.TOO_LARGE, f"Upstream has {n} records, max {MAX_RECORDS}")
-    if n == 0:
-        raise ProtocolError(ErrorCode.BAD_SHAPE, "Upstream has no records")
-    nq = check_int(f.get("nq"), "Upstream.nq", 1, MAX_DOF)
-    nv = check_int(f.get("nv"), "Upstream.nv", 0, MAX_DOF)
+    nq = check_int(f.get("nq"), "Upstream.nq", 0, 2**31)
+    nv = check_int(f.get("nv"), "Upstream.nv", 0, 2**31)
+    check_upstream_counts(n, nq, nv)  # the one check of the counts: the arrays follow them
     raw = check_tuple(f.get("encoding"), "Upstream.encoding", 5)
     if len(raw) != 5:
         raise ProtocolError(ErrorCode.MALFORMED, "Upstream.encoding must have 5 integers")
@@ -393,7 +389,7 @@ def _dec_upstream(f: _Fields, history: up.UpstreamHistory | None) -> Decoded:
         data = _bytes(f.get(name), f"Upstream.{name}")
         prev = None if previous is None else previous[name]
         values[name], tails[name] = up.unpack(data, n, k, bits, e.order, f"Upstream.{name}", prev)
-    msg = Upstream(
+    msg = Upstream.decoded(
         first_step,
         values["targets"],
         values["k_stiff"][:, 0],

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from pliant.shared.config import KStiff
 from pliant.shared.errors import ConfigError
 from pliant.shared.protocol.messages import Upstream
 
@@ -50,7 +51,7 @@ class Record:
     """One client tracking step."""
 
     targets: Array  # (nq,)
-    k_stiff: float
+    k_stiff: KStiff  # checked on arrival (check_upstream_k_stiff)
     torques: Array | None = None  # (nv,), None in thin mode
     target_velocities: Array | None = None  # (nq,)
 
@@ -60,7 +61,7 @@ def records_of(msg: Upstream) -> list[Record]:
     return [
         Record(
             msg.targets[i],
-            float(msg.k_stiff[i]),
+            KStiff(float(msg.k_stiff[i])),
             None if msg.torques is None else msg.torques[i],
             None if msg.target_velocities is None else msg.target_velocities[i],
         )

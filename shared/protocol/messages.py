@@ -16,6 +16,7 @@ from typing import Any, Literal, NewType, TypeAlias
 import numpy as np
 import numpy.typing as npt
 
+from pliant.shared.config import K_STIFF_MAX, K_STIFF_MIN, Method
 from pliant.shared.errors import ProtocolError
 from pliant.shared.protocol.checks import (
     check_array,
@@ -38,11 +39,10 @@ Array = npt.NDArray[np.float64]
 Json: TypeAlias = "str | int | float | bool | list[Json] | dict[str, Json] | None"
 PlayerId = NewType("PlayerId", int)
 Mode = Literal["full", "thin", "spectator"]
-Method = Literal["PLIANT", "PD-WEAK", "PD-STRONG", "ONEWAY"]
 
 PROTOCOL_VERSION = 1
-MODES: tuple[str, ...] = ("full", "thin", "spectator")
-METHODS: tuple[str, ...] = ("PLIANT", "PD-WEAK", "PD-STRONG", "ONEWAY")
+MODES: tuple[Mode, ...] = ("full", "thin", "spectator")
+METHODS: tuple[str, ...] = tuple(m.value for m in Method)  # on the wire: the values
 
 MAX_NAME = 32  # player_name, characters
 MAX_TEXT = 1024  # messages and reasons, characters
@@ -57,7 +57,6 @@ MAX_PROPS = 256
 MAX_CONTACTS = 1024
 MAX_PLAYER_ID = 65535
 MAX_STEP = 2**53  # step and tick counters
-K_STIFF_RANGE = (1.0, 9.0)
 
 
 class _ArrayEquality:
@@ -101,7 +100,7 @@ class Hello:
     avatar_hash: str | None = None  # 64 lowercase hex digits
     token: str | None = None
     mode: Mode = "full"  # full: sends torques; thin: the server tracks; spectator: watches
-    method: Method = "PLIANT"
+    method: Method = Method.PLIANT  # a str of METHODS is taken too (the decoder passes one)
     resume_id: str | None = None  # from an earlier Welcome, to take one's avatar back
     protocol_version: int = PROTOCOL_VERSION
 
@@ -123,7 +122,8 @@ class Hello:
         if self.avatar_hash is not None:
             check_hex_hash(self.avatar_hash, "Hello.avatar_hash")
         check_opt_str(self.token, "Hello.token", 0, MAX_TOKEN)
-        check_choice(self.method, "Hello.method", METHODS)
+        if type(self.method) is not Method:  # the wire's string
+            _set(self, "method", Method(check_choice(self.method, "Hello.method", METHODS)))
         check_opt_str(self.resume_id, "Hello.resume_id", 1, MAX_ID)
 
 
@@ -183,37 +183,91 @@ class Refuse:
         check_str(self.message, "Refuse.message", 0, MAX_TEXT)
 
 
+def check_upstream_counts(n: int, nq: int, nv: int) -> None:
+    """n records of nq targets and nv torques (0: none) are within the protocol's limits."""
+    if n > MAX_RECORDS:
+        raise ProtocolError(ErrorCode.TOO_LARGE, f"Upstream has {n} records, max {MAX_RECORDS}")
+    if n == 0:
+        raise ProtocolError(ErrorCode.BAD_SHAPE, "Upstream has no records")
+    if not 1 <= nq <= MAX_DOF:
+        raise ProtocolError(ErrorCode.BAD_SHAPE, f"Upstream: nq={nq} outside 1..{MAX_DOF}")
+    if not 0 <= nv <= MAX_DOF:
+        raise ProtocolError(ErrorCode.BAD_SHAPE, f"Upstream: nv={nv} outside 0..{MAX_DOF}")
+
+
+def check_upstream_k_stiff(k_stiff: Array) -> None:
+    """Every k_stiff (n,) in [K_STIFF_MIN, K_STIFF_MAX]: where the server's k_stiff is
+    checked, once (the jitter buffer's records carry it on as a KStiff)."""
+    if float(k_stiff.min()) < K_STIFF_MIN or float(k_stiff.max()) > K_STIFF_MAX:
+        raise ProtocolError(
+            ErrorCode.OUT_OF_RANGE,
+            f"Upstream.k_stiff has values outside [{K_STIFF_MIN}, {K_STIFF_MAX}]",
+        )
+
+
 @dataclass(frozen=True, eq=False)
 class Upstream(_ArrayEquality):
     """Client -> server: n consecutive records of the client's tracking simulation."""
 
     first_step: int  # the client's tracking step index of record 0
     targets: Array  # (n, nq) joint targets [rad or m]
-    k_stiff: Array  # (n,) stiffness factor in [1, 9]
+    k_stiff: Array  # (n,) stiffness factor in [K_STIFF_MIN, K_STIFF_MAX]
     torques: Array | None = None  # (n, nv) tracking torques [N m]; None in thin mode
     target_velocities: Array | None = None  # (n, nq) [rad/s or m/s]
     encoding: UpstreamEncoding = field(default_factory=UpstreamEncoding)
 
     def __post_init__(self) -> None:
+        """Checks an Upstream built from any arrays (a client's own); `decoded` is the
+        decoder's constructor, which has checked the counts itself."""
         check_int(self.first_step, "Upstream.first_step", 0, MAX_STEP)
         targets = check_array(self.targets, "Upstream.targets", (None, None))
         n, nq = targets.shape
-        if n > MAX_RECORDS:
-            raise ProtocolError(ErrorCode.TOO_LARGE, f"Upstream has {n} records, max {MAX_RECORDS}")
-        if n == 0 or not 1 <= nq <= MAX_DOF:
-            raise ProtocolError(ErrorCode.BAD_SHAPE, f"Upstream.targets has shape {(n, nq)}")
-        _set(self, "targets", targets)
-        _set(self, "k_stiff", check_array(self.k_stiff, "Upstream.k_stiff", (n,), *K_STIFF_RANGE))
+        torques = None
         if self.torques is not None:
-            torques = check_array(self.torques, "Upstream.torques", (n, None))
-            if not 1 <= torques.shape[1] <= MAX_DOF:
-                raise ProtocolError(ErrorCode.BAD_SHAPE, f"Upstream.torques: nv={torques.shape[1]}")
-            _set(self, "torques", torques)
+            torques = check_array(self.torques, "Upstream.torques", (None, None))
+        check_upstream_counts(n, nq, 0 if torques is None else torques.shape[1])
+        if torques is not None and torques.shape[0] != n:
+            raise ProtocolError(
+                ErrorCode.BAD_SHAPE, f"Upstream.torques has {torques.shape[0]} rows, not {n}"
+            )
+        _set(self, "targets", targets)
+        _set(self, "k_stiff", check_array(self.k_stiff, "Upstream.k_stiff", (n,)))
+        _set(self, "torques", torques)
         if self.target_velocities is not None:
             velocities = check_array(self.target_velocities, "Upstream.target_velocities", (n, nq))
             _set(self, "target_velocities", velocities)
         if not isinstance(self.encoding, UpstreamEncoding):
             raise ProtocolError(ErrorCode.BAD_TYPE, "Upstream.encoding must be an UpstreamEncoding")
+        check_upstream_k_stiff(self.k_stiff)
+
+    @classmethod
+    def decoded(
+        cls,
+        first_step: int,
+        targets: Array,
+        k_stiff: Array,
+        torques: Array | None,
+        target_velocities: Array | None,
+        encoding: UpstreamEncoding,
+    ) -> Upstream:
+        """The decoder's Upstream: it checked first_step and the counts
+        (`check_upstream_counts`) and unpacked arrays of those shapes, float64 on the
+        fixed-point grid (finite by construction); what is left to check is k_stiff's
+        range. The arrays become read-only."""
+        check_upstream_k_stiff(k_stiff)
+        obj = object.__new__(cls)
+        for name, value in (
+            ("targets", targets),
+            ("k_stiff", k_stiff),
+            ("torques", torques),
+            ("target_velocities", target_velocities),
+        ):
+            if value is not None:
+                value.flags.writeable = False
+            _set(obj, name, value)
+        _set(obj, "first_step", first_step)
+        _set(obj, "encoding", encoding)
+        return obj
 
     @property
     def n(self) -> int:

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from pliant.server.room import Room
+from pliant.server.simulation import Command
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.errors import ProtocolError
 from pliant.shared.protocol import (
@@ -451,7 +452,7 @@ def test_a_diverging_avatar_is_reset_alone_and_the_room_goes_on(
         def swing(sim) -> None:  # the bystander swings its arm under its servo
             target = sim.qpos(mover)
             target[j] = 1.2
-            sim.set_command(mover, target)
+            sim.set_command(mover, Command.check(avatar, target))
 
         def blow_up(sim) -> int:
             sim.data.qvel[sim.index(broken).dofs.start + j] = math.nan

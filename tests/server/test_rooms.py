@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from pliant.server.room import Room, SwapEvent, TickEvent
+from pliant.server.simulation import Command
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.config import Method
 from pliant.shared.protocol import Bye, Hello, Refuse, Snapshot, Upstream, Welcome
@@ -34,7 +35,7 @@ def swaps_of_a_moving_room(avatar: AvatarModel, wire) -> tuple[Room, list[SwapEv
     def swing(sim) -> None:  # the arm swings the other way: it is moving at the swap
         target = np.zeros(avatar.nv)
         target[j] = -1.0 if sim.qpos(1)[j] > 0 else 1.5
-        sim.set_command(1, target)
+        sim.set_command(1, Command.check(avatar, target))
 
     async def scenario() -> None:
         room.start()

@@ -7,10 +7,11 @@ import pytest
 
 from pliant.client.driver import MethodDriver
 from pliant.client.motion.scripted import Keyframe, KeyframeMotion
-from pliant.server.simulation import MainSimulation
+from pliant.server.simulation import Command, MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel
-from pliant.shared.config import Method
+from pliant.shared.config import Method, check_k_stiff
 from pliant.shared.errors import ConfigError
+from pliant.shared.protocol import Record
 from pliant.shared.room.model import AvatarEntry, Placement
 from pliant.shared.room.scene import Prop, Scene
 
@@ -37,7 +38,9 @@ def swing(
     angles, pen = [], 0.0
     for _ in range(round(SWING.duration / TIMESTEP)):
         cmd = drv.next()
-        sim.set_command(1, cmd.target, cmd.torque, cmd.k_stiff, cmd.target_velocity)
+        sim.set_command(
+            1, Command.check(avatar, cmd.target, cmd.torque, cmd.k_stiff, cmd.target_velocity)
+        )
         sim.step()
         angles.append(sim.qpos(1)[j])
         d = sim.data
@@ -89,7 +92,7 @@ def test_a_join_leaves_everyone_elses_state_exactly_as_it_was(avatar: AvatarMode
     drv = MethodDriver(avatar, Method.PLIANT, SWING, TIMESTEP)
     for _ in range(200):
         cmd = drv.next()
-        sim.set_command(1, cmd.target, cmd.torque)
+        sim.set_command(1, Command.check(avatar, cmd.target, cmd.torque))
         sim.step()
     twin = MainSimulation(scene)  # the same history, without the join
     twin.add_avatar(AvatarEntry(1, avatar, Method.PLIANT))
@@ -104,7 +107,7 @@ def test_a_join_leaves_everyone_elses_state_exactly_as_it_was(avatar: AvatarMode
     for _ in range(100):  # and it goes on exactly as it would have
         cmd = drv.next()
         for s in (sim, twin):
-            s.set_command(1, cmd.target, cmd.torque)
+            s.set_command(1, Command.check(avatar, cmd.target, cmd.torque))
             s.step()
     np.testing.assert_allclose(sim.qpos(1), twin.qpos(1), atol=1e-9)
 
@@ -134,7 +137,7 @@ def test_a_reset_never_puts_an_avatar_inside_another(avatar: AvatarModel) -> Non
     sim = _two_standing(avatar, 0.9)
     into = np.zeros(avatar.nv)
     into[avatar.joint_names.index("hips_tx")] = 0.9  # a target where avatar 2 stands
-    sim.set_command(1, into)
+    sim.set_command(1, Command.check(avatar, into))
     sim.data.qvel[sim.index(1).dofs][10] = 1e6  # a blow-up: reset onto the target?
     sim.step()
     assert sim.resets == {1: 1}  # no: at rest in its own place, and 2 is left alone
@@ -175,28 +178,35 @@ def test_bad_commands_are_refused_with_a_reason(avatar: AvatarModel) -> None:
     sim.add_avatar(AvatarEntry(1, avatar))
     nan = np.zeros(avatar.nv)
     nan[5] = np.nan
-    with pytest.raises(ConfigError, match="finite"):
-        sim.set_command(1, nan)
-    with pytest.raises(ConfigError, match=r"53|finite"):
-        sim.set_command(1, np.zeros(3))
+    with pytest.raises(ConfigError, match="target must be 53 finite"):
+        Command.check(avatar, nan)
+    with pytest.raises(ConfigError, match="target must be 53 finite"):
+        Command.check(avatar, np.zeros(3))
+    with pytest.raises(ConfigError, match="torque must be 53 finite"):
+        Command.check(avatar, np.zeros(avatar.nv), nan)
+    with pytest.raises(ConfigError, match=r"k_stiff = 9.5 is out of range \[1.0, 9.0\]"):
+        Command.check(avatar, np.zeros(avatar.nv), k_stiff=9.5)
     with pytest.raises(ConfigError, match="player 9"):
-        sim.set_command(9, np.zeros(avatar.nv))
+        sim.set_command(9, Command.check(avatar, np.zeros(avatar.nv)))
     with pytest.raises(ConfigError, match="already"):
         sim.add_avatar(AvatarEntry(1, avatar))
     huge = np.full(avatar.nv, 1e9)
-    sim.set_command(1, np.zeros(avatar.nv), huge)
+    sim.set_command(1, Command.check(avatar, np.zeros(avatar.nv), huge))
     assert np.all(sim.commands[1].torque <= avatar.torque_limit)  # type: ignore[operator]
 
 
-def test_commands_checked_upstream_are_still_clamped(avatar: AvatarModel) -> None:
-    # the room's records were validated by the protocol layer: set_command(checked=True)
-    # skips the checks, never the clamps to the avatar's joint and torque limits
-    sim = MainSimulation(Scene())
-    sim.add_avatar(AvatarEntry(1, avatar))
+def test_commands_of_checked_records_are_still_clamped(avatar: AvatarModel) -> None:
+    # the room's records were checked by the protocol layer: a Command made of one skips
+    # the checks, never the clamps to the avatar's joint and torque limits
     hi = avatar.limits[1]
     far = np.where(np.isfinite(hi), hi + 1.0, 5.0)
-    sim.set_command(1, far, np.full(avatar.nv, -1e9), 3.0, checked=True)
-    cmd = sim.commands[1]
+    record = Record(far, check_k_stiff(3.0), np.full(avatar.nv, -1e9))
+    cmd = Command.of_record(avatar, record)
     np.testing.assert_array_equal(cmd.target, np.minimum(far, hi))
     np.testing.assert_array_equal(cmd.torque, -avatar.torque_limit)
     assert cmd.k_stiff == 3.0
+    tracked = cmd.with_torque(avatar, np.full(avatar.nv, 1e9))  # a thin client's, the room's
+    np.testing.assert_array_equal(tracked.torque, avatar.torque_limit)
+    np.testing.assert_array_equal(tracked.target, cmd.target)
+    with pytest.raises(ConfigError, match="not finite"):
+        cmd.with_torque(avatar, np.full(avatar.nv, np.nan))

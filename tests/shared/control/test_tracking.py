@@ -10,7 +10,7 @@ from pliant.client.driver import MethodDriver
 from pliant.client.motion.library import builtin_clip
 from pliant.client.motion.sampling import TargetStream
 from pliant.client.motion.scripted import Keyframe, KeyframeMotion
-from pliant.server.simulation import MainSimulation
+from pliant.server.simulation import Command, MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel
 from pliant.shared.config import Method
 from pliant.shared.control.tracking import TrackingSimulation
@@ -76,7 +76,7 @@ def _fidelity(avatar: AvatarModel, motion: object, seconds: float) -> float:
         diff = sim.qpos(1) - tracking
         sq += float(diff @ diff)
         n += diff.size
-        sim.set_command(1, cmd.target, cmd.torque, cmd.k_stiff)
+        sim.set_command(1, Command.check(avatar, cmd.target, cmd.torque, cmd.k_stiff))
         sim.step()
     return float(np.sqrt(sq / n))
 

@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from pliant.server.simulation import MainSimulation
+from pliant.server.simulation import Command, MainSimulation
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.config import Method
 from pliant.shared.errors import ConfigError
@@ -93,7 +93,7 @@ def _moving_room(avatar: AvatarModel) -> MainSimulation:
     target = np.zeros(avatar.nv)
     target[avatar.joint_names.index("rightUpperArm_rz")] = 1.2
     for pid in (1, 2, 3):
-        sim.set_command(pid, target)
+        sim.set_command(pid, Command.check(avatar, target))
     for _ in range(30):
         sim.step()
     return sim
