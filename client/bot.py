@@ -10,6 +10,7 @@ from pliant.client.player import Player, PlayerOptions, PlayerStats
 from pliant.client.sources import make_source
 from pliant.shared.avatar import build_avatar
 from pliant.shared.config import Method
+from pliant.shared.protocol.messages import Mode
 
 SCENES = ("paper-loop", "sweep", "9kg", "1.5kg", "hit", "slap", "stroke", "hug", "bump", "wall")
 
@@ -36,7 +37,7 @@ def make_bots(
     count: int,
     *,
     method: Method = Method.PLIANT,
-    mode: str = "full",
+    mode: Mode = "full",
     keep_log: bool = False,
     name: str = "bot",
 ) -> list[Player]:

@@ -1,8 +1,13 @@
-"""One avatar's per-step commands from a motion source, for any of the four methods.
+"""The client step: one avatar's command for the next step, as the server will apply it.
 
-What a client (or the server, for a thin client) computes each step: the
-servo target, and for PLIANT the feedforward torque from its own tracking
-simulation. The main simulation that consumes them may be local or remote.
+What a performer's client computes each step, and the one loop that `Player`, the bots
+and the benchmarks all run: sample the motion source, put the target, its velocity and
+k_stiff on the wire's fixed-point grid (`UpstreamEncoding`: 2^-11 rad, 2^-7 rad/s,
+2^-8), then, for PLIANT in full mode, step the tracking simulation on exactly those
+numbers and put its feedforward torque on the grid too (2^-4 N m). The server decodes
+the same numbers bit for bit (encoding a value on the grid is lossless), so the two
+ends act on the same command, and a benchmark that feeds `StepCommand`s to a local
+`MainSimulation` measures the loop the client ships.
 """
 
 from __future__ import annotations
@@ -15,25 +20,55 @@ import numpy.typing as npt
 from pliant.client.motion.pose import MotionSource
 from pliant.client.motion.sampling import TargetStream
 from pliant.shared.avatar import AvatarModel
-from pliant.shared.config import Method, check_k_stiff
+from pliant.shared.config import UNIT_K_STIFF, KStiff, Method
 from pliant.shared.control.tracker import PliantTracker
+from pliant.shared.protocol import UpstreamEncoding
+from pliant.shared.protocol.upstream_encoding import quantise
 
 Array = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)
 class StepCommand:
-    """target (nv,), torque (nv,) or None, k_stiff, target_velocity (nv,)."""
+    """One step's command, every value on the wire's grid.
+
+    Attributes:
+        step: the client's step index.
+        target: (nv,) servo targets [rad | m].
+        torque: (nv,) feedforward torque [N m | N]; None unless this client tracks (PLIANT,
+            full mode).
+        k_stiff: the main gains' multiplier.
+        target_velocity: (nv,) [rad/s | m/s].
+        tracking_q: (nv,) the tracking simulation's state before the step (what the main
+            simulation reproduces in free space); None unless this client tracks.
+    """
 
     step: int
     target: Array
     torque: Array | None
-    k_stiff: float
+    k_stiff: KStiff
     target_velocity: Array
+    tracking_q: Array | None
+
+
+def on_grid(x: Array, bits: int, field: str) -> Array:
+    """x rounded to the fixed-point grid of step 2^-bits, as the Upstream codec rounds it
+    (ProtocolError naming `field` if it is beyond the codec's range)."""
+    out: Array = quantise(x, bits, field).astype(np.float64) / float(1 << bits)
+    return out
+
+
+def k_stiff_on_grid(k: KStiff, bits: int) -> KStiff:
+    """k_stiff rounded to the grid of step 2^-bits, as the codec rounds it: still a
+    KStiff, since both ends of the range are integers and so on every grid."""
+    return KStiff(float(np.floor(k * float(1 << bits) + 0.5)) / float(1 << bits))
 
 
 class MethodDriver:
-    """Samples the motion and, for PLIANT, runs the tracking simulation."""
+    """Samples the motion and, for PLIANT with `tracks`, runs the tracking simulation.
+
+    `tracks=False` is a thin client (the server runs the tracking simulation) or a method
+    without feedforward: then `torque` is None."""
 
     def __init__(
         self,
@@ -43,37 +78,43 @@ class MethodDriver:
         timestep: float,
         *,
         use_target_velocity: bool = False,
-        k_stiff: float = 1.0,
+        tracks: bool = True,
+        encoding: UpstreamEncoding | None = None,
     ) -> None:
         self.avatar = avatar
         self.method = method
+        self.encoding = encoding or UpstreamEncoding()
         self.stream = TargetStream(source, avatar, timestep)
-        self.k_stiff = check_k_stiff(k_stiff)
         self.tracker = (
             PliantTracker(avatar, use_target_velocity=use_target_velocity)
-            if method is Method.PLIANT
+            if method is Method.PLIANT and tracks
             else None
         )
         self.step_index = 0
         q0, _ = self.stream.at(0.0)
+        self.initial_qpos = on_grid(q0, self.encoding.target_bits, "target")
         if self.tracker is not None:
-            self.tracker.reset(q0)
-        self.initial_qpos = q0
+            self.tracker.reset(self.initial_qpos)
 
-    def next(self) -> StepCommand:
-        """The command for the next step."""
-        k = self.step_index
-        q, qd = self.stream.at_step(k)
-        torque = None
+    def next(self, k_stiff: KStiff = UNIT_K_STIFF) -> StepCommand:
+        """The command for the next step, under the performer's k_stiff."""
+        e = self.encoding
+        i = self.step_index
+        q, qd = self.stream.at_step(i)
+        target = on_grid(q, e.target_bits, "target")
+        velocity = on_grid(qd, e.velocity_bits, "target velocity")
+        k = k_stiff_on_grid(k_stiff, e.stiffness_bits)
+        torque = tracking_q = None
         if self.tracker is not None:
-            rec = self.tracker.step(q, self.k_stiff, qd)
-            torque = rec.torque
+            tracking_q = self.tracker.tracking.data.qpos.copy()
+            rec = self.tracker.step(target, k, velocity)
+            torque = on_grid(rec.torque, e.torque_bits, "torque")
         self.step_index += 1
-        return StepCommand(k, q, torque, self.k_stiff, qd)
+        return StepCommand(i, target, torque, k, velocity, tracking_q)
 
     @property
     def tracking_qpos(self) -> Array | None:
-        """The tracking simulation's current state (PLIANT only)."""
+        """The tracking simulation's current state (when this driver tracks)."""
         if self.tracker is None:
             return None
         out: Array = self.tracker.tracking.data.qpos.copy()

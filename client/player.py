@@ -19,12 +19,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from pliant.client.driver import MethodDriver
 from pliant.client.motion.pose import MotionSource
-from pliant.client.motion.sampling import TargetStream
 from pliant.client.net import ConnectionRefused, Link, ServerGone
 from pliant.shared.avatar import TIMESTEP, AvatarDescription, AvatarModel, build_avatar
-from pliant.shared.config import Method, check_k_stiff
-from pliant.shared.control.tracker import PliantTracker
+from pliant.shared.config import UNIT_K_STIFF, KStiff, Method
 from pliant.shared.errors import PliantError
 from pliant.shared.protocol import (
     Bye,
@@ -37,6 +36,7 @@ from pliant.shared.protocol import (
     Upstream,
     Welcome,
 )
+from pliant.shared.protocol.messages import Mode, PlayerId
 
 Array = npt.NDArray[np.float64]
 Clock = Callable[[], float]
@@ -67,7 +67,7 @@ class PlayerOptions:
 
     name: str = "player"
     method: Method = Method.PLIANT
-    mode: str = "full"
+    mode: Mode = "full"
     batch: int = 10
     use_target_velocity: bool = True
     keep_log: bool = False
@@ -84,7 +84,7 @@ class Player:
         options: PlayerOptions | None = None,
         *,
         description: AvatarDescription | None = None,
-        stiffness: Callable[[], float] | None = None,
+        stiffness: Callable[[], KStiff] | None = None,
         on_contact: Callable[[list[ContactEvent]], None] | None = None,
         clock: Clock = time.monotonic,
         sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
@@ -94,7 +94,7 @@ class Player:
         self.options = options or PlayerOptions()
         self.description = description or AvatarDescription()
         self.avatar: AvatarModel = build_avatar(self.description)
-        self.stiffness = stiffness or (lambda: 1.0)
+        self.stiffness = stiffness or (lambda: UNIT_K_STIFF)  # e.g. a StiffnessSource's k_stiff
         self.on_contact = on_contact
         self.clock = clock
         self._sleep = sleep
@@ -103,14 +103,17 @@ class Player:
         self.latest: Snapshot | None = None
         self.link: Link | None = None
         self._stop = asyncio.Event()
-        self._step = 0
-        self.tracker: PliantTracker | None = None
-        self.stream: TargetStream | None = None
+        self.driver: MethodDriver | None = None  # the client step, made at the first join
         self.timestep = TIMESTEP  # [s] until the Welcome says the room's
 
     @property
-    def player_id(self) -> int | None:
-        return None if self.welcome is None else int(self.welcome.player_id)
+    def player_id(self) -> PlayerId | None:
+        return None if self.welcome is None else self.welcome.player_id
+
+    @property
+    def step(self) -> int:
+        """The client step of the next record (how many steps it has sent)."""
+        return 0 if self.driver is None else self.driver.step_index
 
     def stop(self) -> None:
         self._stop.set()
@@ -122,8 +125,8 @@ class Player:
             self.options.name,
             avatar=self.description.to_dict(),
             token=self.options.token,
-            mode=self.options.mode,  # type: ignore[arg-type]
-            method=self.options.method.value,  # type: ignore[arg-type]
+            mode=self.options.mode,
+            method=self.options.method,
             resume_id=resume,
         )
         welcome = await link.connect(hello)
@@ -160,7 +163,7 @@ class Player:
                 done = await self._play(self.link, seconds, start_step)
             except ServerGone:
                 done = False
-            start_step = self._step
+            start_step = self.step
             if done:
                 await self.link.send(Bye("done"))
                 await self.link.close()
@@ -174,27 +177,25 @@ class Player:
     async def _play(self, link: Link, seconds: float, start_step: int) -> bool:
         """Stream records until `seconds` of motion; False if the connection dropped."""
         h = self.timestep
-        if self.stream is None:
-            self.stream = TargetStream(self.source, self.avatar, h)
-        if (
-            self.options.mode == "full"
-            and self.options.method is Method.PLIANT
-            and self.tracker is None
-        ):
-            self.tracker = PliantTracker(
-                self.avatar, use_target_velocity=self.options.use_target_velocity
+        if self.driver is None:
+            o = self.options
+            self.driver = MethodDriver(
+                self.avatar,
+                o.method,
+                self.source,
+                h,
+                use_target_velocity=o.use_target_velocity,
+                tracks=o.mode == "full",
             )
-            q0, _ = self.stream.at(0.0)
-            self.tracker.reset(q0)
         reader = asyncio.create_task(self._receive(link))
         t0 = self.clock() - start_step * h
         last_ping = -1.0
         try:
             while not self._stop.is_set() and not link.closed.is_set():
-                if self._step * h >= seconds:
+                if self.step * h >= seconds:
                     return True
                 n = self.options.batch
-                due = t0 + (self._step + n) * h
+                due = t0 + (self.step + n) * h
                 wait = due - self.clock()
                 # always yield: a client running behind must still read its snapshots
                 await self._sleep(max(wait, 0.0))
@@ -208,29 +209,30 @@ class Player:
             reader.cancel()
 
     def _batch(self, n: int) -> Upstream:
-        assert self.stream is not None
-        k = check_k_stiff(float(np.clip(self.stiffness(), 1.0, 9.0)))
-        first = self._step
+        """The next n steps of the client step (`MethodDriver.next`), as one Upstream."""
+        drv = self.driver
+        assert drv is not None
+        k = self.stiffness()
         nv = self.avatar.nv
-        targets, vels, torques = np.empty((n, nv)), np.empty((n, nv)), np.empty((n, nv))
+        first = drv.step_index
+        targets, vels, torques = np.empty((n, nv)), np.empty((n, nv)), np.zeros((n, nv))
+        ks = np.empty(n)
         for i in range(n):
-            q, qd = self.stream.at_step(first + i)
-            targets[i], vels[i] = q, qd
-            if self.tracker is not None:
-                if self.options.keep_log:
-                    self.stats.tracking_q[first + i] = self.tracker.tracking.data.qpos.copy()
-                torques[i] = self.tracker.step(q, k, qd).torque
-            else:
-                torques[i] = 0.0
+            cmd = drv.next(k)
+            targets[i], vels[i], ks[i] = cmd.target, cmd.target_velocity, cmd.k_stiff
+            if cmd.torque is not None:
+                torques[i] = cmd.torque
+            if self.options.keep_log and cmd.tracking_q is not None:
+                self.stats.tracking_q[cmd.step] = cmd.tracking_q
         now = self.clock()
         if self.options.keep_log:
             for i in range(n):
                 self.stats.step_wall[first + i] = now
-        self._step += n
         self.stats.steps += n
         self.stats.batches += 1
+        # full mode sends torques (zeros for a method without feedforward), thin none
         send_torques = torques if self.options.mode == "full" else None
-        return Upstream(first, targets, np.full(n, k), torques=send_torques, target_velocities=vels)
+        return Upstream(first, targets, ks, torques=send_torques, target_velocities=vels)
 
     async def _receive(self, link: Link) -> None:
         while True:
