@@ -1,4 +1,10 @@
-"""A real `pliant server` in a child process, on a free loopback port (benchmarks, tests)."""
+"""A real `pliant server` in a child process, on a free loopback port.
+
+The launcher of `pliant bench room` (the product's own benchmark: a server process and
+bot clients, as a deployment has them); the integration and page tests reuse it rather
+than keep a second copy, so that what they test is started the way the benchmark starts
+it. It waits for the event that the server is up (its /healthz answers) or gone (the
+process exited), and gives back everything it opened on every path."""
 
 from __future__ import annotations
 
@@ -11,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, BinaryIO
 
 import httpx
 
@@ -29,7 +35,7 @@ class ServerProcess:
         self,
         config: dict[str, Any] | None = None,
         env: dict[str, str] | None = None,
-        timeout: float = 60.0,
+        timeout: float = 300.0,  # a guard against a hung start, not a guess at its length
     ) -> None:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
@@ -38,14 +44,22 @@ class ServerProcess:
         self._env = env
         self._timeout = timeout
         self.proc: subprocess.Popen[bytes] | None = None
+        self._log: BinaryIO | None = None
         self._dir = tempfile.TemporaryDirectory(prefix="pliant-server-")
 
     def __enter__(self) -> ServerProcess:
+        try:
+            self._start()
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        return self
+
+    def _start(self) -> None:
         cfg = Path(self._dir.name) / "server.json"
         cfg.write_text(json.dumps(self._config))
         env = {**os.environ, **(self._env or {})}
-        log = open(Path(self._dir.name) / "server.log", "wb")
-        self._log = log
+        self._log = open(Path(self._dir.name) / "server.log", "wb")  # noqa: SIM115 (closed in __exit__)
         self.proc = subprocess.Popen(
             [
                 sys.executable,
@@ -59,21 +73,23 @@ class ServerProcess:
                 "--log-level",
                 "warning",
             ],
-            stdout=log,
+            stdout=self._log,
             stderr=subprocess.STDOUT,
             env=env,
         )
         deadline = time.monotonic() + self._timeout
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"the server exited with {self.proc.returncode}: {self.log()}")
-            try:
-                if httpx.get(f"{self.url}/healthz", timeout=1.0).status_code == 200:
-                    return self
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.1)
-        self.__exit__(None, None, None)
+        with httpx.Client(timeout=5.0) as http:
+            while time.monotonic() < deadline:
+                if self.proc.poll() is not None:
+                    raise RuntimeError(
+                        f"the server exited with {self.proc.returncode}: {self.log()}"
+                    )
+                try:
+                    if http.get(f"{self.url}/healthz").status_code == 200:
+                        return
+                except httpx.HTTPError:
+                    pass
+                time.sleep(0.1)
         raise RuntimeError(f"the server did not answer /healthz in {self._timeout} s: {self.log()}")
 
     def log(self) -> str:
@@ -125,5 +141,6 @@ class ServerProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
-        self._log.close()
+        if self._log is not None:
+            self._log.close()
         self._dir.cleanup()

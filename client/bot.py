@@ -53,10 +53,15 @@ def make_bots(
 async def run_bots(
     bots: Sequence[Player], seconds: float, stagger_s: float = 0.0
 ) -> list[PlayerStats]:
-    """Run every bot for `seconds` of motion; joins are staggered so that roles get their spawns."""
-
-    async def one(i: int, bot: Player) -> PlayerStats:
-        await asyncio.sleep(i * stagger_s)
-        return await bot.run(seconds)
-
-    return list(await asyncio.gather(*(one(i, b) for i, b in enumerate(bots))))
+    """Run every bot for `seconds` of motion. They join one after another, each once the
+    one before has been welcomed (or has failed) and `stagger_s` [s] later, so that roles
+    get their spawns in order however slow the joins are."""
+    tasks: list[asyncio.Task[PlayerStats]] = []
+    for bot in bots:
+        if tasks:
+            welcomed = asyncio.create_task(bots[len(tasks) - 1].joined.wait())
+            await asyncio.wait([welcomed, tasks[-1]], return_when=asyncio.FIRST_COMPLETED)
+            welcomed.cancel()
+            await asyncio.sleep(stagger_s)
+        tasks.append(asyncio.create_task(bot.run(seconds)))
+    return list(await asyncio.gather(*tasks))

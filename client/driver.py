@@ -4,7 +4,8 @@ What a performer's client computes each step, and the one loop that `Player`, th
 and the benchmarks all run: sample the motion source, put the target, its velocity and
 k_stiff on the wire's fixed-point grid (`UpstreamEncoding`: 2^-11 rad, 2^-7 rad/s,
 2^-8), then, for PLIANT in full mode, step the tracking simulation on exactly those
-numbers and put its feedforward torque on the grid too (2^-4 N m). The server decodes
+numbers and put its feedforward torque, clamped to the avatar's bounds as the server
+clamps it, on the grid too (2^-4 N m). The server decodes
 the same numbers bit for bit (encoding a value on the grid is lossless), so the two
 ends act on the same command, and a benchmark that feeds `StepCommand`s to a local
 `MainSimulation` measures the loop the client ships.
@@ -91,6 +92,8 @@ class MethodDriver:
             else None
         )
         self.step_index = 0
+        self.error_feedback = False
+        self._torque_residual = np.zeros(avatar.nv)
         q0, _ = self.stream.at(0.0)
         self.initial_qpos = on_grid(q0, self.encoding.target_bits, "target")
         if self.tracker is not None:
@@ -108,7 +111,12 @@ class MethodDriver:
         if self.tracker is not None:
             tracking_q = self.tracker.tracking.data.qpos.copy()
             rec = self.tracker.step(target, k, velocity)
-            torque = on_grid(rec.torque, e.torque_bits, "torque")
+            lo, hi = self.avatar.torque_bounds  # as the server clamps it
+            want = np.minimum(np.maximum(rec.torque, lo), hi)
+            if self.error_feedback:
+                want = want + self._torque_residual
+            torque = on_grid(want, e.torque_bits, "torque")
+            self._torque_residual = want - torque
         self.step_index += 1
         return StepCommand(i, target, torque, k, velocity, tracking_q)
 

@@ -51,8 +51,8 @@ class Link:
         except (OSError, websockets.InvalidURI, websockets.InvalidHandshake) as e:
             raise ServerGone(f"cannot reach {self.url}: {e}") from None
         self._reader = asyncio.create_task(self._read())
-        await self.send(hello)
         try:
+            await self.send(hello)
             async with asyncio.timeout(timeout):
                 while True:
                     msg = await self.inbox.get()
@@ -61,7 +61,11 @@ class Link:
                     if isinstance(msg, Refuse):
                         raise ConnectionRefused(msg.code, msg.message)
         except TimeoutError:
+            await self.close()
             raise ServerGone(f"no answer to the join from {self.url} in {timeout} s") from None
+        except BaseException:  # refused, gone, cancelled: no socket is left open behind
+            await self.close()
+            raise
 
     async def send(self, msg: Message) -> None:
         """Send a message; ServerGone once the connection is closed."""
@@ -100,8 +104,10 @@ class Link:
             self.closed.set()
 
     async def close(self) -> None:
+        """Close the websocket (a close handshake) and stop reading; safe to call twice."""
         if self._reader is not None:
             self._reader.cancel()
+            await asyncio.wait([self._reader])  # its end, whatever it was
         if self.ws is not None:
             with contextlib.suppress(Exception):
                 await self.ws.close()

@@ -11,6 +11,7 @@ with the resume id the server gave it.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import time
 from collections.abc import Awaitable, Callable
@@ -103,6 +104,7 @@ class Player:
         self.latest: Snapshot | None = None
         self.link: Link | None = None
         self._stop = asyncio.Event()
+        self.joined = asyncio.Event()  # set at the first Welcome
         self.driver: MethodDriver | None = None  # the client step, made at the first join
         self.timestep = TIMESTEP  # [s] until the Welcome says the room's
 
@@ -138,6 +140,7 @@ class Player:
             )
         self.timestep = welcome.timestep  # the server's step is the tracking step
         self.welcome = welcome
+        self.joined.set()
         return link
 
     async def run(self, seconds: float = math.inf) -> PlayerStats:
@@ -165,7 +168,8 @@ class Player:
                 done = False
             start_step = self.step
             if done:
-                await self.link.send(Bye("done"))
+                with contextlib.suppress(ServerGone):  # gone already: nobody to say it to
+                    await self.link.send(Bye("done"))
                 await self.link.close()
                 break
             await self.link.close()
@@ -177,16 +181,6 @@ class Player:
     async def _play(self, link: Link, seconds: float, start_step: int) -> bool:
         """Stream records until `seconds` of motion; False if the connection dropped."""
         h = self.timestep
-        if self.driver is None:
-            o = self.options
-            self.driver = MethodDriver(
-                self.avatar,
-                o.method,
-                self.source,
-                h,
-                use_target_velocity=o.use_target_velocity,
-                tracks=o.mode == "full",
-            )
         reader = asyncio.create_task(self._receive(link))
         t0 = self.clock() - start_step * h
         last_ping = -1.0
@@ -199,7 +193,7 @@ class Player:
                 wait = due - self.clock()
                 # always yield: a client running behind must still read its snapshots
                 await self._sleep(max(wait, 0.0))
-                await link.send(self._batch(n))
+                await link.send(self.batch(n))
                 now = self.clock()
                 if now - last_ping >= 1.0:
                     await link.send(Ping(now))
@@ -208,10 +202,24 @@ class Player:
         finally:
             reader.cancel()
 
-    def _batch(self, n: int) -> Upstream:
-        """The next n steps of the client step (`MethodDriver.next`), as one Upstream."""
+    def _make_driver(self) -> MethodDriver:
+        o = self.options
+        return MethodDriver(
+            self.avatar,
+            o.method,
+            self.source,
+            self.timestep,
+            use_target_velocity=o.use_target_velocity,
+            tracks=o.mode == "full",
+        )
+
+    def batch(self, n: int) -> Upstream:
+        """The next n steps of the client step (`MethodDriver.next`) as one Upstream: what
+        `run` sends. The first call starts the motion and the tracking simulation (at the
+        room's timestep once a Welcome has come)."""
+        if self.driver is None:
+            self.driver = self._make_driver()
         drv = self.driver
-        assert drv is not None
         k = self.stiffness()
         nv = self.avatar.nv
         first = drv.step_index

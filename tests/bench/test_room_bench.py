@@ -5,7 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from pliant.bench import room
+
+# real time on a loaded machine runs slower than the wall clock: the timeout guards
+# against a hang, it does not guess the run's length
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
 
 
 def test_the_room_benchmark_reports_what_crossed_the_wire_and_the_server(

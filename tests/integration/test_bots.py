@@ -9,20 +9,23 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import pytest
 
 from pliant.bench.room import analyse
 from pliant.bench.serverproc import ServerProcess
-from pliant.client.bot import make_bots
+from pliant.client.bot import make_bots, run_bots
 from pliant.client.player import Player, PlayerOptions
 from pliant.client.reconstruct import qpos_from_bodies
 from pliant.client.scenarios import role_motion, scenario
 from pliant.shared.avatar import build_avatar
 from pliant.shared.room.model import Placement
 
-pytestmark = pytest.mark.slow
+# real time on a loaded machine runs slower than the wall clock: the timeout guards
+# against a hang, it does not guess the run's length
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
 
 BYSTANDER = Placement(4.0, 4.0, 0.0)
 
@@ -31,14 +34,6 @@ BYSTANDER = Placement(4.0, 4.0, 0.0)
 def server() -> Iterator[ServerProcess]:
     with ServerProcess({"room": {"resume_s": 20.0}}) as srv:
         yield srv
-
-
-async def _play(bots: list[Player], seconds: float) -> None:
-    async def one(i: int, b: Player) -> None:
-        await asyncio.sleep(0.3 * i)  # join in order: roles get their spawns
-        await b.run(seconds)
-
-    await asyncio.gather(*(one(i, b) for i, b in enumerate(bots)))
 
 
 def _bodies(bot: Player, pid: int) -> list[tuple[float, np.ndarray, np.ndarray]]:
@@ -68,7 +63,7 @@ def test_two_bots_play_the_scene_and_a_third_is_unaffected(
         )
     )
     seconds = sc.actor.duration + 2.0  # the scene, then a hold to come back
-    asyncio.run(_play(bots, seconds))
+    asyncio.run(run_bots(bots, seconds))
     report, _ = analyse(bots, spawns, seconds)
     actor, other, third = (b.player_id for b in bots)
     assert actor is not None and other is not None and third is not None
@@ -91,9 +86,17 @@ def test_two_bots_play_the_scene_and_a_third_is_unaffected(
         err = np.degrees(np.abs(q[3:] - last[3:]))
         worst = avatar.joint_names[3 + int(np.argmax(err))]
         assert err.max() < 3.0, f"player {pid}: {worst} is {err.max():.1f} deg off its target"
-    # the bystander is unaffected
+    # the bystander is unaffected: from the snapshot that first shows it standing on its
+    # own target (its first record placed it, however late that came), it stays put
+    stance = bots[2].stats.tracking_q[0]
     mine = _bodies(bots[0], third)
-    settled = [p for t, p, _ in mine if t > mine[0][0] + 1.0]  # after its first records placed it
+    on_target = [
+        i
+        for i, (_, pos, quat) in enumerate(mine)
+        if np.abs(qpos_from_bodies(avatar, pos, quat, BYSTANDER)[3:] - stance[3:]).max() < 0.02
+    ]
+    assert on_target, "the bystander never stood on its target"
+    settled = [p for _, p, _ in mine[on_target[0] :]]
     drift = max(np.linalg.norm(p - settled[0], axis=1).max() for p in settled)
     assert drift < 0.005
     assert all(not b.stats.errors for b in bots)
@@ -106,24 +109,30 @@ def test_an_abrupt_disconnect_mid_contact_leaves_the_room_running(server: Server
     url = f"{server.ws}/ws/drop"
     actor, other = make_bots(url, "hug", 2, keep_log=True)
 
-    async def main() -> tuple[int, int]:
+    touching = asyncio.Event()
+    actor.on_contact = lambda events: touching.set()  # its arms are around the other
+
+    async def room() -> dict[str, Any]:
+        return await asyncio.to_thread(server.room, "drop")
+
+    async def main() -> None:
         t_other = asyncio.create_task(other.run(6.0))
-        await asyncio.sleep(0.3)
+        await other.joined.wait()  # join in order: roles get their spawns
         t_actor = asyncio.create_task(actor.run(6.0))
-        await asyncio.sleep(1.8)  # the arms are around the other by now
+        await touching.wait()
         actor.stop()
         assert actor.link is not None and actor.link.ws is not None
         actor.link.ws.transport.abort()  # no Bye, no close handshake
         t_actor.cancel()
-        ticks = []
-        for _ in range(2):
-            ticks.append(server.room("drop")["tick"])
-            await asyncio.sleep(0.5)
+        info = await room()
+        while not any(p["id"] == actor.player_id and not p["connected"] for p in info["players"]):
+            info = await room()  # until the server has seen the drop
+        first = info["tick"]
+        while (await room())["tick"] <= first:  # the room keeps running
+            await asyncio.sleep(0.01)
         await t_other
-        return ticks[0], ticks[1]
 
-    t1, t2 = asyncio.run(main())
-    assert t2 > t1  # the room keeps running
+    asyncio.run(main())
     info = server.room("drop")
     held = [p for p in info["players"] if p["id"] == actor.player_id]
     assert held and not held[0]["connected"]  # frozen, waiting for its owner (resume_s)

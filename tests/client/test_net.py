@@ -1,0 +1,93 @@
+"""The client's network shell against a scripted server over real loopback websockets:
+the join's three outcomes, messages both ways, and no socket left open on any path."""
+
+from __future__ import annotations
+
+import asyncio
+import gc
+import socket
+from types import SimpleNamespace
+
+import pytest
+
+from pliant.client.net import ConnectionRefused, Link, ServerGone
+from pliant.shared.avatar import AvatarModel
+from pliant.shared.protocol import Hello, Ping, Refuse, Upstream
+
+HELLO = Hello("tester", avatar_hash="0" * 64)
+
+
+def test_a_join_returns_the_welcome_and_messages_flow_both_ways(
+    avatar: AvatarModel, fake_server: SimpleNamespace
+) -> None:
+    welcome = fake_server.welcome(avatar)
+
+    async def main() -> None:
+        async with fake_server.serve(lambda hello: welcome) as srv:
+            link = Link(srv.url)
+            got = await link.connect(HELLO)
+            assert got == welcome
+            await link.send(Ping(1.5))
+            await link.close()
+            await srv.closed.wait()
+            assert srv.connections == [[HELLO, Ping(1.5)]]
+            assert link.bytes_out > 0 and link.bytes_in > 0
+
+    asyncio.run(main())
+
+
+def test_a_refusal_raises_with_the_servers_code_and_closes_the_socket(
+    fake_server: SimpleNamespace,
+) -> None:
+    async def main() -> None:
+        async with fake_server.serve(lambda hello: Refuse("room_full", "12 of 12")) as srv:
+            link = Link(srv.url)
+            with pytest.raises(ConnectionRefused, match="room_full: 12 of 12") as err:
+                await link.connect(HELLO)
+            assert err.value.code == "room_full"
+            assert link.closed.is_set()
+
+    asyncio.run(main())
+    gc.collect()  # an unclosed socket would warn here (warnings are errors)
+
+
+def test_a_server_that_never_answers_is_gone_after_the_timeout(
+    fake_server: SimpleNamespace,
+) -> None:
+    async def main() -> None:
+        async with fake_server.serve(lambda hello: None) as srv:
+            link = Link(srv.url)
+            with pytest.raises(ServerGone, match="no answer to the join"):
+                await link.connect(HELLO, timeout=0.2)
+            assert link.closed.is_set()
+            await srv.closed.wait()  # the client closed its end
+
+    asyncio.run(main())
+    gc.collect()
+
+
+def test_nobody_listening_is_server_gone() -> None:
+    with socket.socket() as s:  # a port that was free a moment ago, and is closed now
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+
+    async def main() -> None:
+        with pytest.raises(ServerGone, match="cannot reach"):
+            await Link(f"ws://127.0.0.1:{port}/ws/x").connect(HELLO, timeout=5.0)
+
+    asyncio.run(main())
+
+
+def test_sending_on_a_closed_link_is_server_gone(
+    avatar: AvatarModel, fake_server: SimpleNamespace
+) -> None:
+    async def main() -> None:
+        async with fake_server.serve(lambda hello: fake_server.welcome(avatar)) as srv:
+            link = Link(srv.url)
+            await link.connect(HELLO)
+            await link.close()
+            await link.close()  # twice is fine
+            with pytest.raises(ServerGone, match="closed"):
+                await link.send(Upstream(0, [[0.0]], [1.0]))
+
+    asyncio.run(main())
