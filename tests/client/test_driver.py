@@ -1,0 +1,51 @@
+"""The client step: every value on the wire's grid, the tracking simulation run on exactly
+those values, and the torque's rounding carried so that nothing is lost over time."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pliant.client.driver import MethodDriver
+from pliant.client.scenarios import role_motion
+from pliant.shared.avatar import TIMESTEP, AvatarModel
+from pliant.shared.config import Method, check_k_stiff
+from pliant.shared.control.tracker import PliantTracker
+from pliant.shared.protocol import UpstreamEncoding
+
+
+def _on_grid(x: np.ndarray, bits: int) -> bool:
+    scaled = np.asarray(x) * float(1 << bits)
+    return bool(np.array_equal(scaled, np.round(scaled)))
+
+
+def test_the_step_is_on_the_grid_and_its_torque_adds_up_to_the_trackers(
+    avatar: AvatarModel,
+) -> None:
+    e = UpstreamEncoding()
+    motion = role_motion("hug", "actor", avatar)
+    drv = MethodDriver(avatar, Method.PLIANT, motion, TIMESTEP, use_target_velocity=True)
+    twin = PliantTracker(avatar, use_target_velocity=True)  # fed what the driver tracked on
+    twin.reset(drv.initial_qpos)
+    lo, hi = avatar.torque_bounds
+    k = check_k_stiff(2.7)
+    sent, wanted = np.zeros(avatar.nv), np.zeros(avatar.nv)
+    for i in range(60):
+        cmd = drv.next(k)
+        assert cmd.step == i and cmd.torque is not None and cmd.tracking_q is not None
+        assert _on_grid(cmd.target, e.target_bits)
+        assert _on_grid(cmd.target_velocity, e.velocity_bits)
+        assert _on_grid(cmd.torque, e.torque_bits)
+        assert cmd.k_stiff == round(2.7 * 256) / 256
+        np.testing.assert_array_equal(cmd.tracking_q, twin.tracking.data.qpos)
+        rec = twin.step(cmd.target, cmd.k_stiff, cmd.target_velocity)
+        sent += cmd.torque
+        wanted += np.minimum(np.maximum(rec.torque, lo), hi)
+        # error feedback: the sum of what is sent never strays half a step from the wanted
+        assert np.abs(sent - wanted).max() <= 0.5 / (1 << e.torque_bits) + 1e-9
+
+
+def test_a_thin_or_pd_driver_tracks_nothing(avatar: AvatarModel) -> None:
+    motion = role_motion("stance", "other", avatar)
+    for method, tracks in ((Method.PLIANT, False), (Method.PD_WEAK, True)):
+        cmd = MethodDriver(avatar, method, motion, TIMESTEP, tracks=tracks).next()
+        assert cmd.torque is None and cmd.tracking_q is None
