@@ -60,6 +60,9 @@ class RoomMetrics:
     join_lateness_steps: float = 0.0  # the worst next-tick lateness while a join/leave ran
     join_ticks: int = 0  # the ticks that ran while a join/leave ran (join_lateness_steps's)
     physics_realtime: int = 0  # 1 while the physics thread holds a real-time priority
+    physics_failures: int = 0  # times the physics thread raised (the room is then closed)
+    joins_dropped: int = 0  # joins dropped because their connection had gone
+    joins_busy: int = 0  # joins refused with room_busy (the join queue was full)
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
 
@@ -124,6 +127,19 @@ def render(rooms: Iterable[tuple[str, RoomMetrics]], gc: GcPauses | None = None)
             "1 while the room's physics thread holds a real-time priority (SCHED_FIFO).",
             "physics_realtime",
         ),
+        (
+            "pliant_physics_failures_total",
+            "counter",
+            "Times the room's physics thread raised; the room is then closed.",
+            "physics_failures",
+        ),
+        (
+            "pliant_joins_dropped_total",
+            "counter",
+            "Joins dropped before their compile or swap: the connection had gone.",
+            "joins_dropped",
+        ),
+        ("pliant_joins_busy_total", "counter", "Joins refused with room_busy.", "joins_busy"),
     )
     for metric, kind, help_, attr in simple:
         family(metric, kind, help_)

@@ -1,22 +1,24 @@
 """A room: one main simulation, its physics thread, its players.
 
 Threads and ownership:
-- the physics thread owns `sim` once started: it applies each player's
-  record (from the jitter buffers), steps at a fixed rate against an injected
-  clock, and emits a Snapshot every 1/snapshot_rate seconds of simulated time.
-  It runs real-time where the OS grants it, and gives that up while it cannot
-  keep real time (`pliant.server.threads`);
-- the asyncio side (app.py) fills jitter buffers and asks for joins and
-  leaves. A join compiles the new model on a background thread of the lowest
-  OS priority and hands it to the physics thread, which swaps it in at a tick
-  boundary, so ticks never wait for a compile (nor for a core: on a small
-  machine a compile at normal priority delayed ticks by several steps; MuJoCo's
-  spec parser and compiler also hold the GIL for a millisecond or more at a
-  time, which is why the interpreter's switch interval is lowered). Membership changes
-  are serialised (one plan and swap at a time), so two joins never plan
-  against the same room or take the same place.
+- the physics thread owns `sim` once started. Its loop is a `Ticker`
+  (`pliant.server.ticker`: the pacing, the real-time priority, the sleeps lent
+  to the compile thread) whose tick here is: install membership changes and
+  run `call` jobs (`before_tick`), apply each player's record and step
+  (`pliant.server.records`), a Snapshot every 1/snapshot_rate seconds of
+  simulated time (`after_step`), the room's metrics (`after_tick`);
+- the asyncio side (app.py) fills jitter buffers (`push`) and asks for joins
+  and leaves (`pliant.server.membership`). A join compiles the new model on a
+  background thread of the lowest OS priority and hands it to the physics
+  thread, which swaps it in at a tick boundary, so ticks never wait for a
+  compile;
 - anything else that must touch `sim` while the thread runs goes through
   `call`, which runs a function on the physics thread between two ticks.
+
+A physics thread that raises (a bug, a broken simulation) closes the room:
+one log line, `physics_failures` in its metrics, `error` set (and /healthz
+names it), joins refused with `server_error`; the process and its other
+rooms go on.
 """
 
 from __future__ import annotations
@@ -26,85 +28,40 @@ import concurrent.futures
 import contextlib
 import logging
 import queue
-import sys
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-import numpy as np
-import numpy.typing as npt
-
 from pliant.server.auth import Tokens
 from pliant.server.config import RoomConfig
 from pliant.server.idle import IdleGate
+from pliant.server.membership import JoinError, Membership, default_spawns
 from pliant.server.metrics import RoomMetrics
 from pliant.server.player import Player
+from pliant.server.records import apply_records, push
 from pliant.server.simulation import MainSimulation
 from pliant.server.snapshot import build_snapshot
 from pliant.server.threads import (
     REALTIME_SLOTS,
-    SWITCH_INTERVAL_S,
     PhysicsPriority,
     RealtimeSlots,
     background_executor,
-    in_background,
 )
+from pliant.server.ticker import Tick, Ticker
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.config import Method
-from pliant.shared.control.tracker import PliantTracker
-from pliant.shared.errors import ConfigError, PliantError
-from pliant.shared.protocol import JitterBuffer, Snapshot, Upstream
+from pliant.shared.protocol import Snapshot, Upstream
 from pliant.shared.room.geometry import room_geometry
-from pliant.shared.room.model import AvatarEntry, Placement, RoomModel
+from pliant.shared.room.model import Placement, RoomModel
 from pliant.shared.room.scene import Scene
 
 Clock = Callable[[], float]
-Array = npt.NDArray[np.float64]
 T = TypeVar("T")
 
 log = logging.getLogger("pliant.room")
 
-
-class JoinError(PliantError):
-    """A join was refused; `code` is the protocol's refusal code."""
-
-    def __init__(self, code: str, message: str):
-        super().__init__(message)
-        self.code = code
-
-
-@dataclass(frozen=True)
-class TickEvent:
-    """One tick as the physics thread ran it (see `Room.on_tick`), on the room's clock
-    [s]: `start` before any membership change it installed, `end` after its step and
-    snapshot; `deadline` is when it was due to start."""
-
-    tick: int  # the simulation's tick count after it
-    start: float
-    end: float
-    deadline: float
-
-    @property
-    def lateness(self) -> float:
-        return self.start - self.deadline
-
-
-@dataclass(frozen=True)
-class SwapEvent:
-    """A membership change as the physics thread made it (see `Room.on_swap`).
-
-    `before` and `after` hold (qpos, qvel) of every avatar just before and just after
-    the swap, by player id; `seconds` is the wall time the swap took on the tick thread.
-    """
-
-    tick: int
-    joined: tuple[int, ...]
-    left: tuple[int, ...]
-    seconds: float
-    before: dict[int, tuple[Array, Array]]
-    after: dict[int, tuple[Array, Array]]
+__all__ = ["JoinError", "Room", "default_spawns"]
 
 
 @dataclass(frozen=True)
@@ -119,15 +76,6 @@ class _Swap:
 class _Call:
     fn: Callable[[MainSimulation], Any]
     future: concurrent.futures.Future[Any]
-
-
-def default_spawns(n: int = 64) -> list[Placement]:
-    """Play spaces on a 2 m grid, four to a row, everyone facing +X."""
-    return [Placement(2.0 * (k % 4), 2.0 * (k // 4), 0.0) for k in range(n)]
-
-
-def _states(sim: MainSimulation) -> dict[int, tuple[Array, Array]]:
-    return {pid: (sim.qpos(pid), sim.qvel(pid)) for pid in sim.room.avatars}
 
 
 class Room:
@@ -153,72 +101,59 @@ class Room:
         self.spawns = spawns or default_spawns()
         self.metrics = RoomMetrics()
         self.tokens = Tokens(clock)
-        self.players: dict[int, Player] = {}
-        self._clock, self._sleep = clock, sleep
-        self._lock = threading.Lock()
+        self._clock = clock
+        self.members = Membership(
+            name, self.sim, self.config, self.spawns, self.metrics, self.idle, self._install, clock
+        )
         self._jobs: queue.SimpleQueue[_Swap | _Call] = queue.SimpleQueue()
-        self._membership: asyncio.Lock | None = None
-        self._next_id = 1
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
         self._listeners: list[Callable[[Snapshot], None]] = []
-        self._swap_listeners: list[Callable[[SwapEvent], None]] = []
-        self._tick_listeners: list[Callable[[TickEvent], None]] = []
         self._pending_joined: list[int] = []
         self._pending_left: list[int] = []
-        self._in_join = 0
         self.error: BaseException | None = None  # what stopped the physics thread, if anything
+        self.ticker = Ticker(
+            self.config.timestep,
+            self._step,
+            clock=clock,
+            sleep=sleep,
+            idle=self.idle,
+            name=f"room-{name}",
+            on_priority=self._priority_changed,
+            on_error=self._failed,
+        )
+        self.ticker.before_tick.add(self._run_jobs)
+        self.ticker.after_step.add(self._snapshot_if_due)
+        self.ticker.after_tick.add(self._count_tick)
+        self._next_snap = 0.0
+        self._window = (0.0, 0.0)  # (clock, sim time) at the start of the RTF window
 
     # --- lifecycle ------------------------------------------------------------
 
     def start(self) -> None:
-        if self._thread is None:
-            if sys.getswitchinterval() > SWITCH_INTERVAL_S:
-                sys.setswitchinterval(SWITCH_INTERVAL_S)
-            self._stop.clear()
-            self.idle.start()
-            self._thread = threading.Thread(target=self._run, name=f"room-{self.name}", daemon=True)
-            self._thread.start()
+        if self.ticker.running or self.error is not None:
+            return
+        self.ticker.priority = PhysicsPriority(self.config.realtime_priority, self._realtime_slots)
+        self._next_snap = float(self.sim.data.time)
+        self._window = (self._clock(), float(self.sim.data.time))
+        self.idle.start()
+        self.ticker.start()
 
     def stop(self) -> None:
-        self._stop.set()
+        self.ticker.stop()
         self.idle.stop()  # a compile waiting for a sleep goes ahead
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
         self._run_jobs()  # whatever was handed over last: nobody waits forever
 
     @property
     def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
+        return self.ticker.running
 
     def on_snapshot(self, listener: Callable[[Snapshot], None]) -> Callable[[], None]:
         """Call `listener(snapshot)` from the physics thread for every snapshot (it may read
-        `sim` there). -> a function that removes the listener."""
+        `sim` there; an exception it raises is logged and passed over).
+        -> a function that removes the listener."""
         self._listeners = [*self._listeners, listener]  # copied: the thread iterates it
 
         def remove() -> None:
             self._listeners = [f for f in self._listeners if f is not listener]
-
-        return remove
-
-    def on_swap(self, listener: Callable[[SwapEvent], None]) -> Callable[[], None]:
-        """Call `listener(event)` from the physics thread after every membership change.
-        -> a function that removes the listener."""
-        self._swap_listeners = [*self._swap_listeners, listener]
-
-        def remove() -> None:
-            self._swap_listeners = [f for f in self._swap_listeners if f is not listener]
-
-        return remove
-
-    def on_tick(self, listener: Callable[[TickEvent], None]) -> Callable[[], None]:
-        """Call `listener(event)` from the physics thread after every tick (for
-        benchmarks: it costs the tick a call). -> a function that removes it."""
-        self._tick_listeners = [*self._tick_listeners, listener]
-
-        def remove() -> None:
-            self._tick_listeners = [f for f in self._tick_listeners if f is not listener]
 
         return remove
 
@@ -234,17 +169,22 @@ class Room:
 
     # --- the physics thread ---------------------------------------------------------
 
-    def _run(self) -> None:
-        priority = PhysicsPriority(self.config.realtime_priority, self._realtime_slots)
-        priority.start()
-        self._priority_changed(priority)
-        try:
-            self._loop(priority)
-        except BaseException as e:  # a bug: say so, and let /healthz report the room
-            self.error = e
-            log.exception("room %r: the physics thread stopped", self.name)
-        finally:
-            priority.stop()
+    def _failed(self, e: BaseException) -> None:
+        """The physics thread raised: the room is closed (on that thread, as it ends)."""
+        self.error = e
+        self.members.closed = f"room {self.name!r} has stopped: its physics failed"
+        with self.metrics.lock:
+            self.metrics.physics_failures += 1
+        log.error(
+            "room %r: the physics thread failed at tick %d and the room is closed: %s: %s",
+            self.name,
+            self.sim.tick,
+            type(e).__name__,
+            e,
+            exc_info=log.isEnabledFor(logging.DEBUG),
+        )
+        self.idle.stop()
+        self._run_jobs()  # a join waiting for its swap gets it (and its Welcome) now
 
     def _priority_changed(self, p: PhysicsPriority) -> None:
         with self.metrics.lock:
@@ -266,61 +206,52 @@ class Room:
                 p.slots.slots,
             )
 
-    def _tell(self, listeners: list[Callable[[Any], None]], what: object) -> None:
-        for listener in listeners:
-            try:
-                listener(what)
-            except Exception:  # a listener's bug must not stop the physics
-                log.exception("room %r: a listener failed", self.name)
-
-    def _loop(self, priority: PhysicsPriority) -> None:
-        """priority: the thread's scheduling, told of every tick (it keeps real time
-        only while the thread does)."""
-        h = self.config.timestep
-        snap_dt = 1.0 / self.config.snapshot_rate
-        next_snap = float(self.sim.data.time)
-        deadline = self._clock()
-        window_start, window_sim = deadline, float(self.sim.data.time)
-        while not self._stop.is_set():
-            start = self._clock() if self._tick_listeners else 0.0
-            self._run_jobs()
-            now = self._clock()
-            t0 = now
-            self._apply_records(now)
-            self.sim.step()
-            sim_time = float(self.sim.data.time)
-            if sim_time >= next_snap - 1e-9:
-                # keep the phase: snapshots every snap_dt on average, on tick boundaries
-                next_snap += snap_dt
-                if next_snap <= sim_time:
-                    next_snap = sim_time + snap_dt
-                self._emit()
-            t1 = self._clock()
-            if self._tick_listeners:
-                tick = TickEvent(self.sim.tick, start, t1, deadline)
-                self._tell(self._tick_listeners, tick)
-            deadline += h
-            late = t1 - deadline
+    def _step(self) -> None:
+        """The tick's work: every player's record, then the simulation's step."""
+        with self.members.lock:
+            players = list(self.members.players.values())
+        rejected = apply_records(self.sim, players, self.sim.tick, self._clock())
+        if rejected:
             with self.metrics.lock:
-                self.metrics.tick_seconds.observe(t1 - t0)
-                self.metrics.lateness_seconds.observe(max(late, 0.0))
-                self.metrics.resets = sum(self.sim.resets.values())
-                if t1 - window_start >= 1.0:
-                    self.metrics.realtime_factor = (sim_time - window_sim) / (t1 - window_start)
-                    window_start, window_sim = t1, sim_time
-                if self._in_join:
-                    m = self.metrics
-                    m.join_lateness_steps = max(m.join_lateness_steps, late / h)
-                    m.join_ticks += 1
-            if priority.tick(t1, -late):
-                self._priority_changed(priority)
-            if late < 0:
-                with self.idle.lend(-late):
-                    self._sleep(-late)
-            elif late > 0.25:  # far behind (a stall): do not try to catch up in a burst
-                deadline = self._clock()
+                self.metrics.rejected += rejected
+        self.sim.step()
 
-    def _run_jobs(self) -> None:
+    def _snapshot_if_due(self, _tick: int) -> None:
+        sim_time = float(self.sim.data.time)
+        if sim_time < self._next_snap - 1e-9:
+            return
+        # keep the phase: snapshots every 1/rate on average, on tick boundaries
+        snap_dt = 1.0 / self.config.snapshot_rate
+        self._next_snap += snap_dt
+        if self._next_snap <= sim_time:
+            self._next_snap = sim_time + snap_dt
+        joined, left = self._pending_joined, self._pending_left
+        self._pending_joined, self._pending_left = [], []
+        snap = build_snapshot(self.sim, joined, left)
+        for listener in self._listeners:
+            try:
+                listener(snap)
+            except Exception:  # a listener's bug must not stop the physics
+                log.exception("room %r: a snapshot listener failed", self.name)
+
+    def _count_tick(self, t: Tick) -> None:
+        h = self.config.timestep
+        late = t.overrun
+        sim_time = float(self.sim.data.time)
+        with self.metrics.lock:
+            m = self.metrics
+            m.tick_seconds.observe(t.end - t.stepped)
+            m.lateness_seconds.observe(max(late, 0.0))
+            m.resets = sum(self.sim.resets.values())
+            start, start_sim = self._window
+            if t.end - start >= 1.0:
+                m.realtime_factor = (sim_time - start_sim) / (t.end - start)
+                self._window = (t.end, sim_time)
+            if self.members.changing:
+                m.join_lateness_steps = max(m.join_lateness_steps, late / h)
+                m.join_ticks += 1
+
+    def _run_jobs(self, _tick: int = 0) -> None:
         while True:
             try:
                 job = self._jobs.get_nowait()
@@ -333,18 +264,10 @@ class Room:
                     except BaseException as e:
                         job.future.set_exception(e)
                 continue
-            t0 = time.perf_counter()
-            before = _states(self.sim) if self._swap_listeners else {}
             retired: list[object] = [self.sim.swap(job.room)]
-            seconds = time.perf_counter() - t0
             background_executor().submit(self._dispose, retired)
             self._pending_joined += job.joined
             self._pending_left += job.left
-            if self._swap_listeners:
-                event = SwapEvent(
-                    self.sim.tick, job.joined, job.left, seconds, before, _states(self.sim)
-                )
-                self._tell(self._swap_listeners, event)
             job.done()
 
     def _dispose(self, retired: list[object]) -> None:
@@ -353,204 +276,76 @@ class Room:
         self.idle.wait()
         retired.clear()
 
-    def _apply_records(self, now: float) -> None:
-        sim = self.sim
-        with self._lock:
-            players = list(self.players.values())
-        for p in players:
-            if p.player_id not in sim.room.avatars:
-                continue
-            with p.lock:
-                rec, status = p.jitter.pop(sim.tick, now)
-            p.status = status
-            if rec is None:
-                continue
-            try:
-                targets = rec.targets
-                if not p.placed:
-                    targets = p.avatar.clamp(targets)
-                    sim.reset_avatar(p.player_id, targets)
-                    if p.tracker is not None:
-                        p.tracker.reset(targets)
-                    p.placed = True
-                if p.tracker is None:  # the record, validated on arrival (protocol layer)
-                    sim.set_command(
-                        p.player_id,
-                        targets,
-                        rec.torques,
-                        rec.k_stiff,
-                        rec.target_velocities,
-                        checked=True,
-                    )
-                    continue
-                targets = p.avatar.clamp(targets)
-                torque = p.tracker.step(targets, rec.k_stiff, rec.target_velocities).torque
-                sim.set_command(p.player_id, targets, torque, rec.k_stiff, rec.target_velocities)
-            except ConfigError:
-                with self.metrics.lock:
-                    self.metrics.rejected += 1
+    async def _install(
+        self, planned: RoomModel, joined: tuple[int, ...], left: tuple[int, ...]
+    ) -> None:
+        """Have the physics thread swap `planned` in at its next tick; wait until it is."""
+        if not self.running:
+            self._jobs.put(_Swap(planned, joined, left, lambda: None))
+            self._run_jobs()
+            return
+        loop = asyncio.get_running_loop()
+        done: asyncio.Future[None] = loop.create_future()
 
-    def _emit(self) -> None:
-        joined, left = self._pending_joined, self._pending_left
-        self._pending_joined, self._pending_left = [], []
-        snap = build_snapshot(self.sim, joined, left)
-        self._tell(self._listeners, snap)
+        def finished() -> None:
+            def resolve() -> None:
+                if not done.done():
+                    done.set_result(None)
+
+            with contextlib.suppress(RuntimeError):  # the loop is gone: nobody waits
+                loop.call_soon_threadsafe(resolve)
+
+        self._jobs.put(_Swap(planned, joined, left, finished))
+        if not self.running:  # it stopped meanwhile: make the change here
+            self._run_jobs()
+        await done
 
     # --- membership (asyncio side) --------------------------------------------------
 
-    def _lock_membership(self) -> asyncio.Lock:
-        if self._membership is None:
-            self._membership = asyncio.Lock()
-        return self._membership
+    @property
+    def players(self) -> dict[int, Player]:
+        """The players by id (read under `members.lock` from other threads)."""
+        return self.members.players
 
-    async def _change(self, add: list[AvatarEntry], remove: list[int]) -> None:
-        """Compile off the tick thread, swap on it, wait until it is in.
-
-        The caller holds the membership lock."""
-        self._in_join += 1
-        try:
-            planned = await in_background(self.sim.plan, add, remove, self.idle.wait)
-            joined = tuple(e.player_id for e in add)
-            if not self.running:
-                self._jobs.put(_Swap(planned, joined, tuple(remove), lambda: None))
-                self._run_jobs()
-                return
-            loop = asyncio.get_running_loop()
-            done: asyncio.Future[None] = loop.create_future()
-
-            def finished() -> None:
-                def resolve() -> None:
-                    if not done.done():
-                        done.set_result(None)
-
-                with contextlib.suppress(RuntimeError):  # the loop is gone: nobody waits
-                    loop.call_soon_threadsafe(resolve)
-
-            self._jobs.put(_Swap(planned, joined, tuple(remove), finished))
-            if not self.running:  # it stopped meanwhile: make the change here
-                self._run_jobs()
-            await done
-        finally:
-            self._in_join -= 1
-
-    def _free_spawn(self) -> Placement:
-        """The first play space no avatar is placed at (the caller holds the membership
-        lock, so two joins never take the same one)."""
-        used = {(e.placement.x, e.placement.y) for e in self.sim.entries}
-        for s in self.spawns:
-            if (s.x, s.y) not in used:
-                return s
-        raise JoinError("room_full", f"room {self.name!r} has no free place")
-
-    def _count_players(self) -> None:
-        with self.metrics.lock:
-            self.metrics.players = len(self.players)
-
-    async def join(self, name: str, avatar: AvatarModel, method: Method, mode: str) -> Player:
-        """Add a player's avatar to the running room (refusals raise JoinError)."""
-        async with self._lock_membership():
-            with self._lock:
-                if len(self.players) >= self.config.max_players:
-                    raise JoinError(
-                        "room_full", f"room {self.name!r} is full ({self.config.max_players})"
-                    )
-                pid = self._next_id
-            entry = AvatarEntry(pid, avatar, method, self._free_spawn())
-            h = self.config.timestep
-            tracker = PliantTracker(avatar) if mode == "thin" and method is Method.PLIANT else None
-            player = Player(pid, name, avatar, method, mode, JitterBuffer(h), tracker=tracker)
-            with self._lock:
-                self._next_id += 1
-                self.players[pid] = player
-            self._count_players()
-            try:
-                await self._change([entry], [])
-            except BaseException:
-                with self._lock:
-                    self.players.pop(pid, None)
-                self._count_players()
-                raise
-        return player
+    async def join(
+        self,
+        name: str,
+        avatar: AvatarModel,
+        method: Method,
+        mode: str,
+        alive: Callable[[], bool] | None = None,
+    ) -> Player:
+        """Add a player's avatar to the running room (refusals raise JoinError; see
+        `Membership.join` for `alive`, whether the joining connection is still there)."""
+        if alive is None:
+            return await self.members.join(name, avatar, method, mode)
+        return await self.members.join(name, avatar, method, mode, alive)
 
     async def leave(self, player_id: int, generation: int | None = None) -> bool:
-        """Remove a player and their avatar. With `generation`, only if the player was not
-        taken over by a later connection (a resume) meanwhile. -> whether it was removed."""
-        async with self._lock_membership():
-            with self._lock:
-                p = self.players.get(player_id)
-                if p is None or (generation is not None and p.generation != generation):
-                    return False
-                del self.players[player_id]
-            self._count_players()
-            if player_id in self.sim.room.avatars:
-                await self._change([], [player_id])
-            return True
+        """Remove a player and their avatar (see `Membership.leave`)."""
+        return await self.members.leave(player_id, generation)
 
     def disconnected(self, player_id: int, generation: int | None = None) -> None:
-        """The connection dropped: hold the avatar for `resume_s`, then it is removed.
-
-        With `generation`, nothing happens if a later connection has taken the player over."""
-        with self._lock:
-            p = self.players.get(player_id)
-            if p is not None and (generation is None or p.generation == generation):
-                p.connected = False
-                p.disconnected_at = self._clock()
+        """The connection dropped: the avatar waits `resume_s` (see `Membership`)."""
+        self.members.disconnected(player_id, generation)
 
     def resume(self, resume_id: str) -> Player | None:
-        """Give a player back to a new connection (`resume_id` from their Welcome).
-
-        A player whose old connection is still thought alive is taken over: its
-        `generation` moves on, so the old connection's end no longer touches it."""
-        with self._lock:
-            for p in self.players.values():
-                if p.resume_id == resume_id:
-                    p.connected = True
-                    p.disconnected_at = None
-                    p.generation += 1
-                    with p.lock:
-                        p.jitter = JitterBuffer(self.config.timestep)
-                    p.placed = False
-                    return p
-        return None
+        """Give a player back to a new connection (see `Membership.resume`)."""
+        return self.members.resume(resume_id)
 
     async def expire(self) -> list[int]:
         """Remove players whose resume window has passed."""
-        now = self._clock()
-        with self._lock:
-            gone = [
-                (p.player_id, p.generation)
-                for p in self.players.values()
-                if not p.connected
-                and p.disconnected_at is not None
-                and now - p.disconnected_at >= self.config.resume_s
-            ]
-        removed = []
-        for pid, generation in gone:
-            with self._lock:
-                p = self.players.get(pid)
-                still = p is not None and not p.connected and p.generation == generation
-            if still and await self.leave(pid, generation):
-                removed.append(pid)
-        return removed
+        return await self.members.expire()
 
     # --- records ------------------------------------------------------------
 
     def push(self, player_id: int, msg: Upstream, arrival: float) -> None:
-        """Queue a batch from a player's own connection (the protocol layer has checked
-        its values). Raises ConfigError, queueing nothing, when its arrays do not fit the
-        player's avatar: the tick applies records without checking them again."""
-        with self._lock:
-            p = self.players.get(player_id)
-        if p is None:
-            return
-        want = p.avatar.nv
-        nq = msg.targets.shape[1]
-        nv = None if msg.torques is None else msg.torques.shape[1]
-        if nq != want or (nv is not None and nv != want):
-            got = f"{nq} targets" + ("" if nv is None else f" and {nv} torques")
-            raise ConfigError(f"your avatar has {want} DoFs; got {got}")
-        with p.lock:
-            p.jitter.push_upstream(msg, arrival)
+        """Queue a batch from a player's own connection (see `records.push`; raises
+        ConfigError when its arrays do not fit the player's avatar)."""
+        with self.members.lock:
+            p = self.members.players.get(player_id)
+        if p is not None:
+            push(p, msg, arrival)
 
     # --- reading ------------------------------------------------------------
 
@@ -563,18 +358,7 @@ class Room:
         return self.sim.tick
 
     def info(self) -> dict[str, Any]:
-        with self._lock:
-            players = [
-                {
-                    "id": p.player_id,
-                    "name": p.name,
-                    "method": p.method.value,
-                    "mode": p.mode,
-                    "connected": p.connected,
-                    "playout": None if p.status is None else p.status.value,
-                }
-                for p in self.players.values()
-            ]
+        players = self.members.info()
         with self.metrics.lock:
             rtf = self.metrics.realtime_factor
             p99 = self.metrics.tick_seconds.quantile(0.99)
@@ -602,6 +386,6 @@ class Room:
         }
 
     def geometry(self) -> dict[str, Any]:
-        with self._lock:
-            names = {p.player_id: p.name for p in self.players.values()}
+        with self.members.lock:
+            names = {p.player_id: p.name for p in self.members.players.values()}
         return room_geometry(self.sim.room, names)

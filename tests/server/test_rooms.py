@@ -8,11 +8,13 @@ import itertools
 import math
 import time
 import weakref
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
-from pliant.server.room import Room, SwapEvent, TickEvent
+from pliant.server.room import Room
+from pliant.server.ticker import Tick
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.config import Method
 from pliant.shared.protocol import Bye, Hello, Refuse, Snapshot, Upstream, Welcome
@@ -20,21 +22,63 @@ from pliant.shared.room.model import Placement
 from pliant.shared.room.scene import Scene
 
 
-def swaps_of_a_moving_room(avatar: AvatarModel, wire) -> tuple[Room, list[SwapEvent], Snapshot]:
+@dataclass
+class Swap:
+    """A membership change seen through the room ticker's hooks: who was in the room and
+    their (qpos, qvel) just before and just after it."""
+
+    tick: int  # the simulation's tick at the swap
+    before: dict[int, tuple[np.ndarray, np.ndarray]]
+    after: dict[int, tuple[np.ndarray, np.ndarray]]
+
+    @property
+    def joined(self) -> tuple[int, ...]:
+        return tuple(sorted(set(self.after) - set(self.before)))
+
+    @property
+    def left(self) -> tuple[int, ...]:
+        return tuple(sorted(set(self.before) - set(self.after)))
+
+
+def _states(sim) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    return {pid: (sim.qpos(pid), sim.qvel(pid)) for pid in sim.room.avatars}
+
+
+def watch_swaps(room: Room) -> list[Swap]:
+    """Every swap the physics thread makes: the state after each tick is kept, and a
+    before_tick hook (after the room's own, which installs changes) compares."""
+    swaps: list[Swap] = []
+    last: list = [room.sim.room, _states(room.sim)]
+
+    def after_tick(t: Tick) -> None:
+        last[:] = [room.sim.room, _states(room.sim)]
+
+    def before_step(index: int) -> None:
+        if room.sim.room is not last[0]:
+            swaps.append(Swap(room.sim.tick, last[1], _states(room.sim)))
+            last[:] = [room.sim.room, _states(room.sim)]
+
+    room.ticker.before_tick.add(before_step)
+    room.ticker.after_tick.add(after_tick)
+    return swaps
+
+
+def swaps_of_a_moving_room(avatar: AvatarModel, wire) -> tuple[Room, list[Swap], Snapshot]:
     """Player 1 swings an arm while three players join and one leaves.
 
     -> the room (stopped), the swaps as the physics thread made them, the last snapshot."""
     room = Room("swaps", Scene.builtin("paper"))
-    events: list[SwapEvent] = []
     snapshots: list[Snapshot] = []
-    room.on_swap(events.append)
+    events = watch_swaps(room)
     room.on_snapshot(snapshots.append)
     j = avatar.joint_names.index("rightUpperArm_rz")
 
-    def swing(sim) -> None:  # the arm swings the other way: it is moving at the swap
-        target = np.zeros(avatar.nv)
-        target[j] = -1.0 if sim.qpos(1)[j] > 0 else 1.5
-        sim.set_command(1, target)
+    def swing(index: int) -> None:  # back and forth every tick: it is moving at each swap
+        sim = room.sim
+        if 1 in sim.room.avatars:
+            target = np.zeros(avatar.nv)
+            target[j] = -1.0 if sim.qpos(1)[j] > 0.25 else 1.5
+            sim.set_command(1, target)
 
     async def scenario() -> None:
         room.start()
@@ -42,11 +86,10 @@ def swaps_of_a_moving_room(avatar: AvatarModel, wire) -> tuple[Room, list[SwapEv
             first = await room.join("ada", avatar, Method.PD_STRONG, "full")
             assert first.player_id == 1
             await wire.until(lambda: room.tick > 20, what="some ticks")
+            room.ticker.before_tick.add(swing)
             others = []
-            for k in range(3):
-                await wire.on_tick(room, swing)
-                others.append(await room.join(f"p{k}", avatar, Method.PLIANT, "full"))
-            await wire.on_tick(room, swing)
+            for _ in range(3):
+                others.append(await room.join(f"p{len(others)}", avatar, Method.PLIANT, "full"))
             await room.leave(others[1].player_id)
             await wire.until(lambda: len(snapshots) > 0 and snapshots[-1].tick > events[-1].tick)
         finally:
@@ -62,7 +105,7 @@ def test_joins_and_leaves_keep_everyone_elses_state_exactly(avatar: AvatarModel,
     j = avatar.joint_names.index("rightUpperArm_rz")
     room, events, last = swaps_of_a_moving_room(avatar, wire)
     assert [e.joined for e in events] == [(1,), (2,), (3,), (4,), ()]
-    assert events[-1].left == (3,)
+    assert [e.left for e in events] == [(), (), (), (), (3,)]
     for e in events[1:]:
         stay = set(e.before) & set(e.after)
         assert 1 in stay
@@ -316,23 +359,59 @@ def test_a_thin_client_sends_targets_and_the_server_tracks_them(
     assert wire.run(scenario()) == pytest.approx(1.0, abs=0.05)
 
 
-def test_tick_listeners_see_every_tick_on_its_schedule(wire) -> None:
+def test_the_room_ticks_on_its_schedule(wire) -> None:
     room = Room("ticks", Scene())
-    seen: list[TickEvent] = []
-    remove = room.on_tick(seen.append)
+    seen: list[Tick] = []
+    remove = room.ticker.after_tick.add(seen.append)
     room.start()
     try:
         wire.run(wire.until(lambda: len(seen) >= 50, what="50 ticks"))
         remove()
         n = len(seen)
-        time.sleep(0.05)
+        wire.run(wire.until(lambda: room.tick > seen[-1].index + 10, what="more ticks"))
         assert len(seen) <= n + 1  # removed (one may have been under way)
     finally:
         room.stop()
-    ticks = [e.tick for e in seen]
+    ticks = [e.index for e in seen]
     assert ticks == list(range(ticks[0], ticks[0] + len(ticks)))  # consecutive
     h = room.config.timestep
     for a, b in itertools.pairwise(seen):
         assert b.deadline == pytest.approx(a.deadline + h) or b.deadline >= a.end  # a restart
-        assert a.start <= a.end <= b.start
-    assert all(e.lateness == e.start - e.deadline for e in seen)
+        assert a.start <= a.stepped <= a.end <= b.start
+    assert room.metrics.tick_seconds.n >= len(seen)  # the room's own metrics saw them
+
+
+def test_a_room_whose_physics_fails_is_closed_and_the_others_keep_running(
+    server, http, new_room, hello, wire, caplog
+) -> None:
+    sick, well = new_room("failing"), new_room("well")
+
+    def fault(t: Tick) -> None:  # a fault injected where the physics thread runs
+        raise RuntimeError("an injected fault")
+
+    async def scenario() -> tuple[Refuse, int]:
+        a = await wire.Peer.open(server.ws_url("well"))
+        await a.join(hello("ada"))
+        sick.ticker.after_tick.add(fault)
+        await wire.until(lambda: not sick.running, what="the failing room to close")
+        ticked = well.tick
+        await wire.until(lambda: well.tick > ticked + 20, what="the other room ticking on")
+        b = await wire.Peer.open(server.ws_url("failing"))
+        await b.send(hello("bob"))
+        refused = await b.next(Refuse)
+        await a.next(Snapshot)  # the other room's player is still served
+        await a.leave()
+        return refused, ticked
+
+    with caplog.at_level("ERROR", logger="pliant.room"):
+        refused, _ = wire.run(scenario())
+    assert refused.code == "server_error" and "stopped" in refused.message
+    lines = [r for r in caplog.records if r.name == "pliant.room" and "failing" in r.getMessage()]
+    assert len(lines) == 1 and "an injected fault" in lines[0].getMessage()
+    assert isinstance(sick.error, RuntimeError) and well.error is None
+    page = http.get("/metrics").text
+    assert wire.metric(page, "pliant_physics_failures_total", "failing") == 1
+    assert wire.metric(page, "pliant_physics_failures_total", "well") == 0
+    health = http.get("/healthz")
+    assert health.status_code == 503 and "failing" in health.json()["detail"]
+    assert "well" not in health.json()["detail"]
