@@ -20,6 +20,7 @@ import numpy as np
 from fastapi import WebSocket
 from starlette.websockets import WebSocketState
 
+from pliant.server.liveness import Liveness
 from pliant.server.player import Player
 from pliant.server.room import JoinError
 from pliant.server.threads import in_background
@@ -106,6 +107,7 @@ class Session:
         self._queue: asyncio.Queue[bytes] = asyncio.Queue()
         self._writer: asyncio.Task[None] | None = None
         self._closer: asyncio.Task[None] | None = None
+        self.liveness = Liveness(ws.receive)  # reads ahead during a join: is the peer there?
 
     @property
     def ready(self) -> bool:
@@ -179,8 +181,8 @@ class Session:
     async def _receive(self) -> MutableMapping[str, Any]:
         if self.conn.hello is None:
             async with asyncio.timeout(HELLO_TIMEOUT_S):
-                return await self.ws.receive()
-        return await self.ws.receive()
+                return await self.liveness.receive()
+        return await self.liveness.receive()
 
     async def serve(self) -> None:
         """Read frames until the connection closes (Bye, Refuse, a limit, the socket)."""
@@ -325,7 +327,9 @@ class Session:
             avatar = found
         try:
             method = Method.parse(hello.method)
-            self.player = await room.join(hello.player_name, avatar, method, hello.mode)
+            async with self.liveness.watching():
+                alive = self.liveness.alive
+                self.player = await room.join(hello.player_name, avatar, method, hello.mode, alive)
         except JoinError as e:
             self.conn.send(Refuse(e.code, str(e)[:1000]))
             return

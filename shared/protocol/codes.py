@@ -21,6 +21,7 @@ class ErrorCode(StrEnum):
     # The server application, in Refuse.
     BAD_TOKEN = "bad_token"
     ROOM_FULL = "room_full"
+    ROOM_BUSY = "room_busy"  # too many joins under way: the message says when to retry
     BAD_AVATAR = "bad_avatar"
     UNKNOWN_AVATAR = "unknown_avatar"  # avatar_hash names no description the server knows
     UNKNOWN_ROOM = "unknown_room"

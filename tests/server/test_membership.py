@@ -1,0 +1,121 @@
+"""Joins that cannot succeed or whose client has gone cost the room nothing: ghost joins
+are dropped, a full room answers at once, a flood of joins waits in a bounded queue or is
+told when to retry. Over real websockets against a real server."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import threading
+from collections.abc import Iterator
+
+from pliant.server.threads import background_executor
+from pliant.shared.protocol import Refuse, Welcome
+
+
+@contextlib.contextmanager
+def compiles_held() -> Iterator[None]:
+    """Hold the background thread (model compiles) until the block ends: whatever is
+    answered meanwhile was answered before any compile."""
+    release, holding = threading.Event(), threading.Event()
+
+    def hold() -> None:
+        holding.set()
+        release.wait(60)
+
+    done = background_executor().submit(hold)
+    assert holding.wait(30)
+    try:
+        yield
+    finally:
+        release.set()
+        done.result(30)
+
+
+def test_hellos_whose_clients_left_never_reach_the_room(
+    server, http, new_room, hello, wire
+) -> None:
+    room = new_room("ghosts")
+    hub = server.server.hubs["ghosts"]
+    ghosts, live = 8, 2
+
+    async def ghost() -> None:
+        peer = await wire.Peer.open(server.ws_url("ghosts"))
+        await peer.send(hello("ghost"))
+        await peer.close()  # at once: no Welcome awaited
+
+    async def scenario() -> list[int]:
+        first = await wire.Peer.open(server.ws_url("ghosts"))
+        warm = await first.join(
+            hello("warm"), timeout=60
+        )  # the avatar is built (cached) from now on
+        await first.leave()
+        await wire.until(lambda: not room.players, timeout=30, what="the first player to leave")
+        peers = [await wire.Peer.open(server.ws_url("ghosts")) for _ in range(live)]
+        results = await asyncio.gather(
+            *(ghost() for _ in range(ghosts)),
+            *(p.join(hello(f"live{k}"), timeout=30) for k, p in enumerate(peers)),
+        )
+        welcomes = [w for w in results if isinstance(w, Welcome)]
+        assert len(welcomes) == live and warm.player_id not in [w.player_id for w in welcomes]
+        await wire.until(lambda: len(hub.sessions) == live, timeout=30, what="ghosts to end")
+        ids = sorted(w.player_id for w in welcomes)
+        assert sorted(room.players) == ids  # the live ones only
+        assert sorted(room.sim.room.avatars) == ids
+        assert all(p.connected for p in room.players.values())
+        return ids
+
+    wire.run(scenario(), timeout=120)
+    assert wire.metric(http.get("/metrics").text, "pliant_joins_dropped_total", "ghosts") == ghosts
+
+
+def test_a_full_room_refuses_at_once_while_earlier_joins_still_compile(
+    server, new_room, hello, wire
+) -> None:
+    room = new_room("crowded", max_players=3)
+    n = 12
+
+    async def scenario() -> tuple[list[Refuse], list[Welcome | Refuse]]:
+        first = await wire.Peer.open(server.ws_url("crowded"))
+        await first.join(hello("first"), timeout=60)  # in the room; the avatar is built and cached
+        peers = [await wire.Peer.open(server.ws_url("crowded")) for _ in range(n)]
+        with compiles_held():
+            for k, p in enumerate(peers):
+                await p.send(hello(f"p{k}"))
+                want = min(k + 1, 2)
+                await wire.until(lambda: room.members.queued >= want, timeout=30, what="queued")  # noqa: B023
+            # two places are left: two joins wait for their compile; the rest are told
+            refused = [await p.next(Refuse, timeout=30) for p in peers[2:]]
+            assert room.members.queued == 2 and [p.drain() for p in peers[:2]] == [[], []]
+        answers = [await p.next(Welcome, Refuse, timeout=30) for p in peers[:2]]
+        return refused, answers
+
+    refused, answers = wire.run(scenario(), timeout=120)
+    assert [r.code for r in refused] == ["room_full"] * (n - 2)
+    assert all(isinstance(a, Welcome) for a in answers) and len(answers) == 2
+    assert len(room.players) == 3
+
+
+def test_joins_beyond_the_queue_are_told_when_to_retry(server, http, new_room, hello, wire) -> None:
+    room = new_room("rush", max_players=32)
+    room.members.join_queue = 2  # one compiling and two waiting; a fourth is refused
+    n = 10
+
+    async def scenario() -> tuple[list[Refuse], list[Welcome]]:
+        first = await wire.Peer.open(server.ws_url("rush"))
+        await first.join(hello("first"), timeout=60)
+        peers = [await wire.Peer.open(server.ws_url("rush")) for _ in range(n)]
+        with compiles_held():
+            for k, p in enumerate(peers):
+                await p.send(hello(f"p{k}"))
+                want = min(k + 1, 3)
+                await wire.until(lambda: room.members.queued >= want, timeout=30, what="queued")  # noqa: B023
+            refused = [await p.next(Refuse, timeout=30) for p in peers[3:]]
+        welcomed = [await p.next(Welcome, timeout=30) for p in peers[:3]]
+        return refused, welcomed
+
+    refused, welcomed = wire.run(scenario(), timeout=120)
+    assert [r.code for r in refused] == ["room_busy"] * (n - 3)
+    assert all("retry in" in r.message for r in refused)
+    assert len(welcomed) == 3 and len(room.players) == 4
+    assert wire.metric(http.get("/metrics").text, "pliant_joins_busy_total", "rush") == n - 3
