@@ -7,15 +7,13 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-from pliant.bench import server
-from pliant.server import threads
+from pliant.bench import server, server_joins, server_motions, server_steps, server_workload
 from pliant.shared.avatar import AvatarModel
 
 
@@ -102,55 +100,33 @@ def test_the_record_path_is_timed_in_steady_playout(
     assert rec["us_per_tick"] == pytest.approx(rec["us_per_player"] * rec["players"])
 
 
+def test_the_paced_runs_and_the_floor_tick_through_the_rooms_ticker() -> None:
+    calls: list[int] = []
+    ticks = server_steps.paced(lambda: calls.append(1), 20, 0.002)
+    assert len(calls) == len(ticks) == 20
+    assert [t.index for t in ticks] == list(range(20))
+    late = server_joins.floor(20, 0.002)
+    assert late.shape == (20,) and np.all(np.isfinite(late))
+
+
 def test_pairs_touch_within_but_never_across_pairs(avatar: AvatarModel) -> None:
-    w = server.prepare(avatar, 50)
-    slots = server.pairs_layout(avatar, 8, w.kinds, w.h)
+    w = server_workload.prepare(avatar, 50)
+    slots = server_workload.pairs_layout(avatar, 8, w.kinds, w.h)
     ids = [s.entry.player_id for s in slots]
     assert ids == list(range(1, 9))
-    assert [s.script for s in slots[::2]] == list(server.PAIR_SITUATIONS)
+    assert [s.script for s in slots[::2]] == list(server_motions.PAIR_SITUATIONS)
     assert all(s.script == "stance" for s in slots[1::2])
-    sim = server.build_room(slots, w.scripts, w.h)
+    sim = server_workload.build_room(slots, w.scripts, w.h)
     groups = {i: (i - 1) // 2 for i in ids}
-    t = server.run_ticks(sim, slots, w.scripts, 30, paced=False, groups=groups)
+    t = server_steps.run_ticks(sim, slots, w.scripts, 30, groups=groups)
     assert t.cross == 0
     assert np.all(np.isfinite(t.step_s)) and np.all(t.step_s > 0)
 
 
 def test_scripts_loop_past_their_end() -> None:
     z = np.zeros((10, 1))
-    sc = server.Script("x", z, z, z, np.zeros(1), 1.0, 0.0, period=4)
+    sc = server_motions.Script("x", z, z, z, np.zeros(1), 1.0, 0.0, period=4)
     assert [sc.index(k) for k in (0, 9, 10, 13, 14)] == [0, 9, 6, 9, 6]
-
-
-class _Clock:
-    """A clock that sleeps exactly as asked, plus the overshoot given for each sleep."""
-
-    def __init__(self, overshoot: list[float]):
-        self.t = 0.0
-        self.overshoot = overshoot
-
-    def __call__(self) -> float:
-        return self.t
-
-    def sleep(self, s: float) -> None:
-        self.t += s + (self.overshoot.pop(0) if self.overshoot else 0.0)
-
-
-def test_the_floor_is_the_lateness_of_a_schedule_with_no_work() -> None:
-    h = 0.002
-    clock = _Clock([0.0, 0.003, 0.0, 0.0])
-    late = server.paced_floor(5, h, clock, clock.sleep)
-    # the second sleep overshot by 3 ms: the next tick is 3 ms late, and the one
-    # after it starts at once (1 ms late: it catches up, it does not skip)
-    assert late.tolist() == pytest.approx([0.0, 0.0, 0.003, 0.001, 0.0])
-
-
-def test_the_floor_restarts_its_schedule_after_a_stall() -> None:
-    h = 0.002
-    clock = _Clock([server.STALL_S + 0.1])
-    late = server.paced_floor(3, h, clock, clock.sleep)
-    assert late[1] == pytest.approx(server.STALL_S + 0.1)
-    assert late[2] == pytest.approx(0.0)  # a new schedule from the stall on
 
 
 def test_a_late_tick_is_put_down_to_the_tick_before_it() -> None:
@@ -159,47 +135,31 @@ def test_a_late_tick_is_put_down_to_the_tick_before_it() -> None:
     work = np.array([0.001, 0.0035, 0.001, 0.001, 0.0005, 0.001, 0.001, 0.001])
     # tick 2: tick 1 ran 3.5 ms, past tick 2's deadline; tick 5: tick 4 ended in time
     # and slept; tick 6: tick 5 was late already
-    assert server.late_causes(late, work, h) == {"catching_up": 1, "long_tick": 1, "late_wake": 1}
+    assert server_joins.late_causes(late, work, h) == {
+        "catching_up": 1,
+        "long_tick": 1,
+        "late_wake": 1,
+    }
     # a late first tick has nothing before it
-    assert server.late_causes(np.array([0.005]), np.array([0.001]), h) == {
+    assert server_joins.late_causes(np.array([0.005]), np.array([0.001]), h) == {
         "catching_up": 0,
         "long_tick": 0,
         "late_wake": 0,
     }
 
 
-def _realtime_granted() -> bool:
-    return server.on_physics_thread(threads.realtime_now)
-
-
-@pytest.mark.skipif(
-    not sys.platform.startswith("linux") or not _realtime_granted(),
-    reason="the OS does not grant SCHED_FIFO here",
-)
-def test_a_paced_run_that_falls_behind_gives_its_real_time_priority_up() -> None:
-    def behind() -> bool:
-        t = [0.0]
-
-        def clock() -> float:  # every reading 3 ms later: each tick overruns its 2 ms
-            t[0] += 0.003
-            return t[0]
-
-        server.paced_floor(600, 0.002, clock, lambda s: None)
-        return threads.realtime_now()
-
-    assert not server.on_physics_thread(behind)  # as the room's guard does it
-    assert not threads.realtime_now()  # and the caller's thread was never real-time
-
-
 def test_a_bench_client_sends_what_the_simulation_would_be_handed(avatar: AvatarModel) -> None:
-    w = server.prepare(avatar, 50)
-    slot = server.Slot(server.pairs_layout(avatar, 2, w.kinds, w.h)[0].entry, "hug", delay=3)
-    msg = server.upstream(slot, w.scripts, 0)
-    assert msg.first_step == 0 and msg.n == server.BATCH
+    wl = server_workload
+    w = wl.prepare(avatar, 50)
+    slot = wl.Slot(wl.pairs_layout(avatar, 2, w.kinds, w.h)[0].entry, "hug", delay=3)
+    msg = wl.upstream(slot, w.scripts, 0)
+    assert msg.first_step == 0 and msg.n == wl.BATCH
     stance, hug = w.scripts["stance"], w.scripts["hug"]
     # steps 0..2 hold the stance; from step 3 on, the hug from its start (as `send`)
     np.testing.assert_array_equal(msg.targets[:3], stance.target[:3])
-    np.testing.assert_array_equal(msg.targets[3:], hug.target[: server.BATCH - 3])
+    np.testing.assert_array_equal(msg.targets[3:], hug.target[: server_workload.BATCH - 3])
     assert msg.torques is not None
     np.testing.assert_array_equal(msg.torques[3], hug.torque[0])
-    assert msg.k_stiff.tolist() == [stance.k_stiff] * 3 + [hug.k_stiff] * (server.BATCH - 3)
+    assert msg.k_stiff.tolist() == [stance.k_stiff] * 3 + [hug.k_stiff] * (
+        server_workload.BATCH - 3
+    )
