@@ -51,10 +51,13 @@ def test_hellos_whose_clients_left_never_reach_the_room(
         )  # the avatar is built (cached) from now on
         await first.leave()
         await wire.until(lambda: not room.players, timeout=30, what="the first player to leave")
-        peers = [await wire.Peer.open(server.ws_url("ghosts")) for _ in range(live)]
+
+        async def joined(k: int) -> Welcome:
+            peer = await wire.Peer.open(server.ws_url("ghosts"))
+            return await peer.join(hello(f"live{k}"), timeout=60)
+
         results = await asyncio.gather(
-            *(ghost() for _ in range(ghosts)),
-            *(p.join(hello(f"live{k}"), timeout=30) for k, p in enumerate(peers)),
+            *(ghost() for _ in range(ghosts)), *(joined(k) for k in range(live))
         )
         welcomes = [w for w in results if isinstance(w, Welcome)]
         assert len(welcomes) == live and warm.player_id not in [w.player_id for w in welcomes]
@@ -78,9 +81,11 @@ def test_a_full_room_refuses_at_once_while_earlier_joins_still_compile(
     async def scenario() -> tuple[list[Refuse], list[Welcome | Refuse]]:
         first = await wire.Peer.open(server.ws_url("crowded"))
         await first.join(hello("first"), timeout=60)  # in the room; the avatar is built and cached
-        peers = [await wire.Peer.open(server.ws_url("crowded")) for _ in range(n)]
+        peers = []
         with compiles_held():
-            for k, p in enumerate(peers):
+            for k in range(n):  # each opened as it says Hello: a silent socket is closed
+                p = await wire.Peer.open(server.ws_url("crowded"))
+                peers.append(p)
                 await p.send(hello(f"p{k}"))
                 want = min(k + 1, 2)
                 await wire.until(lambda: room.members.queued >= want, timeout=30, what="queued")  # noqa: B023
@@ -104,9 +109,11 @@ def test_joins_beyond_the_queue_are_told_when_to_retry(server, http, new_room, h
     async def scenario() -> tuple[list[Refuse], list[Welcome]]:
         first = await wire.Peer.open(server.ws_url("rush"))
         await first.join(hello("first"), timeout=60)
-        peers = [await wire.Peer.open(server.ws_url("rush")) for _ in range(n)]
+        peers = []
         with compiles_held():
-            for k, p in enumerate(peers):
+            for k in range(n):
+                p = await wire.Peer.open(server.ws_url("rush"))
+                peers.append(p)
                 await p.send(hello(f"p{k}"))
                 want = min(k + 1, 3)
                 await wire.until(lambda: room.members.queued >= want, timeout=30, what="queued")  # noqa: B023

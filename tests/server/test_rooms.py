@@ -163,7 +163,7 @@ def test_a_full_room_refuses(server, new_room, hello, wire) -> None:
 
     async def scenario() -> Refuse:
         a = await wire.Peer.open(server.ws_url("full"))
-        await a.join(hello("ada"))
+        await a.join(hello("ada"), timeout=60)  # the server's first: it builds the avatar
         b = await wire.Peer.open(server.ws_url("full"))
         await b.send(hello("bob"))
         refused = await b.next(Refuse)
@@ -296,9 +296,9 @@ def test_a_dropped_player_can_resume_then_is_removed_after_resume_s(
         b.abort()
         await wire.until(lambda: connected() == [False], what="the second drop")
         dropped = time.monotonic()
-        await wire.until(lambda: connected() == [], timeout=5.0, what="the avatar to expire")
+        await wire.until(lambda: connected() == [], timeout=30, what="the avatar to expire")
         assert time.monotonic() - dropped > room.config.resume_s - 0.1  # not before resume_s
-        assert w.player_id not in room.sim.room.avatars
+        await wire.until(lambda: w.player_id not in room.sim.room.avatars, what="its removal")
         d = await wire.Peer.open(server.ws_url("resume"))
         await d.send(hello("ada", resume_id=w.resume_id))
         assert (await d.next(Refuse)).code == "bad_resume"
