@@ -50,6 +50,7 @@ class Hub:
     sessions: set[Session] = field(default_factory=set)
     snapshots: asyncio.Queue[Snapshot] = field(default_factory=lambda: asyncio.Queue(maxsize=8))
     task: asyncio.Task[None] | None = None
+    closing: set[asyncio.Future[None]] = field(default_factory=set)  # Byes under way
 
 
 class RoomSpec(BaseModel):
@@ -124,6 +125,7 @@ class Server:
                 loop.call_soon_threadsafe(put)
 
         room.on_snapshot(deliver)
+        room.on_failure(lambda e: _say_bye(loop, hub, "the room has stopped: its physics failed"))
         hub.task = asyncio.create_task(self._broadcast(hub), name=f"broadcast-{spec.name}")
         room.start()
         self.hubs[spec.name] = hub
@@ -320,6 +322,18 @@ def create_app(
         )
 
     return app
+
+
+def _say_bye(loop: asyncio.AbstractEventLoop, hub: Hub, reason: str) -> None:
+    """From any thread: Bye to every connection of the hub (its room has closed)."""
+
+    def bye() -> None:
+        for s in list(hub.sessions):
+            hub.closing.add(task := asyncio.ensure_future(s.close(reason)))
+            task.add_done_callback(hub.closing.discard)
+
+    with contextlib.suppress(RuntimeError):  # the loop is closing
+        loop.call_soon_threadsafe(bye)
 
 
 def uvicorn_config(app: FastAPI, host: str, port: int, **options: Any) -> Any:

@@ -107,6 +107,7 @@ class Room:
         )
         self._jobs: queue.SimpleQueue[_Swap | _Call] = queue.SimpleQueue()
         self._listeners: list[Callable[[Snapshot], None]] = []
+        self._failure_listeners: list[Callable[[BaseException], None]] = []
         self._pending_joined: list[int] = []
         self._pending_left: list[int] = []
         self.error: BaseException | None = None  # what stopped the physics thread, if anything
@@ -157,6 +158,11 @@ class Room:
 
         return remove
 
+    def on_failure(self, listener: Callable[[BaseException], None]) -> None:
+        """Call `listener(error)` from the physics thread if it fails (the room is then
+        closed: the server says Bye to its connections)."""
+        self._failure_listeners = [*self._failure_listeners, listener]
+
     def call(self, fn: Callable[[MainSimulation], T]) -> concurrent.futures.Future[T]:
         """Run `fn(sim)` on the physics thread between two ticks (at once if it is not
         running); the future holds its result. For tools and tests that must read or
@@ -185,6 +191,11 @@ class Room:
         )
         self.idle.stop()
         self._run_jobs()  # a join waiting for its swap gets it (and its Welcome) now
+        for listener in self._failure_listeners:
+            try:
+                listener(e)
+            except Exception:
+                log.exception("room %r: a failure listener failed", self.name)
 
     def _priority_changed(self, p: PhysicsPriority) -> None:
         with self.metrics.lock:

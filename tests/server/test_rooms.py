@@ -391,15 +391,19 @@ def test_a_room_whose_physics_fails_is_closed_and_the_others_keep_running(
 
     async def scenario() -> tuple[Refuse, int]:
         a = await wire.Peer.open(server.ws_url("well"))
-        await a.join(hello("ada"))
+        await a.join(hello("ada"), timeout=60)
+        inside = await wire.Peer.open(server.ws_url("failing"))
+        await inside.join(hello("eve"), timeout=60)
         sick.ticker.after_tick.add(fault)
-        await wire.until(lambda: not sick.running, what="the failing room to close")
+        await wire.until(lambda: not sick.running, timeout=30, what="the failing room to close")
+        assert "stopped" in (await inside.next(Bye, timeout=30)).reason  # told, and closed
+        await inside.closed(timeout=30)
         ticked = well.tick
-        await wire.until(lambda: well.tick > ticked + 20, what="the other room ticking on")
+        await wire.until(lambda: well.tick > ticked + 20, timeout=30, what="the other room")
         b = await wire.Peer.open(server.ws_url("failing"))
         await b.send(hello("bob"))
-        refused = await b.next(Refuse)
-        await a.next(Snapshot)  # the other room's player is still served
+        refused = await b.next(Refuse, timeout=30)
+        await a.next(Snapshot, timeout=30)  # the other room's player is still served
         await a.leave()
         return refused, ticked
 
