@@ -11,6 +11,7 @@ import asyncio
 import contextlib
 import dataclasses
 import logging
+import os
 import socket
 import threading
 import time
@@ -24,6 +25,7 @@ from fastapi import FastAPI, Header, HTTPException, Request, WebSocket, WebSocke
 from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse, Response
 from pydantic import BaseModel, Field
 
+from pliant.server.agones import AgonesSettings, for_server
 from pliant.server.auth import MAX_TOKEN_TTL_S, admin_ok
 from pliant.server.config import RoomConfig, ServerConfig
 from pliant.server.gcwatch import GC_PAUSES
@@ -187,7 +189,13 @@ def create_app(
         GC_PAUSES.install()
         for name, scene in cfg.rooms:
             await server.create_room(RoomSpec(name=name, scene=scene))
+        agones_settings = AgonesSettings.from_environ(os.environ)  # PLIANT_AGONES=1
+        agones = agones_settings and for_server(server.hubs, cfg.host, cfg.port, agones_settings)
+        if agones:
+            await agones.start()
         yield
+        if agones:
+            await agones.stop()
         await server.shutdown()
 
     app = FastAPI(
