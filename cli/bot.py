@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import math
+import signal
 from typing import Any
 
 
@@ -29,13 +31,28 @@ def run(args: argparse.Namespace) -> int:
     from pliant.client.bot import make_bots, run_bots
     from pliant.shared.config import Method
     from pliant.shared.errors import ConfigError
+    from pliant.shared.protocol import Bye
 
     if not 1 <= args.count <= 64:
         raise ConfigError(f"--count {args.count} is out of range [1, 64]")
     url = f"{args.server.rstrip('/')}/ws/{args.room}"
     bots = make_bots(url, args.motion, args.count, method=Method.parse(args.method), mode=args.mode)
     print(f"{args.count} bot(s) playing {args.motion!r} in {url}")
-    stats = asyncio.run(run_bots(bots, args.seconds, stagger_s=0.3))
+
+    async def main() -> list[Any]:
+        async def leave() -> None:  # SIGTERM (docker stop): leave with Bye, then stop
+            for b in bots:
+                if b.link is not None and not b.link.closed.is_set():
+                    with contextlib.suppress(Exception):
+                        await b.link.send(Bye("terminated"))
+                b.stop()
+
+        asyncio.get_running_loop().add_signal_handler(
+            signal.SIGTERM, lambda: asyncio.ensure_future(leave())
+        )
+        return await run_bots(bots, args.seconds, stagger_s=0.3)
+
+    stats = asyncio.run(main())
     for b, s in zip(bots, stats, strict=True):
         print(
             f"{b.options.name}: player {b.player_id}, {s.steps} steps, {s.snapshots} snapshots, "

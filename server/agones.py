@@ -102,8 +102,7 @@ class AgonesSdk:
             text = resp.read().decode(errors="replace")
         except OSError as e:
             raise AgonesError(
-                f"Agones SDK at {self.settings.host}:{self.settings.port} "
-                f"({method} {path}): {e}"
+                f"Agones SDK at {self.settings.host}:{self.settings.port} ({method} {path}): {e}"
             ) from None
         finally:
             conn.close()
@@ -130,9 +129,7 @@ class AgonesSdk:
 
     def set_counter(self, name: str, count: int) -> None:
         """Sets a Counter's count (the Fleet declares the Counter and its capacity)."""
-        self._call(
-            "PATCH", f"/v1beta1/counters/{name}", {"name": name, "count": str(int(count))}
-        )
+        self._call("PATCH", f"/v1beta1/counters/{name}", {"name": name, "count": str(int(count))})
 
     def list_values(self, name: str) -> list[str]:
         """A List's values."""

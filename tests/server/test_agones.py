@@ -9,6 +9,7 @@ beta.swagger.json) as the local sdk-server does, and records every call.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -105,9 +106,7 @@ class _Handler(BaseHTTPRequestHandler):
                 gs.state = simple[path]  # type: ignore[assignment]
             return 200, {}
         if method == "GET" and path == "/gameserver":
-            return 200, {
-                "status": {"state": gs.state, "lists": gs.lists, "counters": gs.counters}
-            }
+            return 200, {"status": {"state": gs.state, "lists": gs.lists, "counters": gs.counters}}
         if path.startswith("/v1beta1/counters/") and method == "PATCH":
             name = path.rsplit("/", 1)[1]
             if name not in gs.counters or not isinstance(body, dict):
@@ -307,10 +306,8 @@ def test_lifecycle_against_agones_sdk_server(
             deadline = time.monotonic() + 60.0
             while True:
                 with_status = None
-                try:
+                with contextlib.suppress(httpx.HTTPError):
                     with_status = status()
-                except httpx.HTTPError:
-                    pass
                 if with_status is not None and pred(with_status):
                     return with_status
                 if time.monotonic() > deadline:
