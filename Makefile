@@ -8,7 +8,7 @@ OUT    ?= out
 export MUJOCO_GL ?= osmesa
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: demo test lint typecheck bench venv sysdeps web clean
+.PHONY: demo test lint typecheck bench venv sysdeps web clean compose-test
 
 # The install's own chatter (setuptools warnings) goes to a log, shown only on failure.
 $(VENV)/.installed: pyproject.toml constraints.txt
@@ -45,6 +45,11 @@ test: sysdeps web venv lint typecheck
 bench: venv sysdeps
 	$(VENV)/bin/pliant bench tracking --out $(OUT)/tracking
 	$(VENV)/bin/pliant bench contact --out $(OUT)/contact
+
+# docker/compose.yaml built and run for real (a few minutes; not part of `test`): see
+# docker/compose-test.sh. Needs root (dockerd, debootstrap) where no Docker daemon answers.
+compose-test:
+	@bash docker/compose-test.sh
 
 demo: sysdeps web venv
 	$(VENV)/bin/pliant demo --out $(OUT)

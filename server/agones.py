@@ -137,10 +137,21 @@ class AgonesSdk:
         return [str(v) for v in values]
 
     def list_add(self, name: str, value: str) -> None:
-        self._call("POST", f"/v1beta1/lists/{name}:addValue", {"value": value})
+        """Adds a value to a List; one there already (an allocation that named the room
+        adds it: deploy/agones/allocation.yaml) is left as it is."""
+        try:
+            self._call("POST", f"/v1beta1/lists/{name}:addValue", {"value": value})
+        except AgonesError as e:
+            if "already exists" not in str(e):
+                raise
 
     def list_remove(self, name: str, value: str) -> None:
-        self._call("POST", f"/v1beta1/lists/{name}:removeValue", {"value": value})
+        """Removes a value from a List; one not there is no error."""
+        try:
+            self._call("POST", f"/v1beta1/lists/{name}:removeValue", {"value": value})
+        except AgonesError as e:
+            if "not found. Value" not in str(e):
+                raise
 
 
 @dataclass(frozen=True)

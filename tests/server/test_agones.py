@@ -122,14 +122,14 @@ class _Handler(BaseHTTPRequestHandler):
                 return 400, {"error": f"bad list call {path} {body!r}"}
             values: list[str] = gs.lists[name]["values"]
             if op == "addValue":
-                if body["value"] in values:
-                    return 409, {"error": "already exists"}
+                if body["value"] in values:  # Agones' own words (the gateway's code varies)
+                    return 500, {"error": f"already exists. Value: {body['value']} already in List: {name}"}
                 if len(values) >= gs.lists[name]["capacity"]:
                     return 400, {"error": "list is full"}
                 values.append(body["value"])
             elif op == "removeValue":
                 if body["value"] not in values:
-                    return 404, {"error": "not found"}
+                    return 500, {"error": f"not found. Value: {body['value']} not found in List: {name}"}
                 values.remove(body["value"])
             else:
                 return 404, {"error": f"no operation {op!r}"}

@@ -1,0 +1,25 @@
+# Every container on the host's network: for a Docker daemon started without a bridge
+# (dockerd --bridge=none --iptables=false, as `make compose-test` does), or rootless
+# setups without port forwarding. Containers then reach each other on 127.0.0.1.
+#
+#   docker compose -f docker/compose.yaml -f docker/compose.host.yaml up --build --wait
+
+services:
+  server:
+    network_mode: host
+    ports: !reset []
+  bot:
+    network_mode: host
+    command:
+      ["pliant", "bot", "--server", "ws://127.0.0.1:${PLIANT_PORT:-8000}", "--room", "demo",
+       "--count", "${PLIANT_BOT_PLAYERS:-2}", "--motion", "punch"]
+  prometheus:
+    network_mode: host
+    ports: !reset []
+    volumes: !override
+      - ../deploy/monitoring/prometheus.host.yml:/etc/prometheus/prometheus.yml:ro
+  grafana:
+    network_mode: host
+    ports: !reset []
+    environment:
+      PROMETHEUS_URL: http://127.0.0.1:9090

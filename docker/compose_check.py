@@ -1,0 +1,97 @@
+"""What `make compose-test` checks of a running compose deployment, over its HTTP API.
+
+    python3 docker/compose_check.py --url http://127.0.0.1:8000 --players 4
+
+- /healthz answers 200;
+- /metrics is Prometheus text with the room `demo`;
+- GET /rooms/demo lists the players, every one connected and its motion playing (the
+  room plays its records tick by tick), and they move: the room's tick advances and
+  the bytes it received from them grow between two reads.
+
+Standard library only: it runs on the host, outside the project's virtual environment.
+Exits 1 with what was wrong.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import time
+import urllib.error
+import urllib.request
+from typing import Any
+
+
+def get(url: str) -> tuple[int, str]:
+    try:
+        with urllib.request.urlopen(url, timeout=10) as r:
+            return r.status, r.read().decode()
+    except urllib.error.HTTPError as e:
+        return e.code, e.read().decode(errors="replace")
+
+
+def metric(text: str, name: str, room: str) -> float:
+    m = re.search(rf'^{name}\{{room="{room}"\}} (\S+)$', text, re.M)
+    if m is None:
+        raise SystemExit(f"compose-check: no {name} for room {room!r} in /metrics")
+    return float(m.group(1))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--url", required=True)
+    ap.add_argument("--room", default="demo")
+    ap.add_argument("--players", type=int, required=True)
+    ap.add_argument("--timeout", type=float, default=240.0, help="seconds for the joins")
+    a = ap.parse_args()
+
+    status, body = get(a.url + "/healthz")
+    if status != 200:
+        raise SystemExit(f"compose-check: /healthz answered {status}: {body}")
+    print(f"compose-check: /healthz {status} {body}")
+
+    deadline = time.monotonic() + a.timeout
+    info: dict[str, Any] = {}
+    while time.monotonic() < deadline:
+        status, body = get(f"{a.url}/rooms/{a.room}")
+        info = json.loads(body) if status == 200 else {}
+        players = info.get("players", [])
+        playing = [p for p in players if p["connected"] and p["playout"] == "playing"]
+        if len(playing) >= a.players:
+            break
+        time.sleep(0.5)  # the bots join one after another, each building its avatar
+    else:
+        raise SystemExit(
+            f"compose-check: {a.players} players playing in {a.room!r} expected within "
+            f"{a.timeout} s; the room says {json.dumps(info.get('players'))}"
+        )
+    print(f"compose-check: {len(playing)} players in {a.room!r}: {[p['name'] for p in playing]}")
+
+    status, text = get(a.url + "/metrics")
+    if status != 200 or "# TYPE pliant_players gauge" not in text:
+        raise SystemExit(f"compose-check: /metrics answered {status}: {text[:300]}")
+    got = metric(text, "pliant_players", a.room)
+    if got != a.players:
+        raise SystemExit(f"compose-check: pliant_players {got}, expected {a.players}")
+    rx0, tick0 = metric(text, "pliant_bytes_received_total", a.room), info["tick"]
+    time.sleep(2.0)  # the motion over two seconds: the figures must have grown
+    text = get(a.url + "/metrics")[1]
+    info = json.loads(get(f"{a.url}/rooms/{a.room}")[1])
+    rx1, tick1 = metric(text, "pliant_bytes_received_total", a.room), info["tick"]
+    still = [p["name"] for p in info["players"] if p["playout"] != "playing"]
+    if rx1 <= rx0 or tick1 <= tick0 or still:
+        raise SystemExit(
+            f"compose-check: the players do not move: bytes in {rx0} -> {rx1}, "
+            f"tick {tick0} -> {tick1}, not playing {still}"
+        )
+    print(
+        f"compose-check: /metrics pliant_players {got:.0f}; in 2 s the room took "
+        f"{(rx1 - rx0) / 2 / 1000:.1f} kB/s from the players and ran {tick1 - tick0} ticks"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
