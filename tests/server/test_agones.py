@@ -123,13 +123,13 @@ class _Handler(BaseHTTPRequestHandler):
             values: list[str] = gs.lists[name]["values"]
             if op == "addValue":
                 if body["value"] in values:  # Agones' own words (the gateway's code varies)
-                    return 500, {"error": f"already exists. Value: {body['value']} already in List: {name}"}
+                    return 500, {"error": f"already exists. Value: {body['value']} in {name}"}
                 if len(values) >= gs.lists[name]["capacity"]:
                     return 400, {"error": "list is full"}
                 values.append(body["value"])
             elif op == "removeValue":
                 if body["value"] not in values:
-                    return 500, {"error": f"not found. Value: {body['value']} not found in List: {name}"}
+                    return 500, {"error": f"not found. Value: {body['value']} not in {name}"}
                 values.remove(body["value"])
             else:
                 return 404, {"error": f"no operation {op!r}"}
@@ -206,12 +206,19 @@ def test_lifecycle_against_the_rest_definition(
         assert httpx.get(bg.url + "/healthz").status_code == 200
         sidecar.wait(lambda: sidecar.count("POST", "/health") >= 2, "two health pings")
 
-        # Rooms made and deleted through the REST API show in the list.
+        # Rooms made and deleted through the REST API show in the list; one that the
+        # allocation placed here (it adds the name to the List first) stays listed once.
+        rooms = sidecar.lists[ROOMS_LIST]["values"]
+        with sidecar.changed:
+            rooms.append("placed")
         with httpx.Client(base_url=bg.url, timeout=30.0) as http:
-            r = http.post("/rooms", json={"name": "lobby", "scene": "empty"}, headers=ADMIN)
-            assert r.status_code == 201, r.text
-            rooms = sidecar.lists[ROOMS_LIST]["values"]
-            sidecar.wait(lambda: sorted(rooms) == ["demo", "lobby"], "lobby listed")
+            for name in ("lobby", "placed"):
+                r = http.post("/rooms", json={"name": name, "scene": "empty"}, headers=ADMIN)
+                assert r.status_code == 201, r.text
+            add = "/v1beta1/lists/rooms:addValue"
+            sidecar.wait(lambda: ("POST", add, {"value": "placed"}) in sidecar.calls, "placed")
+            sidecar.wait(lambda: sorted(rooms) == ["demo", "lobby", "placed"], "lobby listed")
+            assert http.delete("/rooms/placed", headers=ADMIN).status_code == 204
 
             # A player in a room counts.
             async def one_player() -> None:
