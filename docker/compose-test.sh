@@ -103,19 +103,20 @@ else
 fi
 
 # --- 3. base images ---------------------------------------------------------------------------
-standin() {  # standin TAG PACKAGES...: a Debian rootfs with PACKAGES, imported as TAG
-  local tag=$1; shift
-  local tar=$STATE/standin-${tag//[:\/]/_}.tar
+STANDIN=pliant-standin:debian
+standin_debian() {  # a Debian rootfs with Python, imported as $STANDIN (cached as a tar)
+  local tar=$STATE/standin-debian.tar
   if [ ! -s "$tar" ]; then
     local suite mirror rootfs=$STATE/rootfs
     suite=$(. /etc/os-release && echo "$VERSION_CODENAME")
     mirror=$(cat /etc/apt/sources.list.d/*.sources /etc/apt/sources.list 2>/dev/null \
       | grep -oE '^(URIs:|deb) +[^ ]+' | grep -v security | head -n1 | awk '{print $2}' || true)
     [ -n "$mirror" ] || { echo "compose-test: no Debian mirror in the apt sources" >&2; exit 1; }
-    say "building a stand-in for $tag: debootstrap $suite with $* (from $mirror)"
+    say "debootstrap --variant=minbase $suite with Python (from $mirror)"
     rm -rf "$rootfs"
-    debootstrap --variant=minbase --include="$(IFS=,; echo "$*")" "$suite" "$rootfs" "$mirror" \
-      >"$STATE/debootstrap.log" 2>&1 || { tail -n 20 "$STATE/debootstrap.log" >&2; exit 1; }
+    debootstrap --variant=minbase --include=python3,python3-venv,passwd,ca-certificates \
+      "$suite" "$rootfs" "$mirror" >"$STATE/debootstrap.log" 2>&1 \
+      || { tail -n 20 "$STATE/debootstrap.log" >&2; exit 1; }
     # The host's CA certificates (pip and npm in the build go through the host's trust).
     cp /etc/ssl/certs/ca-certificates.crt "$rootfs/etc/ssl/certs/ca-certificates.crt"
     rm -rf "$rootfs"/var/cache/apt/archives/*.deb "$rootfs"/var/lib/apt/lists/*
@@ -127,21 +128,32 @@ standin() {  # standin TAG PACKAGES...: a Debian rootfs with PACKAGES, imported 
     --change "ENV PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin" \
     --change "ENV PIP_CERT=$crt" --change "ENV NODE_EXTRA_CA_CERTS=$crt" \
     --change "ENV SSL_CERT_FILE=$crt" --change 'CMD ["bash"]' \
-    "$tar" "$tag" >/dev/null
+    "$tar" "$STANDIN" >/dev/null
 }
-base() {  # base TAG PACKAGES...: the real image if pulled, else a stand-in
-  local tag=$1; shift
-  if docker image inspect "$tag" >/dev/null 2>&1; then
-    say "$tag: present"
-  elif timeout 60 docker pull -q "$tag" >/dev/null 2>&1; then
-    say "$tag: pulled from a registry"
+standin() {  # standin TAG: python:* is the Debian rootfs itself, node:* adds Debian's Node
+  docker image inspect "$STANDIN" >/dev/null 2>&1 || standin_debian
+  case $1 in
+    python:*) docker tag "$STANDIN" "$1" ;;
+    node:*)  # apt resolves npm's dependencies (debootstrap's --include cannot)
+      say "adding Debian's nodejs and npm to the stand-in"
+      printf '%s\n' "FROM $STANDIN" \
+        "RUN apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+--no-install-recommends nodejs npm >/dev/null && rm -rf /var/lib/apt/lists/*" \
+        | docker build -q --network host -t "$1" - >/dev/null ;;
+  esac
+}
+base() {  # base TAG: the real image if pulled, else a stand-in
+  if docker image inspect "$1" >/dev/null 2>&1; then
+    say "$1: present"
+  elif timeout 60 docker pull -q "$1" >/dev/null 2>&1; then
+    say "$1: pulled from a registry"
   else
-    say "$tag: no registry answers; a stand-in from Debian's packages"
-    standin "$tag" "$@"
+    say "$1: no registry answers; a stand-in from Debian's packages"
+    standin "$1"
   fi
 }
-base python:3.11-slim python3 python3-venv passwd ca-certificates
-base node:20-slim nodejs npm ca-certificates
+base python:3.11-slim
+base node:20-slim
 
 # --- 4. build, up, check, down -----------------------------------------------------------------
 PORT=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
