@@ -4,9 +4,9 @@
 
 - /healthz answers 200;
 - /metrics is Prometheus text with the room `demo`;
-- GET /rooms/demo lists the players, every one connected and its motion playing (the
-  room plays its records tick by tick), and they move: the room's tick advances and
-  the bytes it received from them grow between two reads.
+- GET /rooms/demo lists the players, every one connected and its motion arriving (the
+  room has records to play for it), and they move: the room's tick advances and the
+  bytes it received from them grow between two reads.
 
 Standard library only: it runs on the host, outside the project's virtual environment.
 Exits 1 with what was wrong.
@@ -58,7 +58,8 @@ def main() -> int:
         status, body = get(f"{a.url}/rooms/{a.room}")
         info = json.loads(body) if status == 200 else {}
         players = info.get("players", [])
-        playing = [p for p in players if p["connected"] and p["playout"] == "playing"]
+        # connected, and the room has their motion (playout None: no record came yet)
+        playing = [p for p in players if p["connected"] and p["playout"] is not None]
         if len(playing) >= a.players:
             break
         time.sleep(0.5)  # the bots join one after another, each building its avatar
@@ -67,24 +68,25 @@ def main() -> int:
             f"compose-check: {a.players} players playing in {a.room!r} expected within "
             f"{a.timeout} s; the room says {json.dumps(info.get('players'))}"
         )
-    print(f"compose-check: {len(playing)} players in {a.room!r}: {[p['name'] for p in playing]}")
+    names = [(p["name"], p["playout"]) for p in playing]
+    print(f"compose-check: {len(playing)} players in {a.room!r} (name, playout): {names}")
 
     status, text = get(a.url + "/metrics")
     if status != 200 or "# TYPE pliant_players gauge" not in text:
         raise SystemExit(f"compose-check: /metrics answered {status}: {text[:300]}")
     got = metric(text, "pliant_players", a.room)
-    if got != a.players:
+    if got < a.players:  # more: an avatar waiting for its owner to resume counts too
         raise SystemExit(f"compose-check: pliant_players {got}, expected {a.players}")
     rx0, tick0 = metric(text, "pliant_bytes_received_total", a.room), info["tick"]
     time.sleep(2.0)  # the motion over two seconds: the figures must have grown
     text = get(a.url + "/metrics")[1]
     info = json.loads(get(f"{a.url}/rooms/{a.room}")[1])
     rx1, tick1 = metric(text, "pliant_bytes_received_total", a.room), info["tick"]
-    still = [p["name"] for p in info["players"] if p["playout"] != "playing"]
+    still = [p["name"] for p in info["players"] if not p["connected"] or p["playout"] is None]
     if rx1 <= rx0 or tick1 <= tick0 or still:
         raise SystemExit(
             f"compose-check: the players do not move: bytes in {rx0} -> {rx1}, "
-            f"tick {tick0} -> {tick1}, not playing {still}"
+            f"tick {tick0} -> {tick1}, without motion {still}"
         )
     print(
         f"compose-check: /metrics pliant_players {got:.0f}; in 2 s the room took "

@@ -236,27 +236,29 @@ class AgonesLifecycle:
     def _health_loop(self) -> None:
         period = self.sdk.settings.health_period_s
         while not self._stop.is_set():
-            if self._healthy():
-                try:
+            try:
+                if self._healthy():
                     self.sdk.health()
-                except AgonesError as e:
-                    log.warning("Agones: health ping failed: %s", e)
+            except AgonesError as e:
+                log.warning("Agones: health ping failed: %s", e)
+            except Exception:  # a bug: no ping this round (Agones notices), keep the thread
+                log.exception("Agones: health check failed")
             self._stop.wait(period)
 
     async def stop(self) -> None:
-        """Shutdown to Agones (the server drains), then the health thread ends."""
+        """The health pings and publishing end, then Shutdown to Agones (the server drains)."""
         if self._task is not None:
             self._task.cancel()
             with contextlib.suppress(asyncio.CancelledError, AgonesError):
                 await self._task
+        self._stop.set()
+        if self._health_thread is not None:
+            await asyncio.to_thread(self._health_thread.join, self.sdk.settings.timeout_s)
         try:
             await asyncio.to_thread(self.sdk.shutdown)
             log.info("Agones: Shutdown")
         except AgonesError as e:
             log.warning("Agones: Shutdown failed: %s", e)
-        self._stop.set()
-        if self._health_thread is not None:
-            await asyncio.to_thread(self._health_thread.join, self.sdk.settings.timeout_s)
 
 
 def for_server(

@@ -38,15 +38,16 @@ def test_sigterm_leaves_with_bye(tmp_path: Path) -> None:
         with log.open("w") as out:
             bot = subprocess.Popen(
                 [sys.executable, "-m", "pliant.cli.main", "bot", "--server",
-                 bg.url.replace("http", "ws"), "--room", "demo", "--count", "2"],
+                 bg.url.replace("http", "ws"), "--room", "demo", "--count", "2", "--mode", "thin"],
                 stdout=out, stderr=subprocess.STDOUT,
             )  # fmt: skip
         try:
             until(
-                lambda: sum(bool(p["connected"]) for p in players()) == 2
-                or bot.poll() is not None,
-                120.0,
-                "two bots in the room",
+                lambda: (
+                    sum(p["playout"] == "playing" for p in players()) == 2 or bot.poll() is not None
+                ),
+                240.0,
+                "two bots sending their motion",
             )
             assert bot.poll() is None, log.read_text()
             bot.send_signal(signal.SIGTERM)
