@@ -40,17 +40,27 @@ def run(args: argparse.Namespace) -> int:
     print(f"{args.count} bot(s) playing {args.motion!r} in {url}")
 
     async def main() -> list[Any]:
-        async def leave() -> None:  # SIGTERM (docker stop): leave with Bye, then stop
+        byes: list[asyncio.Task[None]] = []
+
+        async def leave(b: Any) -> None:
+            # Bye first, then stop at once: the server's answer to the Bye (it closes the
+            # connection) cannot come in between, so the bot does not join again; a bot
+            # stopped first would close its connection before the Bye went out.
+            with contextlib.suppress(Exception):  # a connection closing meanwhile
+                await b.link.send(Bye("terminated"))
+            b.stop()
+
+        def terminate() -> None:  # SIGTERM (docker stop): every bot leaves with Bye
             for b in bots:
                 if b.link is not None and not b.link.closed.is_set():
-                    with contextlib.suppress(Exception):
-                        await b.link.send(Bye("terminated"))
-                b.stop()
+                    byes.append(asyncio.get_running_loop().create_task(leave(b)))
+                else:
+                    b.stop()
 
-        asyncio.get_running_loop().add_signal_handler(
-            signal.SIGTERM, lambda: asyncio.ensure_future(leave())
-        )
-        return await run_bots(bots, args.seconds, stagger_s=0.3)
+        asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, terminate)
+        stats = await run_bots(bots, args.seconds, stagger_s=0.3)
+        await asyncio.gather(*byes)
+        return stats
 
     stats = asyncio.run(main())
     for b, s in zip(bots, stats, strict=True):

@@ -20,7 +20,12 @@ FROM python:3.11-slim AS build
 ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
 RUN python3 -m venv /opt/pliant
 WORKDIR /src
-COPY pyproject.toml constraints.txt README.md ./
+# The dependencies first, in a layer of their own: a change to the sources rebuilds
+# only the package (seconds), not the 400 MB of wheels under it.
+COPY pyproject.toml constraints.txt ./
+RUN python3 -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" > deps.txt \
+    && /opt/pliant/bin/pip install -c constraints.txt -r deps.txt
+COPY README.md ./
 COPY cli cli
 COPY shared shared
 COPY server server

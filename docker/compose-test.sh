@@ -67,6 +67,8 @@ cleanup() {
       echo "compose-test: dockerd did not stop; killing it" >&2
       kill -9 "$DOCKERD_PID"; rc=1
     fi
+    # dockerd leaves the bind mount of its default network namespace behind: unmount it
+    umount "$STATE/run/netns/default" 2>/dev/null
     left=$(findmnt -rn -o TARGET | grep -F "$STATE/" || true)
     if [ -n "$left" ]; then
       echo "compose-test: mounts left behind:" >&2; echo "$left" >&2
@@ -163,7 +165,10 @@ compose build --quiet
 docker image ls pliant:local --format 'compose-test: image {{.Repository}}:{{.Tag}} {{.Size}}'
 say "up --wait: a server on port $PORT, $PLIANT_BOTS bot containers of $PLIANT_BOT_PLAYERS players"
 UP=1
-compose up -d --wait --wait-timeout 300
+# --wait on the server alone: compose's wait refuses a service whose health check is off
+# (the bots': "has no healthcheck configured"); compose_check.py waits for the players.
+compose up -d --wait --wait-timeout 300 server
+compose up -d bot
 python3 docker/compose_check.py --url "http://127.0.0.1:$PORT" \
   --players $((PLIANT_BOTS * PLIANT_BOT_PLAYERS))
 say "docker compose down"

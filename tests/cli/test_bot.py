@@ -44,7 +44,8 @@ def test_sigterm_leaves_with_bye(tmp_path: Path) -> None:
         try:
             until(
                 lambda: (
-                    sum(p["playout"] == "playing" for p in players()) == 2 or bot.poll() is not None
+                    sum(bool(p["connected"]) and p["playout"] is not None for p in players()) == 2
+                    or bot.poll() is not None
                 ),
                 240.0,
                 "two bots sending their motion",
