@@ -82,15 +82,19 @@ def main() -> int:
     text = get(a.url + "/metrics")[1]
     info = json.loads(get(f"{a.url}/rooms/{a.room}")[1])
     rx1, tick1 = metric(text, "pliant_bytes_received_total", a.room), info["tick"]
-    still = [p["name"] for p in info["players"] if not p["connected"] or p["playout"] is None]
-    if rx1 <= rx0 or tick1 <= tick0 or still:
+    # a bot that timed out joining on a busy machine joins again: its new avatar may
+    # have no record yet, so count the ones with motion
+    moving = [p for p in info["players"] if p["connected"] and p["playout"] is not None]
+    still = [p["name"] for p in info["players"] if p not in moving]
+    if rx1 <= rx0 or tick1 <= tick0 or len(moving) < a.players:
         raise SystemExit(
             f"compose-check: the players do not move: bytes in {rx0} -> {rx1}, "
             f"tick {tick0} -> {tick1}, without motion {still}"
         )
     print(
         f"compose-check: /metrics pliant_players {got:.0f}; in 2 s the room took "
-        f"{(rx1 - rx0) / 2 / 1000:.1f} kB/s from the players and ran {tick1 - tick0} ticks"
+        f"{(rx1 - rx0) / 2 / 1000:.1f} kB/s from the players and ran {tick1 - tick0} ticks "
+        f"(real-time factor {info['realtime_factor']:.2f})"
     )
     return 0
 
