@@ -9,6 +9,7 @@ beta.swagger.json) as the local sdk-server does, and records every call.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import json
 import os
@@ -283,27 +284,24 @@ GAMESERVER = {
     reason="no Agones sdk-server binary: set AGONES_SDK_SERVER to one (Agones' cmd/sdk-server)",
 )
 def test_lifecycle_against_agones_sdk_server(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    wire: SimpleNamespace,
+    hello: Callable[..., Any],
 ) -> None:
     binary = sdk_server_binary()
     assert binary is not None
     gs_file = tmp_path / "gameserver.json"
     gs_file.write_text(json.dumps(GAMESERVER))
     http_port, grpc_port = free_port(), free_port()
+    log = (tmp_path / "sdk-server.log").open("w")
     proc = subprocess.Popen(
         [binary, "--local", f"--file={gs_file}", "--address=127.0.0.1",
          f"--http-port={http_port}", f"--grpc-port={grpc_port}"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        stdout=log, stderr=subprocess.STDOUT,
     )  # fmt: skip
     sdk = f"http://127.0.0.1:{http_port}"
     try:
-        assert proc.stdout is not None
-        for line in proc.stdout:  # its log says when the REST gateway listens
-            if "Starting SDKServer http" in line or "http server" in line.lower():
-                break
-        else:
-            raise AssertionError(f"sdk-server exited: {proc.wait()}")
-        threading.Thread(target=proc.stdout.read, daemon=True).start()
 
         def status() -> dict[str, Any]:
             s: dict[str, Any] = httpx.get(sdk + "/gameserver", timeout=10.0).json()["status"]
@@ -317,8 +315,11 @@ def test_lifecycle_against_agones_sdk_server(
                     with_status = status()
                 if with_status is not None and pred(with_status):
                     return with_status
-                if time.monotonic() > deadline:
-                    raise AssertionError(f"timed out waiting for {what}: {with_status}")
+                if time.monotonic() > deadline or proc.poll() is not None:
+                    raise AssertionError(
+                        f"no {what}: {with_status}; sdk-server said: "
+                        + (tmp_path / "sdk-server.log").read_text()[-2000:]
+                    )
                 time.sleep(0.05)
 
         until(lambda s: True, "the sdk-server's REST gateway")
@@ -332,9 +333,22 @@ def test_lifecycle_against_agones_sdk_server(
                     lambda s: sorted(s["lists"][ROOMS_LIST]["values"]) == ["demo", "lobby"],
                     "lobby listed",
                 )
+
+                def players(s: dict[str, Any]) -> int:
+                    return int(s["counters"][PLAYERS_COUNTER].get("count", 0))  # int64: text
+
+                async def one_player() -> None:
+                    peer = await wire.Peer.open(bg.ws_url("lobby"))
+                    await peer.join(hello("ada"))
+                    await asyncio.to_thread(until, lambda s: players(s) == 1, "1 player")
+                    await peer.leave()
+                    await asyncio.to_thread(until, lambda s: players(s) == 0, "0 players")
+
+                wire.run(one_player(), timeout=120.0)
                 assert http.delete("/rooms/lobby", headers=ADMIN).status_code == 204
                 until(lambda s: s["lists"][ROOMS_LIST]["values"] == ["demo"], "lobby unlisted")
         until(lambda s: s["state"] == "Shutdown", "Shutdown")
     finally:
         proc.terminate()
         proc.wait(timeout=30)
+        log.close()
