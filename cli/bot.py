@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import math
+import signal
 from typing import Any
 
 
@@ -29,13 +31,38 @@ def run(args: argparse.Namespace) -> int:
     from pliant.client.bot import make_bots, run_bots
     from pliant.shared.config import Method
     from pliant.shared.errors import ConfigError
+    from pliant.shared.protocol import Bye
 
     if not 1 <= args.count <= 64:
         raise ConfigError(f"--count {args.count} is out of range [1, 64]")
     url = f"{args.server.rstrip('/')}/ws/{args.room}"
     bots = make_bots(url, args.motion, args.count, method=Method.parse(args.method), mode=args.mode)
     print(f"{args.count} bot(s) playing {args.motion!r} in {url}")
-    stats = asyncio.run(run_bots(bots, args.seconds, stagger_s=0.3))
+
+    async def main() -> list[Any]:
+        byes: list[asyncio.Task[None]] = []
+
+        async def leave(b: Any) -> None:
+            # Bye first, then stop at once: the server's answer to the Bye (it closes the
+            # connection) cannot come in between, so the bot does not join again; a bot
+            # stopped first would close its connection before the Bye went out.
+            with contextlib.suppress(Exception):  # a connection closing meanwhile
+                await b.link.send(Bye("terminated"))
+            b.stop()
+
+        def terminate() -> None:  # SIGTERM (docker stop): every bot leaves with Bye
+            for b in bots:
+                if b.link is not None and not b.link.closed.is_set():
+                    byes.append(asyncio.get_running_loop().create_task(leave(b)))
+                else:
+                    b.stop()
+
+        asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, terminate)
+        stats = await run_bots(bots, args.seconds, stagger_s=0.3)
+        await asyncio.gather(*byes)
+        return stats
+
+    stats = asyncio.run(main())
     for b, s in zip(bots, stats, strict=True):
         print(
             f"{b.options.name}: player {b.player_id}, {s.steps} steps, {s.snapshots} snapshots, "
