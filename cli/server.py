@@ -17,14 +17,12 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import uvicorn
-
-    from pliant.server.app import create_app, uvicorn_config
+    from pliant.server.app import create_app, uvicorn_server
     from pliant.server.config import ServerConfig
 
     cfg = ServerConfig.load(args.config, host=args.host, port=args.port)
     app = create_app(cfg)
     rooms = ", ".join(n for n, _ in cfg.rooms)
     print(f"pliant server on http://{cfg.host}:{cfg.port}/  (rooms: {rooms})")
-    uvicorn.Server(uvicorn_config(app, cfg.host, cfg.port, log_level=args.log_level)).run()
+    uvicorn_server(app, cfg.host, cfg.port, log_level=args.log_level).run()
     return 0

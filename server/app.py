@@ -20,14 +20,17 @@ from importlib import resources
 from types import TracebackType
 from typing import Any
 
+import uvicorn
 from fastapi import FastAPI, Header, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse, Response
 from pydantic import BaseModel, Field
 
 from pliant.server.auth import MAX_TOKEN_TTL_S, admin_ok
 from pliant.server.config import RoomConfig, ServerConfig
+from pliant.server.gate import ConnectionGate
 from pliant.server.gcwatch import GC_PAUSES
 from pliant.server.metrics import render
+from pliant.server.reports import FailureLog, ResetReport
 from pliant.server.room import Room
 from pliant.server.session import AvatarCache, Session
 from pliant.shared.errors import ConfigError, PliantError
@@ -44,12 +47,20 @@ WS_MAX_SIZE = 4 * MAX_MESSAGE_BYTES
 
 @dataclass
 class Hub:
-    """A room and the connections watching it."""
+    """A room and the connections watching it.
+
+    claims: join token -> the connection holding it (a token admits one at a time);
+    player_tokens: player id -> the token its player joined with (a resume must show it).
+    """
 
     room: Room
     sessions: set[Session] = field(default_factory=set)
     snapshots: asyncio.Queue[Snapshot] = field(default_factory=lambda: asyncio.Queue(maxsize=8))
     task: asyncio.Task[None] | None = None
+    claims: dict[str, Session] = field(default_factory=dict)
+    player_tokens: dict[int, str | None] = field(default_factory=dict)
+    resets: ResetReport = field(default_factory=ResetReport)
+    failures: FailureLog = field(default_factory=FailureLog)
 
 
 class RoomSpec(BaseModel):
@@ -87,6 +98,9 @@ class Server:
         self.limits = limits or Limits()
         self.hubs: dict[str, Hub] = {}
         self.avatars = AvatarCache()
+        self.gate = ConnectionGate(
+            config.connections_per_s, config.connection_burst, config.max_handshakes
+        )
         self._creating: set[str] = set()
 
     async def create_room(self, spec: RoomSpec) -> Hub:
@@ -139,13 +153,17 @@ class Server:
     async def _broadcast(self, hub: Hub) -> None:
         while True:
             snap = await hub.snapshots.get()
+            room = hub.room
             try:
                 self._send_snapshot(hub, snap)
-                await hub.room.expire()
-            except asyncio.CancelledError:
-                raise
-            except Exception:  # a bug: keep the room's stream going
-                log.exception("room %r: broadcasting snapshot %d failed", hub.room.name, snap.tick)
+            except Exception:  # a bug: keep the room's stream going, say so once
+                hub.failures.failed(room, "broadcasting a snapshot", self.clock())
+            try:  # whatever became of the snapshot: players whose time is up go
+                for pid in await room.expire():
+                    hub.player_tokens.pop(pid, None)
+                hub.resets.report(room, self.clock())
+            except Exception:
+                hub.failures.failed(room, "expiring players", self.clock())
 
     @staticmethod
     def _send_snapshot(hub: Hub, snap: Snapshot) -> None:
@@ -159,14 +177,34 @@ class Server:
             if not s.ready or s.welcome_tick is None or snap.tick <= s.welcome_tick:
                 continue
             (going if s.snapshots_sent else fresh).append(s)
-        if going:
-            broadcast(snap, [s.conn for s in going])
-        if fresh:
-            broadcast(dataclasses.replace(snap, full=True), [s.conn for s in fresh])
+        for group, message in ((going, snap), (fresh, dataclasses.replace(snap, full=True))):
+            if not group:
+                continue
+            try:
+                broadcast(message, [s.conn for s in group])
+            except Exception:  # one kind of frame failed: the other still goes out
+                hub.failures.failed(hub.room, "encoding a snapshot", time.monotonic())
         for s in going + fresh:
             s.snapshots_sent += 1
         for s in list(hub.sessions):
             s.flush_nowait()
+
+    async def revoked(self, hub: Hub, token: str) -> None:
+        """A token was revoked: the connections admitted with it are closed (Bye "token
+        revoked") and their players leave the room, a waiting (dropped) one too."""
+        hub.claims.pop(token, None)
+        holders = [s for s in list(hub.sessions) if s.token == token]
+        await asyncio.gather(*(s.close("token revoked") for s in holders))
+        gone = [pid for pid, t in list(hub.player_tokens.items()) if t == token]
+        for pid in gone:
+            await hub.room.leave(pid)
+            hub.player_tokens.pop(pid, None)
+
+    async def goodbye(self, reason: str = "the server is shutting down") -> None:
+        """Say Bye to every connection of every room (on SIGTERM, before uvicorn closes the
+        sockets with 1012) and close them."""
+        sessions = [s for hub in self.hubs.values() for s in list(hub.sessions)]
+        await asyncio.gather(*(s.close(reason) for s in sessions), return_exceptions=True)
 
     async def shutdown(self) -> None:
         for name in list(self.hubs):
@@ -226,6 +264,8 @@ def create_app(
 
     @app.get("/metrics", response_class=PlainTextResponse)
     async def metrics() -> Response:
+        for hub in server.hubs.values():  # the latest resets, by reason
+            hub.resets.report(hub.room, clock())
         text = render(((n, h.room.metrics) for n, h in server.hubs.items()), GC_PAUSES)
         return PlainTextResponse(text, media_type="text/plain; version=0.0.4")
 
@@ -272,15 +312,32 @@ def create_app(
         name: str, token: str, x_admin_key: str | None = Header(default=None)
     ) -> Response:
         need_admin(x_admin_key)
-        if not hub_of(name).room.tokens.revoke(token):
+        hub = hub_of(name)
+        if not hub.room.tokens.revoke(token):
             raise HTTPException(404, f"room {name!r} has no such token (or it expired)")
+        await server.revoked(hub, token)
         return Response(status_code=204)
 
     @app.websocket("/ws/{name}")
     async def ws(websocket: WebSocket, name: str) -> None:
-        await websocket.accept()
+        address = websocket.client.host if websocket.client else "unknown"
+        now = clock()
+        why = server.gate.admit(address, now)
+        if why is not None:  # refused before the upgrade: an HTTP 403, nothing more
+            if server.gate.worth_logging(address, now):
+                log.warning("refused WebSocket connections: %s (logged once a minute)", why)
+            await websocket.close(code=1013, reason=why[:120])
+            return
+        try:
+            await websocket.accept()
+        except Exception:
+            server.gate.answered()
+            raise
         hub = server.hubs.get(name)
-        session = Session(websocket, hub, server.avatars, clock, server.limits)
+        session = Session(
+            websocket, hub, server.avatars, clock, server.limits, answered=server.gate.answered
+        )
+        session.address = address
         if hub is not None:
             hub.sessions.add(session)
         try:
@@ -322,18 +379,43 @@ def create_app(
     return app
 
 
-def uvicorn_config(app: FastAPI, host: str, port: int, **options: Any) -> Any:
-    """uvicorn's configuration for the service: the sans-I/O websockets implementation
-    and a frame size cap a little above the protocol's. `options` go to uvicorn.Config."""
-    import uvicorn
-
+def uvicorn_config(app: FastAPI, host: str, port: int, **options: Any) -> uvicorn.Config:
+    """uvicorn's configuration for the service: the sans-I/O websockets implementation,
+    a frame size cap a little above the protocol's and the shutdown grace period of the
+    server's configuration. `options` go to uvicorn.Config."""
+    server: Server = app.state.server
     settings: dict[str, Any] = {
         "ws": "websockets-sansio",
         "ws_max_size": WS_MAX_SIZE,
         "log_level": "warning",
+        "timeout_graceful_shutdown": server.config.shutdown_grace_s,
     }
     settings.update(options)
     return uvicorn.Config(app, host=host, port=port, **settings)
+
+
+class PliantUvicorn(uvicorn.Server):
+    """uvicorn's server, saying Bye to every player before it shuts down (SIGTERM, SIGINT,
+    `should_exit`): uvicorn alone would close each WebSocket with 1012 and no Bye."""
+
+    def __init__(self, config: uvicorn.Config) -> None:
+        super().__init__(config)
+        app = config.app
+        self.pliant: Server = app.state.server  # type: ignore[union-attr]
+
+    async def shutdown(self, sockets: list[socket.socket] | None = None) -> None:
+        grace = self.pliant.config.shutdown_grace_s
+        try:
+            async with asyncio.timeout(grace / 2):
+                await self.pliant.goodbye()
+        except TimeoutError:
+            log.warning("not every connection took its Bye within %.1f s", grace / 2)
+        await super().shutdown(sockets)
+
+
+def uvicorn_server(app: FastAPI, host: str, port: int, **options: Any) -> PliantUvicorn:
+    """The service under uvicorn (`run()` it): see `uvicorn_config` and `PliantUvicorn`."""
+    return PliantUvicorn(uvicorn_config(app, host, port, **options))
 
 
 class BackgroundServer:
@@ -357,8 +439,6 @@ class BackgroundServer:
         start_timeout: float = 30.0,
         **options: Any,
     ) -> None:
-        import uvicorn
-
         self.app = create_app(config, clock, limits)
         self.server: Server = self.app.state.server
         self.host = host
@@ -366,7 +446,7 @@ class BackgroundServer:
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self._sock.bind((host, port))  # bound here: the port is known before the start
         self.port: int = self._sock.getsockname()[1]
-        self._uvicorn = uvicorn.Server(uvicorn_config(self.app, host, self.port, **options))
+        self._uvicorn = uvicorn_server(self.app, host, self.port, **options)
         self._timeout = start_timeout
         self._thread: threading.Thread | None = None
         self._failure: BaseException | None = None

@@ -65,6 +65,13 @@ class ServerConfig:
         max_rooms: rooms at most.
         room: defaults for new rooms.
         rooms: rooms created at start-up: name -> scene name.
+        connections_per_s: WebSocket connections one address may open per second,
+            sustained [1/s]; more are refused at once (HTTP 403, before the upgrade).
+        connection_burst: how many one address may open at once beyond that rate.
+        max_handshakes: connections at most that have not been answered yet (no
+            Welcome or Refuse); more are refused with `busy`.
+        shutdown_grace_s: on SIGTERM, how long the server waits [s] for its
+            connections to close after saying Bye, before it exits anyway.
     """
 
     host: str = "127.0.0.1"
@@ -73,10 +80,18 @@ class ServerConfig:
     max_rooms: int = 16
     room: RoomConfig = RoomConfig()
     rooms: tuple[tuple[str, str], ...] = (("demo", "paper"),)
+    connections_per_s: float = 50.0
+    connection_burst: float = 250.0
+    max_handshakes: int = 256
+    shutdown_grace_s: float = 5.0
 
     def __post_init__(self) -> None:
         check_range("port", self.port, 0, 65535)
         check_range("max_rooms", self.max_rooms, 1, 1024)
+        check_range("connections_per_s", self.connections_per_s, 0.01, 1e6)
+        check_range("connection_burst", self.connection_burst, 1.0, 1e6)
+        check_range("max_handshakes", self.max_handshakes, 1, 100_000)
+        check_range("shutdown_grace_s", self.shutdown_grace_s, 0.0, 600.0)
         if self.admin_key is not None and len(self.admin_key) < 8:
             raise ConfigError("PLIANT_ADMIN_KEY must be at least 8 characters")
 

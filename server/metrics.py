@@ -60,6 +60,8 @@ class RoomMetrics:
     join_lateness_steps: float = 0.0  # the worst next-tick lateness while a join/leave ran
     join_ticks: int = 0  # the ticks that ran while a join/leave ran (join_lateness_steps's)
     physics_realtime: int = 0  # 1 while the physics thread holds a real-time priority
+    reset_reasons: dict[str, int] = field(default_factory=dict)  # resets by reason
+    failures: int = 0  # failures of the room's broadcast loop (each logged, see reports.py)
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
 
@@ -111,7 +113,12 @@ def render(rooms: Iterable[tuple[str, RoomMetrics]], gc: GcPauses | None = None)
             "Messages refused as invalid or over limits.",
             "rejected",
         ),
-        ("pliant_avatar_resets_total", "counter", "Avatars reset after diverging.", "resets"),
+        (
+            "pliant_avatar_resets_total",
+            "counter",
+            "Avatars reset (diverged, or outside the room): all reasons.",
+            "resets",
+        ),
         (
             "pliant_join_lateness_max_steps",
             "gauge",
@@ -129,6 +136,25 @@ def render(rooms: Iterable[tuple[str, RoomMetrics]], gc: GcPauses | None = None)
         family(metric, kind, help_)
         for name, m in rooms:
             out.append(f'{metric}{{room="{_escape(name)}"}} {getattr(m, attr)!r}')
+    family(
+        "pliant_avatar_resets_by_reason_total",
+        "counter",
+        "Avatar resets by reason (not_finite, too_fast, solver, out_of_bounds); "
+        "the log names the player.",
+    )
+    for name, m in rooms:
+        with m.lock:
+            reasons = sorted(m.reset_reasons.items())
+        for reason, n in reasons:
+            lab = f'room="{_escape(name)}",reason="{_escape(reason)}"'
+            out.append(f"pliant_avatar_resets_by_reason_total{{{lab}}} {n}")
+    family(
+        "pliant_room_failures_total",
+        "counter",
+        "Failures of a room's snapshot broadcast or expiry (each kind logged once).",
+    )
+    for name, m in rooms:
+        out.append(f'pliant_room_failures_total{{room="{_escape(name)}"}} {m.failures}')
     family("pliant_rooms", "gauge", "Rooms running.")
     out.append(f"pliant_rooms {len(rooms)}")
     if gc is not None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hmac
 import json
 import logging
 import threading
@@ -24,8 +25,9 @@ from pliant.server.player import Player
 from pliant.server.room import JoinError
 from pliant.server.threads import in_background
 from pliant.shared.avatar import AvatarDescription, AvatarModel, build_avatar
+from pliant.shared.avatar_checks import check_model
 from pliant.shared.config import Method
-from pliant.shared.errors import ConfigError, PliantError
+from pliant.shared.errors import ConfigError, PliantError, SkeletonError
 from pliant.shared.protocol import (
     Bye,
     ErrorCode,
@@ -41,6 +43,7 @@ from pliant.shared.protocol import (
     Welcome,
     encode,
 )
+from pliant.shared.protocol.limits import TokenBucket
 
 if TYPE_CHECKING:
     from pliant.server.app import Hub
@@ -49,6 +52,21 @@ log = logging.getLogger("pliant.session")
 
 MAX_QUEUED_FRAMES = 240  # about 4 s of snapshots: a client this far behind is dropped
 HELLO_TIMEOUT_S = 10.0  # a connection that says nothing for this long is closed
+READ_PACE = 2.0  # a connection's frames are read at most this many times its frame limit
+NO_RESUME = "no avatar waits under that resume_id for this player name and token"
+
+
+def _build_checked(desc: AvatarDescription) -> AvatarModel:
+    """Build the avatar and refuse a model the room could not step (avatar_checks)."""
+    try:
+        avatar = build_avatar(desc)
+    except ValueError as e:  # MuJoCo's compiler, which names the element
+        if isinstance(e, PliantError):
+            raise
+        what = " ".join(str(e).split())
+        raise SkeletonError(f"the model does not compile: {what}") from None
+    check_model(avatar)
+    return avatar
 
 
 class AvatarCache:
@@ -74,7 +92,7 @@ class AvatarCache:
             known = self._by_description.get(key)
         if known is not None:
             return known
-        avatar = await in_background(build_avatar, desc)
+        avatar = await in_background(_build_checked, desc)
         with self._lock:
             for cache, k in ((self._by_hash, avatar.hash), (self._by_description, key)):
                 if len(cache) >= self._size:
@@ -91,7 +109,10 @@ class Session:
         avatars: AvatarCache,
         clock: Callable[[], float],
         limits: Limits | None = None,
+        answered: Callable[[], None] | None = None,
     ):
+        """answered: called once when the handshake is over (Welcome, Refuse, or the
+        connection ended first): the server's count of open handshakes."""
         self.ws = ws
         self.hub = hub
         self.avatars = avatars
@@ -102,7 +123,14 @@ class Session:
         self.spectator = False
         self.welcome_tick: int | None = None  # snapshots of ticks after this one are ours
         self.snapshots_sent = 0
+        self.token: str | None = None  # the join token this connection was admitted with
+        self.address = ""  # the peer's address, for logs
         self._said_bye = False
+        self._finished = False
+        self._answered = answered
+        self._limits = limits or Limits()
+        lim = self._limits
+        self._pace = TokenBucket(READ_PACE * lim.frames_per_s, READ_PACE * lim.frame_burst, clock())
         self._queue: asyncio.Queue[bytes] = asyncio.Queue()
         self._writer: asyncio.Task[None] | None = None
         self._closer: asyncio.Task[None] | None = None
@@ -221,6 +249,9 @@ class Session:
                 with metrics.lock:
                     metrics.rejected += rejected
             self.flush_nowait()
+            if self.conn.state is not State.CONNECTING:
+                self._handshake_over()
+            await self._pace_reading()
         await self._close_socket(self._close_code())
 
     def _close_code(self) -> int:
@@ -276,6 +307,24 @@ class Session:
                 Refuse(ErrorCode.BAD_TOKEN, "this room needs a join token for your player name")
             )
             return
+        resumed = self._waiting(hello) if hello.resume_id is not None else None
+        if hello.resume_id is not None and resumed is None:
+            self.conn.send(Refuse(ErrorCode.BAD_RESUME, NO_RESUME))
+            return
+        if hello.token and room.config.require_token:
+            holder = self.hub.claims.get(hello.token)
+            taken = holder is not None and holder is not self and holder.holds_token()
+            if taken and (resumed is None or holder.player is not resumed):  # type: ignore[union-attr]
+                self.conn.send(
+                    Refuse(
+                        ErrorCode.BAD_TOKEN,
+                        "this token is in use by another connection (a token admits one "
+                        "at a time; to take your avatar back, send its resume_id)",
+                    )
+                )
+                return
+            self.hub.claims[hello.token] = self  # before any await: no second join races in
+            self.token = hello.token
         if hello.mode == "spectator":
             self.spectator = True
             self.welcome_tick = room.tick
@@ -297,8 +346,8 @@ class Session:
             return
         if hello.resume_id is not None:
             p = room.resume(hello.resume_id)
-            if p is None:
-                self.conn.send(Refuse(ErrorCode.BAD_RESUME, "no avatar waits under that resume_id"))
+            if p is None or p is not resumed:  # it expired meanwhile
+                self.conn.send(Refuse(ErrorCode.BAD_RESUME, NO_RESUME))
                 return
             self.player, self.generation = p, p.generation
             for other in list(self.hub.sessions):  # an old connection still holding it
@@ -311,9 +360,20 @@ class Session:
         if hello.avatar is not None:
             try:
                 avatar = await self.avatars.build(dict(hello.avatar))
-            except Exception as e:  # a description that builds no model, whatever the reason
-                what = str(e) if isinstance(e, PliantError) else f"{type(e).__name__}: {e}"
-                self.conn.send(Refuse(ErrorCode.BAD_AVATAR, what[:1000]))
+            except PliantError as e:  # the checks say what is wrong, in words
+                self.conn.send(Refuse(ErrorCode.BAD_AVATAR, f"avatar: {e}"[:1000]))
+                return
+            except Exception:  # a description no check foresaw: a bug to fix, logged once
+                log.exception(
+                    "room %r: an avatar of %r built no model", room.name, hello.player_name
+                )
+                self.conn.send(
+                    Refuse(
+                        ErrorCode.BAD_AVATAR,
+                        "this avatar description builds no model (see docs/protocol.md, "
+                        "'The avatar description')",
+                    )
+                )
                 return
         else:
             found = self.avatars.get(hello.avatar_hash or "")
@@ -333,13 +393,67 @@ class Session:
             self.conn.send(Refuse(ErrorCode.BAD_AVATAR, str(e)[:1000]))
             return
         self.generation = self.player.generation
+        self.hub.player_tokens[self.player.player_id] = self.token
         if self.conn.state is State.CONNECTING:
             self.conn.send(self._welcome(self.player))
 
+    def _waiting(self, hello: Hello) -> Player | None:
+        """The player `hello.resume_id` names, if it joined under the same player name and
+        token as this Hello carries (a resume id alone is no credential)."""
+        assert self.hub is not None
+        players = list(dict(self.hub.room.players).values())  # a copy: the dict is shared
+        for p in players:
+            if p.resume_id is None or hello.resume_id is None:
+                continue
+            if not hmac.compare_digest(p.resume_id, hello.resume_id):
+                continue
+            joined = self.hub.player_tokens.get(p.player_id) or ""
+            same_token = hmac.compare_digest(joined, hello.token or "")
+            same_name = hmac.compare_digest(p.name.encode(), hello.player_name.encode())
+            return p if same_name and same_token else None
+        return None
+
+    def holds_token(self) -> bool:
+        """Whether this connection still holds its token: open, or ended without Bye while
+        its avatar waits for a resume."""
+        if self.hub is None or self.token is None:
+            return False
+        if not self._finished:
+            return True
+        p = self.player
+        return (
+            p is not None
+            and not self._said_bye
+            and self.hub.room.players.get(p.player_id) is p
+            and p.generation == self.generation
+        )
+
+    async def _pace_reading(self) -> None:
+        """Read at most READ_PACE times the frame limit: a flood then costs the event loop
+        (everyone's snapshots, /healthz) no more than that, its excess frames wait in the
+        peer's socket, and enough of them are still read and dropped for the limits to
+        see the flood and close it after `flood_grace_s`."""
+        now = self.clock()
+        if self._pace.allow(1.0, now):
+            return
+        await asyncio.sleep((1.0 - self._pace.tokens) / self._pace.rate)
+        self._pace.allow(1.0, self.clock())
+
+    def _handshake_over(self) -> None:
+        if self._answered is not None:
+            answered, self._answered = self._answered, None
+            answered()
+
     async def finish(self) -> None:
         """After the connection: a Bye leaves the room, a drop keeps the avatar for resume_s."""
+        self._finished = True
+        self._handshake_over()
         if self._writer is not None:
             self._writer.cancel()
+        hub, token = self.hub, self.token
+        mine = hub is not None and token is not None and hub.claims.get(token) is self
+        if mine and not self.holds_token():
+            del hub.claims[token]  # type: ignore[union-attr,arg-type]
         if self.player is None or self.hub is None:
             return
         if self._said_bye:

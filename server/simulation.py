@@ -17,8 +17,9 @@ Per step, each avatar is driven by its method:
 - PD-WEAK / PD-STRONG: the servo alone;
 - ONEWAY: the state is overwritten with the target (kinematic): contacts
   push props but never move the avatar.
-A NaN or diverging avatar is put back on its target alone; the others
-keep their state.
+A NaN or diverging avatar, or one whose root left the room (`MAX_ROOT_TRAVEL`), is put
+back on its target alone (on its rest pose if the target is outside the room too); the
+others keep their state. Each reset is counted by player and reason (`reset_reasons`).
 """
 
 from __future__ import annotations
@@ -48,6 +49,17 @@ Array = npt.NDArray[np.float64]
 
 MAX_SPEED = 100.0  # [m/s or rad/s] beyond this an avatar counts as diverged
 MAX_PLACE_OVERLAP = 0.02  # [m] a reset never puts an avatar deeper into another
+#: [m] how far an avatar's root may travel from its play space along each axis: well
+#: inside what a snapshot can carry (|position| < 16384 m at the default 10 bits), so
+#: that no avatar can make the room's snapshots unencodable.
+MAX_ROOT_TRAVEL = 1000.0
+
+#: Why an avatar was reset (the `reason` of `reset_reasons` and of the metric).
+NOT_FINITE = "not_finite"  # a NaN or an infinity in its state
+TOO_FAST = "too_fast"  # a speed above MAX_SPEED
+SOLVER = "solver"  # MuJoCo's accelerations blew up at one of its DoFs
+OUT_OF_BOUNDS = "out_of_bounds"  # its root beyond MAX_ROOT_TRAVEL
+RESET_REASONS = (NOT_FINITE, TOO_FAST, SOLVER, OUT_OF_BOUNDS)
 
 
 @dataclass
@@ -80,7 +92,9 @@ class MainSimulation:
         self.commands: dict[int, Command] = {}
         self._k_applied: dict[int, float] = {}
         self.tick = 0
-        self.resets: dict[int, int] = {}
+        self.resets: dict[int, int] = {}  # resets by player id
+        self.reset_reasons: dict[tuple[int, str], int] = {}  # by (player id, reason)
+        self._roots: tuple[RoomModel | None, npt.NDArray[np.intp]] = (None, np.zeros(0, int))
         self._init_props(self.room, self.data, set(self.room.props))
         mujoco.mj_forward(self.room.model, self.data)
 
@@ -224,8 +238,8 @@ class MainSimulation:
         warn = self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC]
         for _ in range(n):
             self._apply()
-            for pid in self._diverged():
-                self.reset_avatar(pid)
+            for pid, why in self._diverged().items():
+                self.reset_avatar(pid, reason=why)
             d = self.data
             q0, v0, w0, t0 = d.qpos.copy(), d.qvel.copy(), d.qacc_warmstart.copy(), d.time
             count = warn.number
@@ -233,12 +247,13 @@ class MainSimulation:
             bad = self._diverged()
             if warn.number != count:
                 d.qpos[:], d.qvel[:], d.qacc_warmstart[:], d.time = q0, v0, w0, t0
-                bad = bad or self._owner_of_dof(int(warn.lastinfo))
+                if not bad:
+                    bad = dict.fromkeys(self._owner_of_dof(int(warn.lastinfo)), SOLVER)
             if bad:
                 if warn.number == count:
                     d.qpos[:], d.qvel[:], d.qacc_warmstart[:], d.time = q0, v0, w0, t0
-                for pid in bad:
-                    self.reset_avatar(pid)
+                for pid, why in bad.items():
+                    self.reset_avatar(pid, reason=why)
                 mujoco.mj_step(m, d)
             self.tick += 1
 
@@ -248,25 +263,45 @@ class MainSimulation:
                 return [pid]
         return []
 
-    def _diverged(self) -> list[int]:
+    def _root_slides(self) -> npt.NDArray[np.intp]:
+        """qpos addresses of every avatar's three root slides (cached per room model)."""
+        room, roots = self._roots
+        if room is not self.room:
+            starts = [idx.qpos.start for idx in self.room.avatars.values()]
+            roots = (np.asarray(starts, dtype=np.intp)[:, None] + np.arange(3)).ravel()
+            self._roots = (self.room, roots)
+        return roots
+
+    def _diverged(self) -> dict[int, str]:
+        """The avatars to reset now, with why: player id -> reason."""
         d = self.data
+        roots = self._root_slides()
         if (
             np.isfinite(d.qpos).all()
             and np.isfinite(d.qvel).all()
             and np.abs(d.qvel).max(initial=0.0) <= MAX_SPEED
+            and np.abs(d.qpos[roots]).max(initial=0.0) <= MAX_ROOT_TRAVEL
         ):
-            return []  # the common case, checked for the whole room at once
-        out = []
+            return {}  # the common case, checked for the whole room at once
+        out = {}
         for pid, idx in self.room.avatars.items():
             q, v = d.qpos[idx.qpos], d.qvel[idx.dofs]
-            if (
-                not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)))
-                or np.abs(v).max() > MAX_SPEED
-            ):
-                out.append(pid)
+            if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+                out[pid] = NOT_FINITE
+            elif np.abs(q[:3]).max() > MAX_ROOT_TRAVEL:
+                out[pid] = OUT_OF_BOUNDS
+            elif np.abs(v).max() > MAX_SPEED:
+                out[pid] = TOO_FAST
         return out
 
-    def reset_avatar(self, player_id: int, qpos: Array | None = None) -> bool:
+    @staticmethod
+    def _in_bounds(q: Array) -> bool:
+        """Whether a pose (nv,) is finite and keeps the root inside the room."""
+        return bool(np.isfinite(q).all() and np.abs(q[:3]).max() <= MAX_ROOT_TRAVEL)
+
+    def reset_avatar(
+        self, player_id: int, qpos: Array | None = None, *, reason: str | None = None
+    ) -> bool:
         """Put one avatar at qpos (default: its target, else rest) with zero velocity.
 
         A pose that would put it more than MAX_PLACE_OVERLAP into another avatar
@@ -275,30 +310,38 @@ class MainSimulation:
         bring it toward the target through the physics, as they would any push.
         Teleported into someone, the contact solver would throw both apart. A ONEWAY
         avatar is its targets by definition (kinematic: it passes through others
-        anyway), so it always takes the pose.
+        anyway), so it always takes the pose. A pose outside the room
+        (`MAX_ROOT_TRAVEL`) is never taken: the rest pose is.
+        reason: why (one of RESET_REASONS); a reset without a `qpos` is counted in
+            `resets` and `reset_reasons` (default reason: not_finite).
         -> whether it is at the pose asked for."""
         idx = self.index(player_id)
         cmd = self.commands.get(player_id)
+        rest = idx.entry.avatar.rest_qpos()
         if qpos is not None:
             q = np.asarray(qpos, dtype=np.float64)
         else:
-            q = cmd.target if cmd is not None else idx.entry.avatar.rest_qpos()
+            q = cmd.target if cmd is not None else rest
+        placed = True
+        if not self._in_bounds(q):
+            q, placed = rest, False
         m, d = self.room.model, self.data
         d.qpos[idx.qpos] = q
         d.qvel[idx.dofs] = 0.0
         d.qacc_warmstart[idx.dofs] = 0.0
         mujoco.mj_kinematics(m, d)
-        placed = True
         if (
             idx.entry.method is not Method.ONEWAY
             and len(self.room.avatars) > 1
             and self._overlap(player_id) > MAX_PLACE_OVERLAP
         ):
-            d.qpos[idx.qpos] = idx.entry.avatar.rest_qpos()
+            d.qpos[idx.qpos] = rest
             mujoco.mj_kinematics(m, d)
             placed = False
         if qpos is None:
             self.resets[player_id] = self.resets.get(player_id, 0) + 1
+            key = (player_id, reason or NOT_FINITE)
+            self.reset_reasons[key] = self.reset_reasons.get(key, 0) + 1
         return placed
 
     def _overlap(self, player_id: int) -> float:

@@ -37,6 +37,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pliant.shared.anthropometry import segment_masses
+from pliant.shared.avatar_checks import check_description
 from pliant.shared.config import GainConfig
 from pliant.shared.errors import ConfigError, SkeletonError
 from pliant.shared.gains import avatar_gains
@@ -95,6 +96,7 @@ class AvatarDescription:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> AvatarDescription:
+        check_description(d)  # in words, naming the bone (avatar_checks)
         try:
             bones = tuple(
                 Bone(

@@ -59,6 +59,30 @@ MAX_MESSAGE_BYTES = 256 * 1024
 """The largest frame either side sends or accepts."""
 
 
+class StreamGap(ProtocolError):
+    """A delta-coded Upstream batch that does not continue the stream this end holds
+    (`malformed`): after frames were dropped, the peer could not have known."""
+
+
+class _RepeatedKey(Exception):
+    def __init__(self, key: object) -> None:
+        super().__init__(key)
+        self.key = key
+
+
+def _unique_map(pairs: list[tuple[Any, Any]]) -> dict[Any, Any]:
+    """A msgpack map as a dict, refusing a key that comes twice (a second `t` would
+    otherwise silently turn one message into another)."""
+    out = dict(pairs)
+    if len(out) != len(pairs):
+        seen: set[Any] = set()
+        for key, _ in pairs:
+            if key in seen:
+                raise _RepeatedKey(key)
+            seen.add(key)
+    return out
+
+
 # --- arrays ------------------------------------------------------------------------------
 
 
@@ -289,7 +313,15 @@ def decode(
             ErrorCode.TOO_LARGE, f"frame of {len(data)} bytes, max {MAX_MESSAGE_BYTES}"
         )
     try:
-        wire = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, use_list=True)
+        wire = msgpack.unpackb(
+            bytes(data),
+            raw=False,
+            strict_map_key=True,
+            use_list=True,
+            object_pairs_hook=_unique_map,
+        )
+    except _RepeatedKey as exc:
+        raise ProtocolError(ErrorCode.MALFORMED, f"a map repeats the key {exc.key!r}") from None
     except Exception as exc:  # msgpack raises many kinds: all mean the same here
         raise ProtocolError(ErrorCode.MALFORMED, f"not a msgpack frame ({exc})") from None
     if not isinstance(wire, dict):
@@ -327,7 +359,7 @@ def _dec_hello(f: _Fields, _: Any) -> Decoded:
         avatar_hash=f.opt("avatar_hash"),
         token=f.opt("token"),
         mode=f.get("mode"),
-        method=f.get("method"),
+        method=f.opt("method", "PLIANT"),
         resume_id=f.opt("resume_id"),
     )
     return msg, None
@@ -384,7 +416,7 @@ def _dec_upstream(f: _Fields, history: up.UpstreamHistory | None) -> Decoded:
         want = {name: k for name, (k, _) in widths.items()}
         previous = None if history is None else history.previous(first_step, e, want)
         if previous is None:
-            raise ProtocolError(
+            raise StreamGap(
                 ErrorCode.MALFORMED, "Upstream: a delta batch that does not continue the stream"
             )
     values: dict[str, Array] = {}

@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable, Iterable
 
 from pliant.shared.errors import ProtocolError
-from pliant.shared.protocol.codec import decode, encode
+from pliant.shared.protocol.codec import StreamGap, decode, encode
 from pliant.shared.protocol.codes import ErrorCode
 from pliant.shared.protocol.limits import ErrorWindow, Limits, TokenBucket
 from pliant.shared.protocol.messages import (
@@ -80,6 +80,8 @@ class _Connection:
         self._errors = ErrorWindow(self._limits.max_errors, self._limits.error_window_s)
         self._flood_start: float | None = None
         self._last_drop = -float("inf")
+        self._gap = False  # frames were dropped since the last Upstream that decoded
+        self._gap_told = False
         self._events: list[Message] = []
         self._output: list[bytes] = []
         self.snapshots = SnapshotHistory()  # the snapshot stream's history (server -> client)
@@ -96,9 +98,23 @@ class _Connection:
             return
         try:
             msg = decode(data, snapshots=self.snapshots, upstream=self.upstream)
+        except StreamGap as exc:
+            if not self._gap:
+                self._violation(exc, now)
+            elif not self._gap_told:  # our drops broke its stream: said once, not counted
+                self._gap_told = True
+                self._report(
+                    ProtocolError(
+                        exc.code,
+                        f"{exc.detail}: frames were dropped (rate_limited); send a key batch",
+                    )
+                )
+            return
         except ProtocolError as exc:
             self._violation(exc, now)
             return
+        if isinstance(msg, Upstream):
+            self._gap = self._gap_told = False
         if not isinstance(msg, self._incoming):
             self._violation(
                 ProtocolError(ErrorCode.UNEXPECTED, f"{type(msg).__name__} goes the other way"),
@@ -198,6 +214,7 @@ class _Connection:
             self._bytes.tokens -= size
             return True
         self.dropped_frames += 1
+        self._gap = True
         grace = self._limits.flood_grace_s
         if self._flood_start is None or now - self._last_drop > grace:
             self._flood_start = now
@@ -308,6 +325,8 @@ class ClientConnection(_Connection):
         self.welcome: Welcome | None = None
 
     def _handle(self, msg: Message, now: float) -> None:
+        if isinstance(msg, Error) and msg.code == ErrorCode.RATE_LIMITED:
+            self.upstream.reset()  # the server dropped frames: the next batch is key-coded
         if isinstance(msg, Welcome | Refuse):
             if self.state is not State.CONNECTING or self.hello is None:
                 what = type(msg).__name__

@@ -112,20 +112,102 @@ def test_an_unknown_room_is_refused(server, hello, wire) -> None:
     assert code == 1000
 
 
-def test_a_bad_avatar_description_is_refused(server, new_room, hello, wire) -> None:
-    new_room("badav")
+def _bone(d: dict, name: str) -> dict:
+    return next(b for b in d["bones"] if b["name"] == name)
 
-    async def scenario() -> list[Refuse]:
-        out = []
-        for avatar in ({"bones": "no"}, {"name": "x", "total_mass": 1e6, "height": 1.7}):
-            peer = await wire.Peer.open(server.ws_url("badav"))
-            await peer.send(Hello("ada", avatar=avatar))
-            out.append(await peer.next(Refuse))
-            await peer.close()
-        return out
 
-    for refused in wire.run(scenario()):
-        assert refused.code == "bad_avatar" and refused.message
+def _set(name: str, key: str, value: object):  # noqa: ANN202
+    def change(d: dict) -> None:
+        _bone(d, name)[key] = value
+
+    return change
+
+
+#: (what is wrong, how to make it so, words the refusal must hold)
+BAD_AVATARS = [
+    ("no bones", lambda d: d.pop("bones"), ["lacks 'bones'"]),
+    ("bones not a list", lambda d: d.__setitem__("bones", "no"), ["bones must be a list"]),
+    ("a bone lacks its tail", lambda d: _bone(d, "head").pop("tail"), ["'head'", "'tail'"]),
+    ("a hand 1e6 m away", _set("leftHand", "offset", [1e6, 0.0, 0.0]), ["'leftHand'", "offset"]),
+    ("a hip 1 km up", _set("hips", "offset", [0.0, 0.0, 1e3]), ["'hips'", "play space"]),
+    ("a shin 1e30 m long", _set("leftLowerLeg", "tail", [0, 0, -1e30]), ["'leftLowerLeg'"]),
+    ("a foot pointing back", _set("rightFoot", "tail", [-0.5, 0, 0]), ["'rightFoot'", "forward"]),
+    ("a hand of no length", _set("leftHand", "tail", [0, 0, 0]), ["'leftHand'", "shorter"]),
+    ("a 1 kg avatar", lambda d: d.__setitem__("total_mass", 1.0), ["total_mass", "kg"]),
+    ("a 1e6 kg avatar", lambda d: d.__setitem__("total_mass", 1e6), ["total_mass"]),
+    ("a name that is a number", lambda d: d.__setitem__("name", 7), ["avatar name"]),
+    ("a text offset", _set("chest", "offset", [0, "x", 0]), ["'chest'", "number"]),
+]
+
+
+@pytest.mark.parametrize(("what", "change", "words"), BAD_AVATARS, ids=[b[0] for b in BAD_AVATARS])
+def test_a_bad_avatar_description_is_refused_in_words_naming_the_bone(
+    server, new_room, hello, wire, avatar: AvatarModel, what, change, words
+) -> None:
+    # a description off the wire is checked before anything is built: offsets and sizes
+    # within human ranges, a human mass; the refusal says what is wrong, not a traceback
+    room = new_room("badav")
+    description = avatar.description.to_dict()
+    change(description)
+
+    async def scenario() -> Refuse:
+        peer = await wire.Peer.open(server.ws_url("badav"))
+        await peer.send(Hello("ada", avatar=description))
+        refused = await peer.next(Refuse, Welcome, timeout=10.0)
+        await peer.close()
+        return refused
+
+    refused = wire.run(scenario())
+    assert isinstance(refused, Refuse), f"{what}: welcomed"
+    assert refused.code == "bad_avatar", refused
+    for word in words:
+        assert word in refused.message, refused.message
+    for leak in ("KeyError", "TypeError", "ValueError", "Traceback", "Error("):
+        assert leak not in refused.message, refused.message
+    assert room.players == {}
+
+
+def test_hello_without_a_method_joins_with_pliant(server, new_room, hello, wire) -> None:
+    # docs/protocol.md: `method` defaults to PLIANT, so a Hello may leave it out
+    room = new_room("nomethod")
+
+    async def scenario() -> Welcome:
+        frame = msgpack.unpackb(encode(hello("ada")))
+        del frame["method"]
+        peer = await wire.Peer.open(server.ws_url("nomethod"))
+        await peer.send(msgpack.packb(frame))
+        welcome = await peer.next(Welcome, Refuse, timeout=10.0)
+        assert isinstance(welcome, Welcome), welcome
+        [player] = room.info()["players"]
+        await peer.leave()
+        return player
+
+    assert wire.run(scenario())["method"] == "PLIANT"
+
+
+def test_a_repeated_key_is_refused(server, new_room, hello, wire, avatar) -> None:
+    # msgpack allows a key twice, and a decoder keeps the last: a second "t" turned an
+    # Upstream into a Hello. The protocol refuses a map that repeats a key.
+    new_room("dupkey")
+
+    async def scenario() -> tuple[Refuse, Error]:
+        early = await wire.Peer.open(server.ws_url("dupkey"))
+        body = msgpack.packb({"t": "Upstream", "v": 1})[1:]  # the pairs, without the header
+        hello_map = msgpack.packb(dict(msgpack.unpackb(encode(hello("ada"))), t="Hello"))
+        n = hello_map[0] - 0x80 + 2  # fixmap count: Hello's fields plus the two repeated
+        await early.send(bytes([0xDE, 0, n]) + body + hello_map[1:])
+        refused = await early.next(Refuse)
+        peer = await wire.Peer.open(server.ws_url("dupkey"))
+        await peer.join(hello("bob"))
+        ping = msgpack.packb({"t": "Ping", "v": 1, "client_time": 1.0})
+        await peer.send(bytes([0x84]) + ping[1:] + msgpack.packb({"client_time": 2.0})[1:])
+        err = await peer.next(Error)
+        await peer.leave()
+        return refused, err
+
+    refused, err = wire.run(scenario())
+    assert refused.code == "malformed" and "repeats the key 't'" in refused.message
+    assert err.code == "malformed" and "client_time" in err.message
 
 
 def test_snapshots_come_at_the_configured_rate(server, new_room, hello, wire) -> None:
