@@ -116,7 +116,7 @@ def _bone(d: dict, name: str) -> dict:
     return next(b for b in d["bones"] if b["name"] == name)
 
 
-def _set(name: str, key: str, value: object):  # noqa: ANN202
+def _set(name: str, key: str, value: object):
     def change(d: dict) -> None:
         _bone(d, name)[key] = value
 
