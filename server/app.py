@@ -24,6 +24,7 @@ import uvicorn
 from fastapi import FastAPI, Header, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse, JSONResponse, PlainTextResponse, Response
 from pydantic import BaseModel, Field
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 from pliant.server.auth import MAX_TOKEN_TTL_S, admin_ok
 from pliant.server.config import RoomConfig, ServerConfig
@@ -32,7 +33,7 @@ from pliant.server.gcwatch import GC_PAUSES
 from pliant.server.metrics import render
 from pliant.server.reports import FailureLog, ResetReport
 from pliant.server.room import Room
-from pliant.server.session import AvatarCache, Session
+from pliant.server.session import TRANSPORT_KEY, AvatarCache, Session
 from pliant.shared.errors import ConfigError, PliantError
 from pliant.shared.protocol import MAX_MESSAGE_BYTES, Limits, Snapshot, broadcast
 from pliant.shared.room.model import Placement
@@ -78,6 +79,22 @@ class TokenRequest(BaseModel):
         le=MAX_TOKEN_TTL_S,
         description="seconds the token is good for; omitted: until revoked",
     )
+
+
+class TransportOf:
+    """ASGI middleware: puts the server's transport of each WebSocket connection into its
+    scope (`TRANSPORT_KEY`), so that a session can stop reading a connection it cut off
+    (Session._hang_up). uvicorn's `send` is a method of its protocol object, which holds
+    the transport; anything else leaves the key None."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "websocket":
+            protocol = getattr(send, "__self__", None)
+            scope[TRANSPORT_KEY] = getattr(protocol, "transport", None)
+        await self.app(scope, receive, send)
 
 
 class RoomExists(PliantError):
@@ -235,6 +252,7 @@ def create_app(
         description="Rooms of physically responsive avatars. WebSocket protocol: docs/protocol.md.",
     )
     app.state.server = server
+    app.add_middleware(TransportOf)
 
     def need_admin(key: str | None) -> None:
         if not admin_ok(cfg.admin_key, key):

@@ -52,6 +52,9 @@ log = logging.getLogger("pliant.session")
 
 MAX_QUEUED_FRAMES = 240  # about 4 s of snapshots: a client this far behind is dropped
 HELLO_TIMEOUT_S = 10.0  # a connection that says nothing for this long is closed
+TRANSPORT_KEY = "pliant.transport"  # where app.TransportOf puts a connection's transport
+HANG_UP_S = 1.0  # [s] from a policy close frame to closing the socket
+CLOSE_POLICY = 1008  # the close code of a connection cut for its conduct (limits, errors)
 READ_PACE = 2.0  # a connection's frames are read at most this many times its frame limit
 NO_RESUME = "no avatar waits under that resume_id for this player name and token"
 
@@ -173,9 +176,23 @@ class Session:
                 return
 
     async def _close_socket(self, code: int) -> None:
+        policy = code == CLOSE_POLICY
+        transport = self.ws.scope.get(TRANSPORT_KEY) if policy else None
+        if not isinstance(transport, asyncio.Transport) or transport.is_closing():
+            transport = None
+        if transport is not None:
+            transport.pause_reading()  # a flood costs nothing more while the Bye goes out
         await self._drain()
         with contextlib.suppress(Exception):
             await self.ws.close(code)
+        if transport is not None and not transport.is_closing():
+            # uvicorn reads on after its close frame until the peer answers it (up to
+            # 10 s), parsing and discarding whatever comes: a flooder that never answers
+            # would cost the event loop that long (everyone's snapshots, /healthz). So
+            # nothing more is read, and the socket closes a moment later (at once, with
+            # the flood unread, the peer's kernel would get a reset and drop our Bye).
+            transport.pause_reading()
+            asyncio.get_running_loop().call_later(HANG_UP_S, transport.close)
 
     async def refuse(self, code: str, message: str) -> None:
         """Refuse outside the connection's state machine (no Hello to answer yet)."""

@@ -21,6 +21,8 @@ FAMILIES = {
     "pliant_avatar_resets_total": "counter",
     "pliant_join_lateness_max_steps": "gauge",
     "pliant_physics_realtime": "gauge",
+    "pliant_avatar_resets_by_reason_total": "counter",
+    "pliant_room_failures_total": "counter",
     "pliant_rooms": "gauge",
 }
 GC_FAMILY = {"pliant_gc_pause_seconds": "histogram", "pliant_gc_pause_longest_seconds": "gauge"}
@@ -156,9 +158,10 @@ def test_the_series_move_with_the_room(server, http, new_room, hello, wire, avat
             lambda: value(scrape(), "pliant_rejected_messages_total") == 1,
             what="the rejected frame to be counted",
         )
-        # a burst beyond the limits: the dropped frames are rejected messages too
+        # a burst beyond the limits: the dropped frames are rejected messages too (the
+        # server reads a flood at twice the frame limit, so a third or more are dropped)
         ping = encode(Ping(0.0))
-        for _ in range(120):
+        for _ in range(400):
             await peer.ws.send(ping)
         assert (await peer.next(Error)).code == "rate_limited"
         await wire.until(

@@ -368,3 +368,55 @@ def test_application_rejections_and_text_frames_count_like_bad_frames() -> None:
     assert [type(m) for m in sent] == [Error, Error]
     assert [m.code for m in sent] == ["bad_shape", "malformed"]  # type: ignore[union-attr]
     assert conn.error_count == 2 and conn.state is State.OPEN
+
+
+def test_a_delta_stream_broken_by_dropped_frames_is_told_once_and_resumes_on_a_key_batch() -> (
+    None
+):
+    # A client whose frames bunched up (a stalled loop) loses some to the limits; its next
+    # deltas cannot continue what the server holds. That is not the client's fault: it is
+    # told once, not counted towards too_many_errors, and its next key batch goes on.
+    clock = Clock()
+    limits = Limits(frames_per_s=100, frame_burst=5, flood_grace_s=1.0)
+    client = ClientConnection(clock=clock)
+    server = ServerConnection(clock=clock, limits=limits)
+    client.send(hello())
+    pump(client, server)
+    server.send(welcome())
+    pump(server, client)
+    for first in range(0, 100, 10):  # ten delta-coded batches at once: five are dropped
+        client.send(batch(first))
+    assert len(pump(client, server)) == 4  # Hello took the fifth token
+    assert server.dropped_frames == 6
+    for first in range(100, 300, 10):  # in time again, but the stream has a hole
+        clock.now += 0.02
+        client.send(batch(first))
+        pump(client, server)
+    codes = [m.code for m in sent(server) if isinstance(m, Error)]
+    assert codes == ["rate_limited", "malformed"]  # the drop, and the hole said once
+    assert server.state is State.OPEN and server.error_count == 0
+    # the client heard rate_limited: its next batch is key-coded and goes through
+    reply = server.data_to_send()
+    assert reply == []
+    server.send(Error("rate_limited", "frames dropped"))
+    pump(server, client)
+    clock.now += 0.02
+    client.send(batch(300))
+    assert pump(client, server) == [batch(300)]
+    clock.now += 0.02
+    client.send(batch(310))  # and a delta after it continues
+    assert pump(client, server) == [batch(310)]
+
+
+def test_a_delta_that_continues_nothing_is_still_an_error_without_drops() -> None:
+    clock = Clock()
+    client, server = handshake(clock=clock)
+    server.data_to_send()
+    client.send(batch(0))
+    pump(client, server)
+    client.send(batch(10))
+    frame = client.data_to_send()[0]  # a delta batch, sent twice: the second is a hole
+    server.receive_data(frame)
+    server.receive_data(frame)
+    [err] = sent(server)
+    assert isinstance(err, Error) and err.code == "malformed" and server.error_count == 1
