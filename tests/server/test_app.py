@@ -1,11 +1,21 @@
-"""The REST API against a real server: rooms, admin key, geometry, health, OpenAPI."""
+"""The REST API against a real server: rooms, admin key, geometry, health, OpenAPI; and a
+real server process sent SIGTERM."""
 
 from __future__ import annotations
+
+import asyncio
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
 
 import httpx
 
 from pliant.server.app import BackgroundServer
 from pliant.server.config import ServerConfig
+from pliant.shared.protocol import Bye
 
 
 def test_healthz(http: httpx.Client) -> None:
@@ -148,3 +158,46 @@ def test_healthz_names_a_room_whose_physics_thread_died(http, new_room, wire) ->
     assert r.status_code == 503
     assert "sick" in r.json()["detail"] and "the simulation broke" in r.json()["detail"]
     assert room.error is not None
+
+
+def test_sigterm_says_bye_to_every_client_and_exits_within_the_grace_period(
+    tmp_path, hello, wire
+) -> None:
+    grace = 5.0
+    config = tmp_path / "server.json"
+    config.write_text(json.dumps({"rooms": {"lobby": "empty"}, "shutdown_grace_s": grace}))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cmd = [sys.executable, "-m", "pliant.cli.main", "server", "--port", str(port)]
+    proc = subprocess.Popen([*cmd, "--config", str(config), "--log-level", "warning"])
+    url = f"http://127.0.0.1:{port}"
+    try:
+
+        async def scenario() -> tuple[list[Bye], float]:
+            async def up() -> bool:
+                try:
+                    async with httpx.AsyncClient(timeout=2.0) as client:
+                        return (await client.get(url + "/healthz")).status_code == 200
+                except httpx.HTTPError:
+                    return False
+
+            await wire.until(up, timeout=60.0, what="the server to start")
+            peers = [await wire.Peer.open(f"ws://127.0.0.1:{port}/ws/lobby") for _ in range(2)]
+            await peers[0].join(hello("ada"), timeout=30.0)
+            await peers[1].join(hello("watcher", mode="spectator"), timeout=30.0)
+            proc.send_signal(signal.SIGTERM)
+            t0 = time.monotonic()
+            byes = [await p.next(Bye, timeout=grace) for p in peers]
+            await asyncio.to_thread(proc.wait, grace + 5.0)
+            return byes, time.monotonic() - t0
+
+        byes, took = wire.run(scenario(), timeout=120.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert [b.reason for b in byes] == ["the server is shutting down"] * 2
+    # after its shutdown uvicorn re-raises the signal it caught, as a process should
+    assert proc.returncode in (0, -signal.SIGTERM)
+    assert took < grace + 3.0  # the grace, and the rooms' threads stopping
