@@ -370,9 +370,7 @@ def test_application_rejections_and_text_frames_count_like_bad_frames() -> None:
     assert conn.error_count == 2 and conn.state is State.OPEN
 
 
-def test_a_delta_stream_broken_by_dropped_frames_is_told_once_and_resumes_on_a_key_batch() -> (
-    None
-):
+def test_a_delta_stream_broken_by_dropped_frames_is_told_once_and_resumes_on_a_key_batch() -> None:
     # A client whose frames bunched up (a stalled loop) loses some to the limits; its next
     # deltas cannot continue what the server holds. That is not the client's fault: it is
     # told once, not counted towards too_many_errors, and its next key batch goes on.
