@@ -1,0 +1,579 @@
+// Messages <-> frames: one msgpack map per WebSocket binary frame (a port of
+// pliant.shared.protocol.codec). `decode` reads every message type and checks it as the
+// Python decoder does (throwing only ProtocolError). Snapshots (and Upstream batches) may
+// be coded against the previous frames of the same connection: pass that connection's
+// SnapshotHistory (UpstreamHistory) to every `decode`; it is updated only when a whole
+// frame decodes.
+
+import { Decoder, Encoder } from "@msgpack/msgpack";
+import {
+  checkBool,
+  checkFloat,
+  checkHexHash,
+  checkInt,
+  checkList,
+  checkStr,
+  checkUnitQuaternions,
+  checkValues,
+  isMap,
+} from "./checks.js";
+import {
+  MAX_AVATARS,
+  MAX_BODIES,
+  MAX_CONTACTS,
+  MAX_DOF,
+  MAX_ID,
+  MAX_MJCF,
+  MAX_PLAYER_ID,
+  MAX_PROPS,
+  MAX_RECORDS,
+  MAX_STEP,
+  MAX_TEXT,
+  MESSAGE_TYPES,
+  PROTOCOL_VERSION,
+  checkHello,
+} from "./messages.js";
+import { ProtocolError } from "./rice.js";
+import { KEY, SnapshotHistory, decodeAvatar, frameToFloat } from "./snapshot_encoding.js";
+import { UpstreamHistory, unpack, upstreamEncodingFromWire } from "./upstream_encoding.js";
+
+/** The largest frame either side sends or accepts. */
+export const MAX_MESSAGE_BYTES = 256 * 1024;
+
+/**
+ * @typedef {import("./messages.js").Message} Message
+ * @typedef {import("./messages.js").Hello} Hello
+ * @typedef {import("./messages.js").Welcome} Welcome
+ * @typedef {import("./messages.js").Upstream} Upstream
+ * @typedef {import("./messages.js").Snapshot} Snapshot
+ * @typedef {import("./messages.js").AvatarBodies} AvatarBodies
+ * @typedef {import("./messages.js").PropPose} PropPose
+ * @typedef {import("./messages.js").ContactEvent} ContactEvent
+ * @typedef {import("./snapshot_encoding.js").SnapshotEncoding} SnapshotEncoding
+ *
+ * @typedef {object} Histories
+ * @property {SnapshotHistory} [snapshots]
+ * @property {UpstreamHistory} [upstream]
+ */
+
+// --- encoding ----------------------------------------------------------------------------
+
+const encoder = new Encoder();
+
+/**
+ * @param {Record<string, unknown>} wire
+ * @returns {Uint8Array<ArrayBuffer>} a fresh copy
+ */
+function pack(wire) {
+  const data = /** @type {Uint8Array<ArrayBuffer>} */ (encoder.encode(wire));
+  if (data.length > MAX_MESSAGE_BYTES) {
+    throw new ProtocolError("too_large", `${wire.t} is ${data.length} bytes, max ${MAX_MESSAGE_BYTES}`);
+  }
+  return data;
+}
+
+/**
+ * A Hello frame. A spectator sends `{player_name, mode: "spectator"}`; players send one of
+ * `avatar` and `avatar_hash`. Keys are written in the documented order.
+ * @param {object} hello
+ * @param {string} hello.player_name 1..32 characters, no control characters
+ * @param {"full" | "thin" | "spectator"} [hello.mode] default "full"
+ * @param {"PLIANT" | "PD-WEAK" | "PD-STRONG" | "ONEWAY"} [hello.method] default "PLIANT"
+ * @param {Record<string, unknown> | null} [hello.avatar]
+ * @param {string | null} [hello.avatar_hash]
+ * @param {string | null} [hello.token]
+ * @param {string | null} [hello.resume_id]
+ * @returns {Uint8Array<ArrayBuffer>}
+ */
+export function encodeHello(hello) {
+  const msg = checkHello({
+    protocol_version: PROTOCOL_VERSION,
+    player_name: hello.player_name,
+    avatar: hello.avatar ?? null,
+    avatar_hash: hello.avatar_hash ?? null,
+    token: hello.token ?? null,
+    mode: hello.mode ?? "full",
+    method: hello.method ?? "PLIANT",
+    resume_id: hello.resume_id ?? null,
+  });
+  /** @type {Record<string, unknown>} */
+  const w = { t: "Hello", v: PROTOCOL_VERSION };
+  w.protocol_version = msg.protocol_version;
+  w.player_name = msg.player_name;
+  if (msg.avatar !== null) w.avatar = msg.avatar;
+  if (msg.avatar_hash !== null) w.avatar_hash = msg.avatar_hash;
+  if (msg.token !== null) w.token = msg.token;
+  w.mode = msg.mode;
+  w.method = msg.method;
+  if (msg.resume_id !== null) w.resume_id = msg.resume_id;
+  return pack(w);
+}
+
+/**
+ * A Ping frame.
+ * @param {number} clientTime [s] the client's clock now
+ * @returns {Uint8Array<ArrayBuffer>}
+ */
+export function encodePing(clientTime) {
+  checkFloat(clientTime, "Ping.client_time");
+  return pack({ t: "Ping", v: PROTOCOL_VERSION, client_time: clientTime });
+}
+
+/**
+ * A Bye frame (send it, then close the socket).
+ * @param {string} [reason]
+ * @returns {Uint8Array<ArrayBuffer>}
+ */
+export function encodeBye(reason = "") {
+  checkStr(reason, "Bye.reason", 0, MAX_TEXT);
+  return pack({ t: "Bye", v: PROTOCOL_VERSION, reason });
+}
+
+// --- decoding ----------------------------------------------------------------------------
+
+const decoder = new Decoder({
+  mapKeyConverter: (key) => {
+    if (typeof key !== "string") throw new TypeError("map keys must be strings");
+    return key;
+  },
+});
+
+/** The fields of one frame; `done` rejects any that nobody read. */
+class Fields {
+  /**
+   * @param {Record<string, unknown>} wire
+   * @param {string} type
+   */
+  constructor(wire, type) {
+    this.wire = wire;
+    this.type = type;
+    this.seen = new Set(["t", "v"]);
+  }
+
+  /** @param {string} name */
+  get(name) {
+    if (!Object.hasOwn(this.wire, name)) {
+      throw new ProtocolError("malformed", `${this.type}.${name} is missing`);
+    }
+    this.seen.add(name);
+    return this.wire[name];
+  }
+
+  /**
+   * @param {string} name
+   * @param {unknown} [fallback]
+   */
+  opt(name, fallback = null) {
+    this.seen.add(name);
+    const value = Object.hasOwn(this.wire, name) ? this.wire[name] : null;
+    return value === null || value === undefined ? fallback : value;
+  }
+
+  done() {
+    const extra = Object.keys(this.wire)
+      .filter((k) => !this.seen.has(k))
+      .sort();
+    if (extra.length) {
+      throw new ProtocolError("malformed", `${this.type} has unknown fields ${JSON.stringify(extra)}`);
+    }
+  }
+}
+
+/**
+ * @param {unknown} value
+ * @param {string} field
+ * @returns {Uint8Array}
+ */
+function bin(value, field) {
+  if (!(value instanceof Uint8Array)) throw new ProtocolError("bad_type", `${field} must be bin`);
+  return value;
+}
+
+/**
+ * A little-endian array of `dtype` ("f8", "f4", "u2") as float64, of `count` items.
+ * @param {unknown} value
+ * @param {string} field
+ * @param {"f8" | "f4" | "u2"} dtype
+ * @param {number} count
+ * @returns {Float64Array}
+ */
+function fromBin(value, field, dtype, count) {
+  const data = bin(value, field);
+  const size = { f8: 8, f4: 4, u2: 2 }[dtype];
+  if (data.length !== count * size) {
+    throw new ProtocolError("bad_shape", `${field} has ${data.length} bytes, expected ${count * size}`);
+  }
+  const view = new DataView(data.buffer, data.byteOffset, data.byteLength);
+  const out = new Float64Array(count);
+  for (let i = 0; i < count; i++) {
+    if (dtype === "f8") out[i] = view.getFloat64(8 * i, true);
+    else if (dtype === "f4") out[i] = view.getFloat32(4 * i, true);
+    else out[i] = view.getUint16(2 * i, true);
+  }
+  return out;
+}
+
+/**
+ * A bin of float64 whose length gives the count (Welcome arrays), >= 0, <= MAX_DOF items.
+ * @param {unknown} value
+ * @param {string} field
+ */
+function dofArray(value, field) {
+  const data = bin(value, field);
+  const out = fromBin(data, field, "f8", Math.floor(data.length / 8));
+  checkValues(out, field, 0);
+  if (out.length > MAX_DOF) throw new ProtocolError("too_large", `${field} is too long`);
+  return out;
+}
+
+/**
+ * The message in one frame. Throws ProtocolError (and nothing else) if it is invalid,
+ * with `code` as in docs/protocol.md section 6.
+ *
+ * A delta-coded Snapshot or Upstream batch needs its stream's history, which is updated
+ * only when the whole frame decodes: pass the same `{snapshots}` for every frame of one
+ * connection, in order.
+ * @param {Uint8Array | ArrayBuffer} bytes one WebSocket binary message
+ * @param {Histories | SnapshotHistory} [histories] the connection's histories (a
+ *   SnapshotHistory alone is taken as `{snapshots: history}`)
+ * @returns {Message}
+ */
+export function decode(bytes, histories = {}) {
+  const h = histories instanceof SnapshotHistory ? { snapshots: histories } : histories;
+  const data = bytes instanceof ArrayBuffer ? new Uint8Array(bytes) : bytes;
+  if (!(data instanceof Uint8Array)) throw new ProtocolError("bad_type", "a frame must be bytes");
+  if (data.length > MAX_MESSAGE_BYTES) {
+    throw new ProtocolError("too_large", `frame of ${data.length} bytes, max ${MAX_MESSAGE_BYTES}`);
+  }
+  let wire;
+  try {
+    wire = decoder.decode(data);
+  } catch (exc) {
+    const why = exc instanceof Error ? exc.message : String(exc);
+    throw new ProtocolError("malformed", `not a msgpack frame (${why})`);
+  }
+  if (!isMap(wire)) throw new ProtocolError("malformed", "a frame must be a msgpack map");
+  const type = wire.t;
+  if (typeof type !== "string" || !MESSAGE_TYPES.includes(/** @type {any} */ (type))) {
+    throw new ProtocolError("bad_type", `unknown message type ${JSON.stringify(type) ?? "undefined"}`);
+  }
+  const version = wire.v;
+  if (version !== PROTOCOL_VERSION) {
+    throw new ProtocolError(
+      "version_mismatch",
+      `version ${JSON.stringify(version) ?? "undefined"}, this end speaks ${PROTOCOL_VERSION}`,
+    );
+  }
+  const fields = new Fields(wire, type);
+  let msg;
+  let commit;
+  try {
+    [msg, commit] = DECODERS[type](fields, h);
+    fields.done();
+  } catch (exc) {
+    const err = exc instanceof ProtocolError ? exc : new ProtocolError("malformed", `${type}: ${exc}`);
+    err.messageType = type;
+    throw err;
+  }
+  if (commit) commit();
+  return msg;
+}
+
+/**
+ * @typedef {[Message, (() => void) | null]} Decoded
+ * @typedef {(f: Fields, h: Histories) => Decoded} DecodeFn
+ */
+
+/** @type {DecodeFn} */
+function decHello(f) {
+  const msg = checkHello({
+    protocol_version: /** @type {number} */ (f.get("protocol_version")),
+    player_name: /** @type {string} */ (f.get("player_name")),
+    avatar: /** @type {any} */ (f.opt("avatar")),
+    avatar_hash: /** @type {any} */ (f.opt("avatar_hash")),
+    token: /** @type {any} */ (f.opt("token")),
+    mode: /** @type {any} */ (f.get("mode")),
+    method: /** @type {any} */ (f.get("method")),
+    resume_id: /** @type {any} */ (f.opt("resume_id")),
+  });
+  return [msg, null];
+}
+
+/** @type {DecodeFn} */
+function decWelcome(f) {
+  const rawGains = f.get("gains");
+  if (!isMap(rawGains)) throw new ProtocolError("bad_type", "Welcome.gains must be a map");
+  /** @type {Record<string, Float64Array>} */
+  const gains = {};
+  for (const [name, value] of Object.entries(rawGains)) {
+    checkStr(name, "Welcome.gains key", 1, MAX_ID);
+    gains[name] = dofArray(value, `Welcome.gains.${name}`);
+  }
+  const torqueLimits = dofArray(f.get("torque_limits"), "Welcome.torque_limits");
+  const names = checkList(f.get("joint_names"), "Welcome.joint_names", MAX_DOF);
+  names.forEach((name, i) => checkStr(name, `Welcome.joint_names[${i}]`, 1, MAX_ID));
+  /** @type {Welcome} */
+  const msg = {
+    t: "Welcome",
+    player_id: checkInt(f.get("player_id"), "Welcome.player_id", 0, MAX_PLAYER_ID),
+    resume_id: checkStr(f.get("resume_id"), "Welcome.resume_id", 1, MAX_ID),
+    avatar_mjcf: checkStr(f.get("avatar_mjcf"), "Welcome.avatar_mjcf", 0, MAX_MJCF),
+    avatar_hash: checkHexHash(f.get("avatar_hash"), "Welcome.avatar_hash"),
+    timestep: checkFloat(f.get("timestep"), "Welcome.timestep", 1e-5, 0.1),
+    gains,
+    joint_names: /** @type {string[]} */ (names),
+    server_step: checkInt(f.get("server_step"), "Welcome.server_step", 0, MAX_STEP),
+    server_time: checkFloat(f.get("server_time"), "Welcome.server_time", 0),
+    snapshot_rate: checkFloat(f.get("snapshot_rate"), "Welcome.snapshot_rate", 0.1, 1000),
+    torque_limits: torqueLimits,
+  };
+  return [msg, null];
+}
+
+/** @type {DecodeFn} */
+function decUpstream(f, h) {
+  const history = h.upstream ?? null;
+  const firstStep = checkInt(f.get("first_step"), "Upstream.first_step", 0, MAX_STEP);
+  const n = checkInt(f.get("n"), "Upstream.n", 0, 2 ** 31);
+  if (n > MAX_RECORDS) {
+    throw new ProtocolError("too_large", `Upstream has ${n} records, max ${MAX_RECORDS}`);
+  }
+  if (n === 0) throw new ProtocolError("bad_shape", "Upstream has no records");
+  const nq = checkInt(f.get("nq"), "Upstream.nq", 1, MAX_DOF);
+  const nv = checkInt(f.get("nv"), "Upstream.nv", 0, MAX_DOF);
+  const raw = checkList(f.get("encoding"), "Upstream.encoding", 5);
+  if (raw.length !== 5) throw new ProtocolError("malformed", "Upstream.encoding must have 5 integers");
+  const e = upstreamEncodingFromWire(raw);
+  const delta = checkBool(f.get("delta"), "Upstream.delta");
+  /** @type {Map<string, [number, number]>} name -> [width, bits], in wire order */
+  const widths = new Map([
+    ["targets", [nq, e.target_bits]],
+    ["k_stiff", [1, e.stiffness_bits]],
+  ]);
+  if (nv) widths.set("torques", [nv, e.torque_bits]);
+  else if (f.opt("torques") !== null) {
+    throw new ProtocolError("bad_shape", "Upstream.torques present with nv=0");
+  }
+  if (f.opt("target_velocities") !== null) widths.set("target_velocities", [nq, e.velocity_bits]);
+  let previous = null;
+  if (delta) {
+    const want = new Map([...widths].map(([name, [k]]) => [name, k]));
+    previous = history === null ? null : history.previous(firstStep, e, want);
+    if (previous === null) {
+      throw new ProtocolError("malformed", "Upstream: a delta batch that does not continue the stream");
+    }
+  }
+  /** @type {Record<string, Float64Array>} */
+  const values = {};
+  /** @type {Map<string, import("./upstream_encoding.js").Rows>} */
+  const tails = new Map();
+  for (const [name, [k, bits]] of widths) {
+    const data = bin(f.get(name), `Upstream.${name}`);
+    const prev = previous === null ? null : (previous.get(name) ?? null);
+    const out = unpack(data, n, k, bits, e.order, `Upstream.${name}`, prev);
+    values[name] = out.values;
+    tails.set(name, out.tail);
+  }
+  checkValues(values.k_stiff, "Upstream.k_stiff", 1, 9);
+  /** @type {Upstream} */
+  const msg = {
+    t: "Upstream",
+    first_step: firstStep,
+    n,
+    nq,
+    nv,
+    targets: values.targets,
+    k_stiff: values.k_stiff,
+    torques: values.torques ?? null,
+    target_velocities: values.target_velocities ?? null,
+    encoding: e,
+  };
+  if (history === null) return [msg, null];
+  return [msg, () => history.commit(firstStep + n, e, tails)];
+}
+
+/**
+ * @param {unknown} raw
+ * @returns {SnapshotEncoding}
+ */
+function snapshotEncoding(raw) {
+  const list = checkList(raw, "Snapshot.encoding", 2);
+  if (list.length !== 2) throw new ProtocolError("malformed", "Snapshot.encoding must have 2 integers");
+  const [position_bits, quaternion_bits] = list;
+  /** @type {[string, unknown, number, number][]} */
+  const specs = [
+    ["position_bits", position_bits, 4, 16],
+    ["quaternion_bits", quaternion_bits, 8, 15],
+  ];
+  for (const [name, value, lo, hi] of specs) {
+    if (!Number.isInteger(value)) {
+      throw new ProtocolError("bad_type", `SnapshotEncoding.${name} must be an int`);
+    }
+    const v = /** @type {number} */ (value);
+    if (v < lo || v > hi) {
+      throw new ProtocolError("out_of_range", `SnapshotEncoding.${name}=${v} outside ${lo}..${hi}`);
+    }
+  }
+  return {
+    position_bits: /** @type {number} */ (position_bits),
+    quaternion_bits: /** @type {number} */ (quaternion_bits),
+  };
+}
+
+/**
+ * @param {unknown} raw
+ * @returns {PropPose[]}
+ */
+function decodeProps(raw) {
+  if (!isMap(raw)) throw new ProtocolError("bad_type", "Snapshot.props must be a map");
+  if (Object.keys(raw).length === 0) return [];
+  const names = checkList(raw.names, "Snapshot.props.names", MAX_PROPS);
+  const k = names.length;
+  const pos = fromBin(raw.positions, "Snapshot.props.positions", "f4", 3 * k);
+  const quat = fromBin(raw.quaternions, "Snapshot.props.quaternions", "f4", 4 * k);
+  const keys = Object.keys(raw).sort().join(",");
+  if (keys !== "names,positions,quaternions") {
+    throw new ProtocolError("malformed", "Snapshot.props has unknown fields");
+  }
+  const props = names.map((name, i) => {
+    checkStr(name, "PropPose.name", 1, MAX_ID);
+    const position = pos.slice(3 * i, 3 * i + 3);
+    const quaternion = quat.slice(4 * i, 4 * i + 4);
+    checkValues(position, "PropPose.position");
+    checkValues(quaternion, "PropPose.quaternion");
+    checkUnitQuaternions(quaternion, "PropPose.quaternion");
+    return { name: /** @type {string} */ (name), position, quaternion };
+  });
+  if (new Set(names).size !== names.length) {
+    throw new ProtocolError("malformed", "Snapshot.props repeats a name");
+  }
+  return props;
+}
+
+/**
+ * @param {unknown} raw
+ * @returns {ContactEvent[]}
+ */
+function decodeContacts(raw) {
+  if (!isMap(raw)) throw new ProtocolError("bad_type", "Snapshot.contacts must be a map");
+  if (Object.keys(raw).length === 0) return [];
+  const ids = bin(raw.player_id, "Snapshot.contacts.player_id");
+  const k = Math.floor(ids.length / 2);
+  if (k > MAX_CONTACTS) throw new ProtocolError("too_large", `Snapshot has ${k} contacts`);
+  const playerId = fromBin(raw.player_id, "Snapshot.contacts.player_id", "u2", k);
+  const body = fromBin(raw.body, "Snapshot.contacts.body", "u2", k);
+  const force = fromBin(raw.force, "Snapshot.contacts.force", "f4", k);
+  const position = fromBin(raw.position, "Snapshot.contacts.position", "f4", 3 * k);
+  if (Object.keys(raw).sort().join(",") !== "body,force,player_id,position") {
+    throw new ProtocolError("malformed", "Snapshot.contacts has unknown fields");
+  }
+  /** @type {ContactEvent[]} */
+  const contacts = [];
+  for (let i = 0; i < k; i++) {
+    checkInt(body[i], "ContactEvent.body", 0, MAX_BODIES - 1);
+    checkFloat(force[i], "ContactEvent.force", 0, 1e9);
+    const p = /** @type {[number, number, number]} */ ([...position.slice(3 * i, 3 * i + 3)]);
+    checkValues(p, "ContactEvent.position");
+    contacts.push({ player_id: playerId[i], body: body[i], force: force[i], position: p });
+  }
+  return contacts;
+}
+
+/**
+ * @param {unknown} raw
+ * @param {string} field
+ * @returns {number[]}
+ */
+function playerList(raw, field) {
+  const items = checkList(raw, field, MAX_AVATARS);
+  items.forEach((pid, i) => checkInt(pid, `${field}[${i}]`, 0, MAX_PLAYER_ID));
+  return /** @type {number[]} */ (items);
+}
+
+/** @type {DecodeFn} */
+function decSnapshot(f, h) {
+  const history = h.snapshots ?? null;
+  const encoding = snapshotEncoding(f.get("encoding"));
+  const full = f.opt("full", false);
+  /** @type {Map<number, import("./snapshot_encoding.js").Frame>} */
+  const frames = new Map();
+  /** @type {AvatarBodies[]} */
+  const bodies = [];
+  checkList(f.get("bodies"), "Snapshot.bodies", MAX_AVATARS).forEach((entry, i) => {
+    const where = `Snapshot.bodies[${i}]`;
+    if (!Array.isArray(entry) || entry.length !== 4) {
+      throw new ProtocolError("malformed", `${where} must be [player_id, nb, mode, bin]`);
+    }
+    const pid = checkInt(entry[0], `${where}.player_id`, 0, MAX_PLAYER_ID);
+    const nb = checkInt(entry[1], `${where}.nb`, 1, MAX_BODIES);
+    const mode = checkInt(entry[2], `${where}.mode`, 0, 2);
+    if (full === true && mode !== KEY) {
+      throw new ProtocolError("malformed", `${where}: a full snapshot is key-coded`);
+    }
+    if (frames.has(pid)) throw new ProtocolError("malformed", "Snapshot.bodies repeats a player");
+    const previous = history === null ? [] : history.previous(pid, encoding, nb);
+    const frame = decodeAvatar(bin(entry[3], where), nb, mode, encoding, previous);
+    frames.set(pid, frame);
+    const { positions, quaternions } = frameToFloat(frame, encoding);
+    checkUnitQuaternions(quaternions, "AvatarBodies.quaternions");
+    bodies.push({ player_id: pid, positions, quaternions });
+  });
+  const props = decodeProps(f.opt("props", {}));
+  const contacts = decodeContacts(f.opt("contacts", {}));
+  /** @type {Snapshot} */
+  const msg = {
+    t: "Snapshot",
+    tick: checkInt(f.get("tick"), "Snapshot.tick", 0, MAX_STEP),
+    server_time: checkFloat(f.get("server_time"), "Snapshot.server_time", 0),
+    bodies,
+    props,
+    contacts,
+    full: checkBool(full, "Snapshot.full"),
+    joined: playerList(f.opt("joined", []), "Snapshot.joined"),
+    left: playerList(f.opt("left", []), "Snapshot.left"),
+    encoding,
+  };
+  if (history === null) return [msg, null];
+  return [msg, () => history.commit(encoding, msg.full, frames, msg.left)];
+}
+
+/**
+ * @param {string} type
+ * @param {[string, (value: unknown, field: string) => unknown][]} specs
+ * @returns {DecodeFn}
+ */
+function decFields(type, specs) {
+  return (f) => {
+    /** @type {Record<string, unknown>} */
+    const msg = { t: type };
+    for (const [name, check] of specs) msg[name] = check(f.get(name), `${type}.${name}`);
+    return [/** @type {Message} */ (msg), null];
+  };
+}
+
+/** @param {number} lo @param {number} hi */
+const str = (lo, hi) => (/** @type {unknown} */ v, /** @type {string} */ field) =>
+  checkStr(v, field, lo, hi);
+const float = (/** @type {unknown} */ v, /** @type {string} */ field) => checkFloat(v, field);
+
+/** @type {Record<string, DecodeFn>} */
+const DECODERS = {
+  Hello: decHello,
+  Welcome: decWelcome,
+  Refuse: decFields("Refuse", [
+    ["code", str(1, MAX_ID)],
+    ["message", str(0, MAX_TEXT)],
+  ]),
+  Upstream: decUpstream,
+  Snapshot: decSnapshot,
+  Ping: decFields("Ping", [["client_time", float]]),
+  Pong: decFields("Pong", [
+    ["client_time", float],
+    ["server_time", float],
+  ]),
+  Error: decFields("Error", [
+    ["code", str(1, MAX_ID)],
+    ["message", str(0, MAX_TEXT)],
+  ]),
+  Bye: decFields("Bye", [["reason", str(0, MAX_TEXT)]]),
+};

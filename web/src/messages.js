@@ -1,0 +1,144 @@
+// The messages of the Pliant wire protocol, version 1 (docs/protocol.md): their names,
+// limits and field checks, as pliant.shared.protocol.messages has them. Messages are plain
+// objects with the Python dataclasses' field names plus `t`, the type name; the bytes are
+// codec.js's business.
+
+import { checkChoice, checkHexHash, checkInt, checkJson, checkOptStr, checkStr, isMap } from "./checks.js";
+import { ProtocolError } from "./rice.js";
+
+export const PROTOCOL_VERSION = 1;
+export const MODES = /** @type {const} */ (["full", "thin", "spectator"]);
+export const METHODS = /** @type {const} */ (["PLIANT", "PD-WEAK", "PD-STRONG", "ONEWAY"]);
+export const MESSAGE_TYPES = /** @type {const} */ ([
+  "Hello",
+  "Welcome",
+  "Refuse",
+  "Upstream",
+  "Snapshot",
+  "Ping",
+  "Pong",
+  "Error",
+  "Bye",
+]);
+
+export const MAX_NAME = 32;
+export const MAX_TEXT = 1024;
+export const MAX_ID = 64;
+export const MAX_TOKEN = 1024;
+export const MAX_MJCF = 200_000;
+export const MAX_DOF = 256;
+export const MAX_RECORDS = 64;
+export const MAX_BODIES = 64;
+export const MAX_AVATARS = 64;
+export const MAX_PROPS = 256;
+export const MAX_CONTACTS = 1024;
+export const MAX_PLAYER_ID = 65535;
+export const MAX_STEP = 2 ** 53;
+
+// --- message types (JSDoc) ---------------------------------------------------------------
+
+/**
+ * @typedef {import("./snapshot_encoding.js").SnapshotEncoding} SnapshotEncoding
+ * @typedef {import("./upstream_encoding.js").UpstreamEncoding} UpstreamEncoding
+ *
+ * @typedef {object} Hello
+ * @property {"Hello"} t
+ * @property {number} protocol_version
+ * @property {string} player_name
+ * @property {Record<string, unknown> | null} avatar
+ * @property {string | null} avatar_hash
+ * @property {string | null} token
+ * @property {"full" | "thin" | "spectator"} mode
+ * @property {"PLIANT" | "PD-WEAK" | "PD-STRONG" | "ONEWAY"} method
+ * @property {string | null} resume_id
+ *
+ * @typedef {object} Welcome
+ * @property {"Welcome"} t
+ * @property {number} player_id
+ * @property {string} resume_id
+ * @property {string} avatar_mjcf
+ * @property {string} avatar_hash
+ * @property {number} timestep [s]
+ * @property {Record<string, Float64Array>} gains
+ * @property {string[]} joint_names
+ * @property {number} server_step
+ * @property {number} server_time [s]
+ * @property {number} snapshot_rate [Hz]
+ * @property {Float64Array} torque_limits
+ *
+ * @typedef {object} AvatarBodies
+ * @property {number} player_id
+ * @property {Float64Array} positions (nb * 3) [m], row-major, world frame
+ * @property {Float64Array} quaternions (nb * 4) (w, x, y, z), unit within the step
+ *
+ * @typedef {object} PropPose
+ * @property {string} name
+ * @property {Float64Array} position (3) [m]
+ * @property {Float64Array} quaternion (4) (w, x, y, z)
+ *
+ * @typedef {object} ContactEvent
+ * @property {number} player_id
+ * @property {number} body index into that player's bodies
+ * @property {number} force [N]
+ * @property {[number, number, number]} position [m]
+ *
+ * @typedef {object} Snapshot
+ * @property {"Snapshot"} t
+ * @property {number} tick
+ * @property {number} server_time [s]
+ * @property {AvatarBodies[]} bodies
+ * @property {PropPose[]} props
+ * @property {ContactEvent[]} contacts
+ * @property {boolean} full
+ * @property {number[]} joined
+ * @property {number[]} left
+ * @property {SnapshotEncoding} encoding
+ *
+ * @typedef {object} Upstream
+ * @property {"Upstream"} t
+ * @property {number} first_step
+ * @property {number} n records
+ * @property {number} nq
+ * @property {number} nv
+ * @property {Float64Array} targets (n * nq), row-major
+ * @property {Float64Array} k_stiff (n)
+ * @property {Float64Array | null} torques (n * nv), row-major
+ * @property {Float64Array | null} target_velocities (n * nq), row-major
+ * @property {UpstreamEncoding} encoding
+ *
+ * @typedef {{t: "Refuse", code: string, message: string}} Refuse
+ * @typedef {{t: "Ping", client_time: number}} Ping
+ * @typedef {{t: "Pong", client_time: number, server_time: number}} Pong
+ * @typedef {{t: "Error", code: string, message: string}} ErrorMessage
+ * @typedef {{t: "Bye", reason: string}} Bye
+ *
+ * @typedef {Hello | Welcome | Refuse | Upstream | Snapshot | Ping | Pong | ErrorMessage | Bye} Message
+ */
+
+/**
+ * The checks of the Python Hello constructor.
+ * @param {Omit<Hello, "t">} m
+ * @returns {Hello}
+ */
+export function checkHello(m) {
+  checkInt(m.protocol_version, "Hello.protocol_version", 0, 2 ** 31);
+  checkStr(m.player_name, "Hello.player_name", 1, MAX_NAME, true);
+  checkChoice(m.mode, "Hello.mode", MODES);
+  if (m.mode === "spectator") {
+    if (m.avatar !== null || m.avatar_hash !== null) {
+      throw new ProtocolError("malformed", "a spectator's Hello has no avatar");
+    }
+  } else if ((m.avatar === null) === (m.avatar_hash === null)) {
+    throw new ProtocolError("malformed", "Hello needs exactly one of avatar and avatar_hash");
+  }
+  if (m.avatar !== null) {
+    if (!isMap(m.avatar)) throw new ProtocolError("bad_type", "Hello.avatar must be a map");
+    checkJson(m.avatar, "Hello.avatar");
+  }
+  if (m.avatar_hash !== null) checkHexHash(m.avatar_hash, "Hello.avatar_hash");
+  checkOptStr(m.token, "Hello.token", 0, MAX_TOKEN);
+  checkChoice(m.method, "Hello.method", METHODS);
+  checkOptStr(m.resume_id, "Hello.resume_id", 1, MAX_ID);
+  return { t: "Hello", ...m };
+}
+
