@@ -32,10 +32,18 @@ import {
   MESSAGE_TYPES,
   PROTOCOL_VERSION,
   checkHello,
+  checkUpstream,
 } from "./messages.js";
 import { ProtocolError } from "./rice.js";
 import { KEY, SnapshotHistory, decodeAvatar, frameToFloat } from "./snapshot_encoding.js";
-import { UpstreamHistory, unpack, upstreamEncodingFromWire } from "./upstream_encoding.js";
+import {
+  UpstreamHistory,
+  defaultUpstreamEncoding,
+  pack as packArray,
+  unpack,
+  upstreamEncodingFromWire,
+  upstreamEncodingToWire,
+} from "./upstream_encoding.js";
 
 /** The largest frame either side sends or accepts. */
 export const MAX_MESSAGE_BYTES = 256 * 1024;
@@ -117,6 +125,58 @@ export function encodeHello(hello) {
 export function encodePing(clientTime) {
   checkFloat(clientTime, "Ping.client_time");
   return pack({ t: "Ping", v: PROTOCOL_VERSION, client_time: clientTime });
+}
+
+/**
+ * An Upstream frame: n records of the tracking simulation (the Python `encode` of an
+ * Upstream). With the connection's `history`, a batch that continues the stream is
+ * delta-coded against it and then recorded in it (only once the frame is built).
+ * @param {object} m
+ * @param {number} m.first_step the tracking step of record 0
+ * @param {number} m.nq targets per record
+ * @param {number} [m.nv] torques per record (0 or left out in thin mode)
+ * @param {ArrayLike<number>} m.targets (n * nq) [rad | m], row-major
+ * @param {ArrayLike<number>} m.k_stiff (n) in [1, 9]
+ * @param {ArrayLike<number> | null} [m.torques] (n * nv) [N m | N], row-major
+ * @param {ArrayLike<number> | null} [m.target_velocities] (n * nq) [rad/s | m/s]
+ * @param {import("./upstream_encoding.js").UpstreamEncoding} [m.encoding]
+ * @param {UpstreamHistory | null} [history]
+ * @returns {Uint8Array<ArrayBuffer>}
+ */
+export function encodeUpstream(m, history = null) {
+  const torques = m.torques ?? null;
+  const velocities = m.target_velocities ?? null;
+  const nv = torques === null ? 0 : (m.nv ?? 0);
+  const n = checkUpstream({ ...m, nv, torques, target_velocities: velocities });
+  const e = upstreamEncodingFromWire(upstreamEncodingToWire(m.encoding ?? defaultUpstreamEncoding()));
+  /** @type {[string, ArrayLike<number>, number, number][]} name, values, width, bits */
+  const arrays = [
+    ["targets", m.targets, m.nq, e.target_bits],
+    ["k_stiff", m.k_stiff, 1, e.stiffness_bits],
+  ];
+  if (torques !== null) arrays.push(["torques", torques, nv, e.torque_bits]);
+  if (velocities !== null) arrays.push(["target_velocities", velocities, m.nq, e.velocity_bits]);
+  const widths = new Map(arrays.map(([name, , k]) => [name, k]));
+  const previous = history === null ? null : history.previous(m.first_step, e, widths);
+  /** @type {Record<string, unknown>} */
+  const w = { t: "Upstream", v: PROTOCOL_VERSION };
+  w.first_step = m.first_step;
+  w.n = n;
+  w.nq = m.nq;
+  w.nv = nv;
+  w.encoding = upstreamEncodingToWire(e);
+  w.delta = previous !== null;
+  /** @type {Map<string, import("./upstream_encoding.js").Rows>} */
+  const tails = new Map();
+  for (const [name, values, k, bits] of arrays) {
+    const prev = previous === null ? null : (previous.get(name) ?? null);
+    const { block, tail } = packArray(values, n, k, bits, e.order, `Upstream.${name}`, prev);
+    w[name] = block;
+    tails.set(name, tail);
+  }
+  const data = pack(w);
+  if (history !== null) history.commit(m.first_step + n, e, tails);
+  return data;
 }
 
 /**

@@ -3,7 +3,16 @@
 // objects with the Python dataclasses' field names plus `t`, the type name; the bytes are
 // codec.js's business.
 
-import { checkChoice, checkHexHash, checkInt, checkJson, checkOptStr, checkStr, isMap } from "./checks.js";
+import {
+  checkChoice,
+  checkHexHash,
+  checkInt,
+  checkJson,
+  checkOptStr,
+  checkStr,
+  checkValues,
+  isMap,
+} from "./checks.js";
 import { ProtocolError } from "./rice.js";
 
 export const PROTOCOL_VERSION = 1;
@@ -142,3 +151,47 @@ export function checkHello(m) {
   return { t: "Hello", ...m };
 }
 
+
+/** The range of k_stiff, the main gains' multiplier (pliant.shared.config). */
+export const K_STIFF_RANGE = /** @type {const} */ ([1, 9]);
+
+/**
+ * The checks of the Python Upstream constructor, on flat row-major arrays: n records
+ * (the length of k_stiff), nq targets and nv torques each.
+ * @param {object} m
+ * @param {number} m.first_step the client's tracking step of record 0
+ * @param {number} m.nq
+ * @param {number} m.nv 0 without torques (thin mode)
+ * @param {ArrayLike<number>} m.targets (n * nq) [rad | m]
+ * @param {ArrayLike<number>} m.k_stiff (n) in [1, 9]
+ * @param {ArrayLike<number> | null} m.torques (n * nv) [N m | N], or null
+ * @param {ArrayLike<number> | null} m.target_velocities (n * nq) [rad/s | m/s], or null
+ * @returns {number} n
+ */
+export function checkUpstream(m) {
+  checkInt(m.first_step, "Upstream.first_step", 0, MAX_STEP);
+  const n = m.k_stiff.length;
+  if (n > MAX_RECORDS) throw new ProtocolError("too_large", `Upstream has ${n} records, max ${MAX_RECORDS}`);
+  checkInt(m.nq, "Upstream.nq", 1, MAX_DOF);
+  if (n === 0 || m.targets.length !== n * m.nq) {
+    throw new ProtocolError("bad_shape", `Upstream.targets has ${m.targets.length} values for ${n} x ${m.nq}`);
+  }
+  checkValues(m.targets, "Upstream.targets");
+  checkValues(m.k_stiff, "Upstream.k_stiff", ...K_STIFF_RANGE);
+  if (m.torques !== null) {
+    checkInt(m.nv, "Upstream.nv", 1, MAX_DOF);
+    if (m.torques.length !== n * m.nv) {
+      throw new ProtocolError("bad_shape", `Upstream.torques has ${m.torques.length} values for ${n} x ${m.nv}`);
+    }
+    checkValues(m.torques, "Upstream.torques");
+  } else if (m.nv !== 0) {
+    throw new ProtocolError("bad_shape", "Upstream: nv > 0 without torques");
+  }
+  if (m.target_velocities !== null) {
+    if (m.target_velocities.length !== n * m.nq) {
+      throw new ProtocolError("bad_shape", "Upstream.target_velocities must have n x nq values");
+    }
+    checkValues(m.target_velocities, "Upstream.target_velocities");
+  }
+  return n;
+}

@@ -4,9 +4,16 @@
 
 export { ProtocolError } from "./rice.js";
 export { SnapshotHistory } from "./snapshot_encoding.js";
-export { UpstreamHistory } from "./upstream_encoding.js";
-export { MESSAGE_TYPES, METHODS, MODES, PROTOCOL_VERSION } from "./messages.js";
-export { MAX_MESSAGE_BYTES, decode, encodeBye, encodeHello, encodePing } from "./codec.js";
+export { UpstreamHistory, defaultUpstreamEncoding } from "./upstream_encoding.js";
+export { K_STIFF_RANGE, MESSAGE_TYPES, METHODS, MODES, PROTOCOL_VERSION } from "./messages.js";
+export {
+  MAX_MESSAGE_BYTES,
+  decode,
+  encodeBye,
+  encodeHello,
+  encodePing,
+  encodeUpstream,
+} from "./codec.js";
 
 /**
  * @typedef {import("./messages.js").Message} Message

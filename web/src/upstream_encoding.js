@@ -1,8 +1,9 @@
 // The arrays of an Upstream batch: fixed point, predicted along time, Rice-coded
-// (docs/protocol.md, section 4.2). A port of pliant.shared.protocol.upstream_encoding
-// (the decoding half: a spectator never sends Upstream, but the golden files are checked).
+// (docs/protocol.md, section 4.2). A port of pliant.shared.protocol.upstream_encoding:
+// `pack` (the performer page's batches) and `unpack` write and read the same blocks as the
+// Python functions of those names.
 
-import { ProtocolError, riceDecode, unzigzag } from "./rice.js";
+import { ProtocolError, riceDecode, riceEncode, unzigzag, zigzag } from "./rice.js";
 
 /** Quantised samples must satisfy |q| < MAX_FIXED (2^24). */
 export const MAX_FIXED = 2 ** 24;
@@ -71,6 +72,67 @@ function sameEncoding(a, b) {
     a.velocity_bits === b.velocity_bits &&
     a.stiffness_bits === b.stiffness_bits
   );
+}
+
+/**
+ * The default encoding, as the Python UpstreamEncoding() has it: targets 2^-11, torques
+ * 2^-4 N m, target velocities 2^-7, k_stiff 2^-8, second-order prediction.
+ * @returns {UpstreamEncoding}
+ */
+export function defaultUpstreamEncoding() {
+  return { target_bits: 11, torque_bits: 4, velocity_bits: 7, stiffness_bits: 8, order: 2 };
+}
+
+/**
+ * @param {UpstreamEncoding} e
+ * @returns {number[]} [order, target_bits, torque_bits, velocity_bits, stiffness_bits]
+ */
+export function upstreamEncodingToWire(e) {
+  return [e.order, e.target_bits, e.torque_bits, e.velocity_bits, e.stiffness_bits];
+}
+
+/**
+ * floor(x * 2^bits + 0.5), checked to lie within +-MAX_FIXED (the Python `quantise`).
+ * @param {ArrayLike<number>} x
+ * @param {number} bits
+ * @param {string} field
+ * @returns {Float64Array} integers
+ */
+export function quantise(x, bits, field) {
+  const scale = 2 ** bits;
+  const q = new Float64Array(x.length);
+  for (let i = 0; i < x.length; i++) {
+    q[i] = Math.floor(x[i] * scale + 0.5);
+    if (!(Math.abs(q[i]) < MAX_FIXED)) {
+      throw new ProtocolError("out_of_range", `${field}: |value| must be below ${MAX_FIXED / scale}`);
+    }
+  }
+  return q;
+}
+
+/**
+ * Encode x (n * k values, row-major) with step 2^-bits and time prediction `order`,
+ * continuing from the stream's quantised tail `previous` if given (a delta batch).
+ * @param {ArrayLike<number>} x (n * k)
+ * @param {number} n records
+ * @param {number} k values per record
+ * @param {number} bits
+ * @param {number} order
+ * @param {string} field
+ * @param {Rows | null} previous
+ * @returns {{block: Uint8Array, tail: Rows}} the Rice block and the last two quantised rows
+ */
+export function pack(x, n, k, bits, order, field, previous = null) {
+  const q = quantise(x, bits, field);
+  const prev = historyRows(previous, order, k);
+  const total = prev.rows + n;
+  const seq = new Float64Array(total * k);
+  seq.set(prev.data, 0);
+  seq.set(q, prev.rows * k);
+  const r = residuals({ rows: total, cols: k, data: seq }, order).slice(prev.rows * k);
+  const block = riceEncode(Array.from(r, zigzag), groups(n, k, order, prev.rows));
+  const tailRows = Math.min(2, total);
+  return { block, tail: { rows: tailRows, cols: k, data: seq.slice((total - tailRows) * k) } };
 }
 
 /**
