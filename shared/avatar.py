@@ -41,6 +41,7 @@ from pliant.shared.config import GainConfig
 from pliant.shared.errors import ConfigError, SkeletonError
 from pliant.shared.gains import avatar_gains
 from pliant.shared.joints import AXES, ROOT_HINGES, ROOT_SLIDES, hinges_of, joint_name
+from pliant.shared.portable_mjcf import portable_mjcf
 from pliant.shared.rotations import EulerBatch
 from pliant.shared.skeleton import Bone, Skeleton, default_skeleton
 
@@ -425,7 +426,7 @@ def build_avatar(
     kp, kv = avatar_gains(inertia, cfg, [d.bone for d in dofs])
     kp, kv = np.round(kp, _DIGITS), np.round(kv, _DIGITS)
     spec, dofs = _build_spec(desc, kp, kv)
-    mjcf = spec.to_xml()
+    mjcf = portable_mjcf(spec.to_xml())  # loads in the browser's MuJoCo 3.x too
     model = mujoco.MjModel.from_xml_string(mjcf)
     limit = _torque_limit(model, inertia, desc.total_mass)
     bodies = tuple(model.body(i).name for i in range(1, model.nbody))
