@@ -304,6 +304,16 @@ def create_app(
             )
         return HTMLResponse(page.read_text())
 
+    @app.get("/perform", response_class=HTMLResponse)
+    async def perform() -> Response:
+        """The performer page (web/src/perform.js): /perform?room=R."""
+        page = static / "perform.html"
+        if not page.is_file():
+            return HTMLResponse(
+                "<h1>Pliant</h1><p>The page is not built: run <code>make web</code>.</p>", 503
+            )
+        return HTMLResponse(page.read_text())
+
     @app.get("/static/{path}")
     async def asset(path: str) -> Response:
         f = static / path
@@ -314,6 +324,7 @@ def create_app(
             "css": "text/css",
             "map": "application/json",
             "html": "text/html",
+            "wasm": "application/wasm",
         }
         return Response(
             f.read_bytes(), media_type=kind.get(path.rsplit(".", 1)[-1], "application/octet-stream")

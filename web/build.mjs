@@ -1,21 +1,34 @@
-// npm run build: bundles src/main.js into ../server/static/app.js (minified, no source map)
-// and copies src/index.html and src/style.css next to it.
+// npm run build: bundles src/main.js (the spectator page) into ../server/static/app.js and
+// src/perform.js (the performer page) into ../server/static/perform.js (minified, no source
+// map), and copies the pages, their styles and MuJoCo's WebAssembly next to them.
 import { copyFileSync, mkdirSync } from "node:fs";
+import { createRequire } from "node:module";
 import { fileURLToPath } from "node:url";
 import { build } from "esbuild";
 
 const here = (/** @type {string} */ p) => fileURLToPath(new URL(p, import.meta.url));
 const out = here("../server/static/");
+const require = createRequire(import.meta.url);
 
 mkdirSync(out, { recursive: true });
-await build({
-  entryPoints: [here("src/main.js")],
-  outfile: `${out}app.js`,
-  bundle: true,
-  minify: true,
-  sourcemap: false,
-  format: "iife",
-  target: ["es2022"],
-  logLevel: "warning",
-});
-for (const name of ["index.html", "style.css"]) copyFileSync(here(`src/${name}`), `${out}${name}`);
+for (const [entry, bundle, format] of [
+  ["src/main.js", "app.js", "iife"],
+  ["src/perform.js", "perform.js", "esm"], // a module: MuJoCo's loader reads import.meta
+]) {
+  await build({
+    entryPoints: [here(entry)],
+    outfile: `${out}${bundle}`,
+    bundle: true,
+    minify: true,
+    sourcemap: false,
+    format: /** @type {"iife" | "esm"} */ (format),
+    target: ["es2022"],
+    platform: "browser",
+    external: ["module"], // the WebAssembly loader's Node branch, never taken in a page
+    logLevel: "warning",
+  });
+}
+for (const name of ["index.html", "style.css", "perform.html", "perform.css"]) {
+  copyFileSync(here(`src/${name}`), `${out}${name}`);
+}
+copyFileSync(require.resolve("@mujoco/mujoco/mujoco.wasm"), `${out}mujoco.wasm`);

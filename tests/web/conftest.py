@@ -1,4 +1,4 @@
-"""Fixtures of the page's tests: `js`, which runs web/test/oracle.mjs (the page's own
+"""Fixtures of the page's tests: `js`, which runs web/tools/oracle.mjs (the page's own
 modules in Node) with one JSON request and returns its JSON answer."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 
 WEB = Path(__file__).resolve().parents[2] / "web"
-ORACLE = WEB / "test" / "oracle.mjs"
+ORACLE = WEB / "tools" / "oracle.mjs"
 
 
 def ask(request: dict[str, Any], timeout_s: float = 300.0) -> Any:

@@ -1,5 +1,6 @@
-// The spectator's WebSocket: Hello (mode "spectator"), a Ping every second, decoding with
-// this connection's SnapshotHistory, reconnecting with exponential backoff.
+// The page's WebSocket: Hello (a spectator's, or the performer page's own through
+// `options.hello`), a Ping every second, decoding with this connection's SnapshotHistory,
+// reconnecting with exponential backoff.
 
 import { ProtocolError, SnapshotHistory, decode, encodeBye, encodeHello, encodePing } from "./protocol.js";
 
@@ -27,8 +28,11 @@ export class Connection {
    * @param {string} [options.playerName]
    * @param {string | null} [options.token] a token room's join token for playerName
    * @param {Handlers} [options.handlers]
+   * @param {() => Parameters<typeof encodeHello>[0]} [options.hello] the Hello of each
+   *   connection (default: a spectator's with playerName and token)
    */
-  constructor(url, { playerName = "spectator", token = null, handlers = {} } = {}) {
+  constructor(url, { playerName = "spectator", token = null, handlers = {}, hello } = {}) {
+    this.hello = hello ?? (() => ({ player_name: this.playerName, mode: "spectator", token: this.token }));
     this.url = url;
     this.playerName = playerName;
     this.token = token; // a token room's join token for playerName, or null
@@ -75,7 +79,7 @@ export class Connection {
     ws.binaryType = "arraybuffer";
     this.ws = ws;
     ws.onopen = () => {
-      ws.send(encodeHello({ player_name: this.playerName, mode: "spectator", token: this.token }));
+      ws.send(encodeHello(this.hello()));
       this.ping();
       this.pinger = setInterval(() => this.ping(), PING_INTERVAL_MS);
       this.handlers.onState?.("open");
@@ -109,6 +113,13 @@ export class Connection {
     ws.close(1000);
   }
 
+  /** Drop the socket without a Bye (the server keeps a player's avatar for a resume) and
+   * connect again. */
+  reconnect() {
+    clearInterval(this.pinger);
+    this.ws?.close(1000);
+  }
+
   /** @param {string} why */
   scheduleReconnect(why) {
     this.handlers.onState?.("closed", why);
@@ -116,6 +127,16 @@ export class Connection {
     const delay = this.backoff * (0.75 + 0.5 * Math.random());
     this.backoff = Math.min(BACKOFF_MAX_MS, this.backoff * 2);
     this.retry = setTimeout(() => this.open(), delay);
+  }
+
+  /**
+   * Send a frame if the socket is open; -> whether it went out.
+   * @param {Uint8Array} frame
+   */
+  send(frame) {
+    if (this.ws?.readyState !== WebSocket.OPEN) return false;
+    this.ws.send(frame);
+    return true;
   }
 
   /** @param {unknown} data */

@@ -186,6 +186,8 @@ function refreshOverlay() {
   renderOverlay(overlay, state, geometry.geometry?.avatars ?? {});
 }
 
+/** @type {HTMLAnchorElement} */ (document.getElementById("perform-link")).href =
+  `/perform?room=${encodeURIComponent(room)}`;
 /** @type {any} */ (window).pliant = { state, view, connection };
 geometry.refresh();
 connection.start();

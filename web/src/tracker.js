@@ -170,6 +170,31 @@ export class BrowserTracker {
     return { step: this.stepIndex++, q, torque };
   }
 
+  /**
+   * Simulated over wall time of `steps` tracking steps (tracking step and inverse
+   * dynamics) after `warmup` steps that let the WebAssembly engine compile its fast tier,
+   * from the current state; the state is restored afterwards.
+   * @param {number} steps
+   * @param {number} [warmup]
+   * @returns {number} real-time factor
+   */
+  measureRtf(steps, warmup = 300) {
+    const q = this.qpos();
+    const v = Float64Array.from(this.data.qvel);
+    const index = this.stepIndex;
+    const target = Float64Array.from(q);
+    for (let i = 0; i < warmup; i++) this.step(target, 1);
+    const t0 = performance.now();
+    for (let i = 0; i < steps; i++) {
+      target[target.length - 1] = q[q.length - 1] + 0.2 * Math.sin(0.01 * i);
+      this.step(target, 1);
+    }
+    const wall = (performance.now() - t0) / 1000;
+    this.reset(q, v);
+    this.stepIndex = index;
+    return (steps * this.h) / Math.max(wall, 1e-9);
+  }
+
   /** The tracking simulation's joint positions now (nv), a copy. */
   qpos() {
     return Float64Array.from(this.data.qpos);
