@@ -52,7 +52,7 @@ const state = {
   batches: 0,
   upstreamBytes: 0,
   snapshots: 0,
-  haptics: /** @type {{hand: string, strength: number}[]} */ ([]),
+  haptics: /** @type {{hand: string, strength: number, requested: boolean}[]} */ ([]),
   myBodies: /** @type {number[] | null} */ (null), // my avatar's body positions, flat (nb * 3)
   bodyNames: /** @type {string[]} */ ([]),
   message: "",
@@ -243,9 +243,9 @@ function feel(/** @type {import("./protocol.js").ContactEvent[]} */ contacts) {
     const hand = name.startsWith("left") ? "left" : name.startsWith("right") ? "right" : null;
     if (!hand || !/Hand|Arm|Shoulder/.test(name)) continue;
     const strength = Math.min(1, c.force / HAPTIC_FULL_N);
-    state.haptics.push({ hand, strength });
+    const requested = xrSession ? pulse(xrSession, hand, strength, HAPTIC_MS) : false;
+    state.haptics.push({ hand, strength, requested });
     if (state.haptics.length > 100) state.haptics.shift();
-    if (xrSession) pulse(xrSession, hand, strength, HAPTIC_MS);
   }
 }
 
