@@ -1,6 +1,7 @@
 // npm run build: bundles src/main.js (the spectator page) into ../server/static/app.js and
-// src/perform.js (the performer page) into ../server/static/perform.js (minified, no source
-// map), and copies the pages, their styles and MuJoCo's WebAssembly next to them.
+// src/perform.js (the performer page) into ../server/static/perform.js, src/bench.js (the
+// browser benchmark's page) into bench.js (minified, no source maps), and copies the pages,
+// their styles and MuJoCo's WebAssembly next to them.
 import { copyFileSync, mkdirSync } from "node:fs";
 import { createRequire } from "node:module";
 import { fileURLToPath } from "node:url";
@@ -14,6 +15,7 @@ mkdirSync(out, { recursive: true });
 for (const [entry, bundle, format] of [
   ["src/main.js", "app.js", "iife"],
   ["src/perform.js", "perform.js", "esm"], // a module: MuJoCo's loader reads import.meta
+  ["src/bench.js", "bench.js", "esm"], // `pliant bench browser`'s page
 ]) {
   await build({
     entryPoints: [here(entry)],
@@ -28,7 +30,7 @@ for (const [entry, bundle, format] of [
     logLevel: "warning",
   });
 }
-for (const name of ["index.html", "style.css", "perform.html", "perform.css"]) {
+for (const name of ["index.html", "style.css", "perform.html", "perform.css", "bench.html"]) {
   copyFileSync(here(`src/${name}`), `${out}${name}`);
 }
 copyFileSync(require.resolve("@mujoco/mujoco/mujoco.wasm"), `${out}mujoco.wasm`);
