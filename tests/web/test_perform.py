@@ -88,12 +88,13 @@ def settled(page: Any, name: str, near: list[float] | None, far_m: float) -> lis
     return body(page, name)
 
 
+@pytest.mark.timeout(1800)  # a chain of events, each awaited, on a machine that may be loaded
 def test_a_headset_performs_in_a_real_room(stage: ServerProcess, tmp_path: Path) -> None:
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as pw:
         browser = launch(pw)
-        page = browser.new_page(viewport={"width": 800, "height": 600})
+        page = browser.new_page(viewport={"width": 480, "height": 360})
         errors: list[str] = []
         page.on("pageerror", lambda e: errors.append(str(e)))
         page.add_init_script(path=str(IWER))
@@ -121,7 +122,12 @@ def test_a_headset_performs_in_a_real_room(stage: ServerProcess, tmp_path: Path)
 
         bots = make_bots(f"{stage.ws}/ws/stage", "threepoint:nod", 1)
         done = threading.Event()
-        t = threading.Thread(target=lambda: (asyncio.run(run_bots(bots, 600.0)), done.set()))
+
+        def play() -> None:
+            asyncio.run(run_bots(bots, 900.0))  # stopped at the end
+            done.set()
+
+        t = threading.Thread(target=play, daemon=True)
         t.start()
         try:
             page.wait_for_function(
@@ -175,6 +181,7 @@ def test_a_headset_performs_in_a_real_room(stage: ServerProcess, tmp_path: Path)
     assert not errors, errors
 
 
+@pytest.mark.timeout(900)
 def test_without_webassembly_the_page_joins_thin_and_says_so(stage: ServerProcess) -> None:
     from playwright.sync_api import sync_playwright
 
@@ -194,6 +201,7 @@ def test_without_webassembly_the_page_joins_thin_and_says_so(stage: ServerProces
     assert "WebAssembly is not available" in state["message"]
 
 
+@pytest.mark.timeout(900)
 def test_a_refusal_is_said_in_words(stage: ServerProcess) -> None:
     from playwright.sync_api import sync_playwright
 

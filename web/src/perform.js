@@ -78,6 +78,8 @@ function say(text, code = null) {
 
 const view = new RoomView($("view"));
 view.controls.enabled = false;
+view.renderer.shadowMap.enabled = false; // the frame budget of a headset: no shadow pass
+view.renderer.setPixelRatio(1);
 const rig = new THREE.Group(); // the XR camera's parent: XR's local-floor space in the room
 view.scene.add(rig);
 rig.add(view.camera);
