@@ -95,7 +95,7 @@ def run(
     geo_sim.add_avatar(AvatarEntry(1, avatar))
     geometry = room_geometry(geo_sim.room, {1: "performer"})["avatars"]["1"]
     report: dict[str, Any] = {"seconds": seconds, "avatars_in_view": avatars, "frames": frames}
-    with ServerProcess() as srv, sync_playwright() as pw:
+    with ServerProcess(timeout=600.0) as srv, sync_playwright() as pw:
         browser = pw.chromium.launch(
             executable_path=CHROMIUM,
             args=["--use-gl=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"],

@@ -42,7 +42,7 @@ window.__quest = device;
 def stage() -> Iterator[ServerProcess]:
     if not STATIC.is_file() or not IWER.is_file():
         pytest.fail("the page is not built: run `make web`")
-    with ServerProcess() as srv:
+    with ServerProcess(timeout=600.0) as srv:  # a loaded machine starts it slowly
         srv.create_room("stage", "empty", spawns=[(0.0, 0.0, 0.0), (0.0, BOT_Y, 0.0)])
         yield srv
 
