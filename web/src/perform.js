@@ -292,7 +292,7 @@ function placeView(/** @type {any} */ room, /** @type {import("./ik.js").ThreePo
     // the rig turns XR's local-floor axes into the room's and puts the input eyes on the
     // simulated ones: rig = T(eye - R xrEye) R, R = Rz(yaw) C
     const hq = [q[4 * h], q[4 * h + 1], q[4 * h + 2], q[4 * h + 3]];
-    const yaw = yawOf(hq) - yawOf(input.headQuat) + (calibration ? calibration.yaw : 0);
+    const yaw = yawOf(hq) - yawOf(input.headQuat) - (calibration ? calibration.yaw : 0);
     const c = new THREE.Quaternion().setFromRotationMatrix(new THREE.Matrix4().set(0, 0, -1, 0, -1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 1));
     const r = new THREE.Quaternion().setFromAxisAngle(new THREE.Vector3(0, 0, 1), yaw).multiply(c);
     const xrEye = view.renderer.xr.getCamera().position.clone().applyMatrix4(rig.matrixWorld.clone().invert());
