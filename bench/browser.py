@@ -9,7 +9,7 @@ which runs the page's own modules in Debian's Chromium:
   same targets, over the first `torque_steps` steps (<= 1e-6);
 - fidelity_rad_rms: the room's main simulation (server/simulation.py), driven by the
   page's records, against the page's tracking simulation, over `seconds` with a bot standing
-  0.9 m beside it (hinge DoFs, <= 2e-3);
+  1.5 m beside it, out of reach (hinge DoFs, <= 2e-3);
 - frame_script_ms_p95: script time of one performer frame (IK, tracker steps, Upstream
   encoding, 32 avatars drawn) (<= 6, a 90 Hz headset frame's JS share);
 - upstream_kB_s: what the performer's Upstream frames cost, per second of wall time.
@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 import numpy.typing as npt
 
@@ -40,6 +41,7 @@ from pliant.shared.room.scene import Scene
 
 Array = npt.NDArray[np.float64]
 TIMESTEP = 0.002
+BOT_Y = 1.5  # [m] the bot stands beside the performer, out of reach of its wave
 TARGETS = {
     "wasm_tracker_rtf": (">=", 3.0),
     "torque_max_abs_diff": ("<=", 1e-6),
@@ -62,7 +64,10 @@ def main_follows(
     """RMS [rad] of the main simulation's hinges against the page's tracking states."""
     sim = MainSimulation(Scene(), TIMESTEP)
     sim.add_avatar(AvatarEntry(1, avatar, Method.PLIANT, Placement(0.0, 0.0, 0.0)))
-    sim.add_avatar(AvatarEntry(2, avatar, Method.PLIANT, Placement(0.0, 0.9, 0.0)))
+    sim.add_avatar(AvatarEntry(2, avatar, Method.PLIANT, Placement(0.0, BOT_Y, 0.0)))
+    idx = sim.index(1)
+    sim.data.qpos[idx.qpos] = targets[0]  # as a client starts: its tracker at the first target
+    mujoco.mj_forward(sim.model, sim.data)
     bot = PliantTracker(avatar, use_target_velocity=True)
     rest = avatar.rest_qpos()
     bot.reset(rest)
@@ -90,7 +95,7 @@ def run(
     avatar = build_avatar()
     n = round(seconds / TIMESTEP)
     targets, velocities = motion(avatar, n)
-    kp, kv, rest = avatar.kp.tolist(), avatar.kv.tolist(), avatar.rest_qpos()
+    kp, kv = avatar.kp.tolist(), avatar.kv.tolist()
     geo_sim = MainSimulation(Scene(), TIMESTEP)
     geo_sim.add_avatar(AvatarEntry(1, avatar))
     geometry = room_geometry(geo_sim.room, {1: "performer"})["avatars"]["1"]
@@ -114,7 +119,7 @@ def run(
                 avatar.mjcf,
                 kp,
                 kv,
-                rest.tolist(),
+                targets[0].tolist(),
                 targets.ravel().tolist(),
                 velocities.ravel().tolist(),
                 n,
@@ -130,7 +135,7 @@ def run(
         page.screenshot(path=str(shot))
         browser.close()
     py = PliantTracker(avatar, use_target_velocity=True)
-    py.reset(rest)
+    py.reset(targets[0])
     m = min(torque_steps, n)
     want = np.array([py.step(targets[k], 1.0, velocities[k]).torque for k in range(m)])
     report["torque_max_abs_diff"] = float(np.abs(records["torques"][:m] - want).max())
