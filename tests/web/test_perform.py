@@ -120,7 +120,7 @@ def test_a_headset_performs_in_a_real_room(stage: ServerProcess, tmp_path: Path)
         else:
             assert state["measuredRtf"] >= 1.5
 
-        bots = make_bots(f"{stage.ws}/ws/stage", "threepoint:nod", 1)
+        bots = make_bots(f"{stage.ws}/ws/stage", "scripted:stance", 1)
         done = threading.Event()
 
         def play() -> None:
@@ -131,8 +131,8 @@ def test_a_headset_performs_in_a_real_room(stage: ServerProcess, tmp_path: Path)
         t.start()
         try:
             page.wait_for_function(
-                "() => window.pliant.view.counts().players.length === 2", timeout=WAIT_MS
-            )
+                "() => window.pliant.state.roomPlayers.length === 2", timeout=WAIT_MS
+            )  # the bot stands in its spawn beside the performer
             start = settled(page, "rightHand", None, 0.0)
             page.evaluate("() => { window.__quest.controllers.right.position.z -= 0.30; }")
             end = settled(page, "rightHand", start, 0.2)

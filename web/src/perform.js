@@ -52,6 +52,7 @@ const state = {
   batches: 0,
   upstreamBytes: 0,
   snapshots: 0,
+  roomPlayers: /** @type {number[]} */ ([]), // the avatars in the newest snapshot
   haptics: /** @type {{hand: string, strength: number, requested: boolean}[]} */ ([]),
   myBodies: /** @type {number[] | null} */ (null), // my avatar's body positions, flat (nb * 3)
   bodyNames: /** @type {string[]} */ ([]),
@@ -164,6 +165,7 @@ function onMessage(msg) {
       state.snapshots++;
       if (clock.observe(msg.server_time, clientNow())) buffer.clear();
       buffer.push(msg);
+      state.roomPlayers = [...(buffer.entries.at(-1)?.avatars.keys() ?? [])].sort((a, b) => a - b);
       geometry.check(msg);
       for (const b of msg.bodies) if (b.player_id === state.playerId) state.myBodies = Array.from(b.positions);
       feel(msg.contacts);
