@@ -37,6 +37,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pliant.shared.anthropometry import segment_masses
+from pliant.shared.collider import Collider
 from pliant.shared.config import GainConfig
 from pliant.shared.errors import ConfigError, SkeletonError
 from pliant.shared.gains import avatar_gains
@@ -71,15 +72,23 @@ def _rv(v: Array | tuple[float, ...] | list[float]) -> list[float]:
 
 @dataclass(frozen=True)
 class AvatarDescription:
-    """What a client says its avatar is: a skeleton and a total mass [kg]."""
+    """What a client says its avatar is: a skeleton and a total mass [kg].
+
+    `colliders`, where given (fitted to a mesh: shared/vrm/), replace the rule
+    colliders of their bones; at most one per bone.
+    """
 
     skeleton: Skeleton = field(default_factory=default_skeleton)
     total_mass: float = 50.0
     name: str = "avatar"
+    colliders: tuple[Collider, ...] = ()
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.total_mass) and 1.0 <= self.total_mass <= 500.0):
             raise ConfigError(f"total_mass = {self.total_mass!r} is out of range [1, 500] kg")
+        bones = [c.bone for c in self.colliders]
+        if len(set(bones)) != len(bones) or not all(b in self.skeleton for b in bones):
+            raise SkeletonError("colliders: one at most per bone, and only the skeleton's bones")
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-safe mapping (the form a hello message carries)."""
@@ -91,6 +100,7 @@ class AvatarDescription:
                 {"name": b.name, "parent": b.parent, "offset": _rv(b.offset), "tail": _rv(b.tail)}
                 for b in self.skeleton.bones
             ],
+            **({"colliders": [c.to_dict() for c in self.colliders]} if self.colliders else {}),
         }
 
     @classmethod
@@ -109,7 +119,8 @@ class AvatarDescription:
                 if len(b.offset) != 3 or len(b.tail) != 3:
                     raise SkeletonError(f"bone {b.name!r}: offset and tail need 3 numbers")
             skel = Skeleton(bones, float(d["height"]), str(d.get("name", "avatar")))
-            return cls(skel, float(d["total_mass"]), str(d.get("name", "avatar")))
+            cols = tuple(Collider.from_dict(c) for c in d.get("colliders", ()))
+            return cls(skel, float(d["total_mass"]), str(d.get("name", "avatar")), cols)
         except (KeyError, TypeError, ValueError) as e:
             if isinstance(e, SkeletonError | ConfigError):
                 raise
@@ -317,6 +328,7 @@ def _build_spec(
     spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
 
     rest_z = {name: float(p[2]) for name, p in skel.rest_positions().items()}
+    fitted = {c.bone: c.geom() for c in desc.colliders}
     dofs: list[Dof] = []
     bodies: dict[str, Any] = {}
     for bone in skel.bones:
@@ -344,7 +356,7 @@ def _build_spec(
                     range=list(rng),
                 )
                 dofs.append(Dof(name, bone.name, "hinge", h.axis, rng))
-        g = _collider(bone, s, rest_z[bone.name])
+        g = fitted.get(bone.name) or _collider(bone, s, rest_z[bone.name])
         geom = body.add_geom(name=f"{bone.name}_geom", type=_GEOM_TYPES[g["type"]])
         geom.size = _rv(g["size"])
         if "fromto" in g:
