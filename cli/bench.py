@@ -27,7 +27,7 @@ def register(sub: Any) -> None:
     tb.add_argument("--out", type=Path, default=Path("out"))
     tb.set_defaults(run=_tables)
 
-    for name in ("server", "room"):
+    for name in ("server", "room", "avatars"):
         try:
             module = __import__(f"pliant.bench.{name}_cli", fromlist=["register"])
         except ModuleNotFoundError:
