@@ -21,6 +21,12 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--method", default="PLIANT", help="PLIANT, PD-WEAK, PD-STRONG or ONEWAY")
     p.add_argument("--mode", default="full", choices=["full", "thin"])
+    p.add_argument(
+        "--avatar",
+        nargs="*",
+        default=(),
+        help="VRM files: bot i is the (i mod n)-th (uploaded once)",
+    )
     p.add_argument("--seconds", type=float, default=math.inf)
     p.set_defaults(run=run)
 
@@ -33,7 +39,17 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.count <= 64:
         raise ConfigError(f"--count {args.count} is out of range [1, 64]")
     url = f"{args.server.rstrip('/')}/ws/{args.room}"
-    bots = make_bots(url, args.motion, args.count, method=Method.parse(args.method), mode=args.mode)
+    from pliant.client.vrm_upload import vrm_avatar
+
+    descs = [vrm_avatar(f, args.server) for f in args.avatar]
+    bots = make_bots(
+        url,
+        args.motion,
+        args.count,
+        method=Method.parse(args.method),
+        mode=args.mode,
+        descriptions=descs,
+    )
     print(f"{args.count} bot(s) playing {args.motion!r} in {url}")
     stats = asyncio.run(run_bots(bots, args.seconds, stagger_s=0.3))
     for b, s in zip(bots, stats, strict=True):

@@ -35,6 +35,8 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--viewer", action="store_true", help="watch the room in a MuJoCo viewer window")
     p.add_argument("--token", default=None)
+    p.add_argument("--avatar", default=None, help="a VRM file (0.x or 1.0) to be, uploaded once")
+    p.add_argument("--mass", default=None, help="with --avatar: kg, or 'height' (50 kg x h^3)")
     p.add_argument("--seconds", type=float, default=math.inf)
     p.set_defaults(run=run)
 
@@ -64,7 +66,13 @@ def run(args: argparse.Namespace) -> int:
         if not devices:
             print("no HID devices found")
         return 0
-    avatar = build_avatar()
+    description = None
+    if args.avatar is not None:
+        from pliant.cli.avatar import mass_arg
+        from pliant.client.vrm_upload import vrm_avatar
+
+        description = vrm_avatar(args.avatar, args.server, mass_arg(args.mass))
+    avatar = build_avatar(description)
     source = make_source(args.input, avatar, speed=args.speed, loop=not args.no_loop)
     stiffness: Any
     if args.k_stiff in ("pad", "keys"):
@@ -102,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
     opts = PlayerOptions(
         name=args.name, method=Method.parse(args.method), mode=args.mode, token=args.token
     )
-    player = Player(url, source, opts, stiffness=k, on_contact=contact)
+    player = Player(url, source, opts, description=description, stiffness=k, on_contact=contact)
     print(f"joining {url} as {args.name!r} with {args.input}")
 
     tasks: list[asyncio.Task[None]] = []

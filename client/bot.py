@@ -8,26 +8,29 @@ from collections.abc import Sequence
 from pliant.client.motion.pose import MotionSource
 from pliant.client.player import Player, PlayerOptions, PlayerStats
 from pliant.client.sources import make_source
-from pliant.shared.avatar import build_avatar
+from pliant.shared.avatar import AvatarDescription, build_avatar
 from pliant.shared.config import Method
 
 SCENES = ("paper-loop", "sweep", "9kg", "1.5kg", "hit", "slap", "stroke", "hug", "bump", "wall")
 
 
-def bot_motions(motion: str, count: int) -> list[MotionSource]:
-    """One motion per bot.
+def bot_motions(
+    motion: str, count: int, descriptions: Sequence[AvatarDescription] = ()
+) -> list[MotionSource]:
+    """One motion per bot (bot i has avatar descriptions[i % len], else the default).
 
     A scene alternates the actor and other roles; a clip or input spec is shared.
     """
     from pliant.client.scenarios import role_motion
 
-    avatar = build_avatar()
+    avatars = [build_avatar(d) for d in descriptions] or [build_avatar()]
     if motion in SCENES:
         return [
-            role_motion(motion, "actor" if i % 2 == 0 else "other", avatar) for i in range(count)
+            role_motion(motion, "actor" if i % 2 == 0 else "other", avatars[i % len(avatars)])
+            for i in range(count)
         ]
     spec = motion if ":" in motion else f"clip:{motion}"
-    return [make_source(spec, avatar) for _ in range(count)]
+    return [make_source(spec, avatars[i % len(avatars)]) for i in range(count)]
 
 
 def make_bots(
@@ -39,11 +42,15 @@ def make_bots(
     mode: str = "full",
     keep_log: bool = False,
     name: str = "bot",
+    descriptions: Sequence[AvatarDescription] = (),
 ) -> list[Player]:
-    motions = bot_motions(motion, count)
+    motions = bot_motions(motion, count, descriptions)
     return [
         Player(
-            url, m, PlayerOptions(name=f"{name}{i}", method=method, mode=mode, keep_log=keep_log)
+            url,
+            m,
+            PlayerOptions(name=f"{name}{i}", method=method, mode=mode, keep_log=keep_log),
+            description=descriptions[i % len(descriptions)] if descriptions else None,
         )
         for i, m in enumerate(motions)
     ]

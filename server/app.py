@@ -30,6 +30,7 @@ from pliant.server.gcwatch import GC_PAUSES
 from pliant.server.metrics import render
 from pliant.server.room import Room
 from pliant.server.session import AvatarCache, Session
+from pliant.server.vrm_store import VrmStore, vrm_router
 from pliant.shared.errors import ConfigError, PliantError
 from pliant.shared.protocol import MAX_MESSAGE_BYTES, Limits, Snapshot, broadcast
 from pliant.shared.room.model import Placement
@@ -87,6 +88,7 @@ class Server:
         self.limits = limits or Limits()
         self.hubs: dict[str, Hub] = {}
         self.avatars = AvatarCache()
+        self.vrms = VrmStore()
         self._creating: set[str] = set()
 
     async def create_room(self, spec: RoomSpec) -> Hub:
@@ -197,6 +199,9 @@ def create_app(
         description="Rooms of physically responsive avatars. WebSocket protocol: docs/protocol.md.",
     )
     app.state.server = server
+    app.include_router(
+        vrm_router(server.vrms, lambda n: h.room.players if (h := server.hubs.get(n)) else None)
+    )
 
     def need_admin(key: str | None) -> None:
         if not admin_ok(cfg.admin_key, key):

@@ -70,20 +70,28 @@ def _rv(v: Array | tuple[float, ...] | list[float]) -> list[float]:
     return [_r(x) for x in v]
 
 
+def _is_sha256(text: str) -> bool:
+    return len(text) == 64 and all(c in "0123456789abcdef" for c in text)
+
+
 @dataclass(frozen=True)
 class AvatarDescription:
     """What a client says its avatar is: a skeleton and a total mass [kg].
 
     `colliders`, where given (fitted to a mesh: shared/vrm/), replace the rule
-    colliders of their bones; at most one per bone.
+    colliders of their bones; at most one per bone. `vrm`: the SHA-256 (hex) of the
+    VRM file it was read from, under which the server serves that file to pages.
     """
 
     skeleton: Skeleton = field(default_factory=default_skeleton)
     total_mass: float = 50.0
     name: str = "avatar"
     colliders: tuple[Collider, ...] = ()
+    vrm: str | None = None
 
     def __post_init__(self) -> None:
+        if self.vrm is not None and not _is_sha256(self.vrm):
+            raise SkeletonError("vrm must be a SHA-256 digest: 64 lowercase hex digits")
         if not (np.isfinite(self.total_mass) and 1.0 <= self.total_mass <= 500.0):
             raise ConfigError(f"total_mass = {self.total_mass!r} is out of range [1, 500] kg")
         bones = [c.bone for c in self.colliders]
@@ -101,6 +109,7 @@ class AvatarDescription:
                 for b in self.skeleton.bones
             ],
             **({"colliders": [c.to_dict() for c in self.colliders]} if self.colliders else {}),
+            **({"vrm": self.vrm} if self.vrm is not None else {}),
         }
 
     @classmethod
@@ -120,7 +129,9 @@ class AvatarDescription:
                     raise SkeletonError(f"bone {b.name!r}: offset and tail need 3 numbers")
             skel = Skeleton(bones, float(d["height"]), str(d.get("name", "avatar")))
             cols = tuple(Collider.from_dict(c) for c in d.get("colliders", ()))
-            return cls(skel, float(d["total_mass"]), str(d.get("name", "avatar")), cols)
+            vrm = d.get("vrm")
+            name = str(d.get("name", "avatar"))
+            return cls(skel, float(d["total_mass"]), name, cols, None if vrm is None else str(vrm))
         except (KeyError, TypeError, ValueError) as e:
             if isinstance(e, SkeletonError | ConfigError):
                 raise

@@ -1,7 +1,7 @@
 """Avatars people bring: VRM files (0.x and 1.0) read into Pliant's avatar description.
 
-    vrm = read_vrm("Godette.vrm")        # skeleton, rest pose, skinned mesh; VrmError if bad
-    desc = vrm_description(vrm)          # + colliders fitted inside the skin, 50 kg
+vrm = read_vrm("Godette.vrm")        # skeleton, rest pose, skinned mesh; VrmError if bad
+desc = vrm_description(vrm)          # + colliders fitted inside the skin, 50 kg
 """
 
 from pliant.shared.vrm.description import mass_for, vrm_description

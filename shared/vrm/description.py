@@ -58,4 +58,5 @@ def vrm_description(
         mass_for(vrm.skeleton.height, mass),
         name,
         tuple(cols[b] for b in vrm.skeleton.names if b in cols),
+        vrm.sha256,
     )

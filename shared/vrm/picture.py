@@ -71,7 +71,7 @@ def draw(avatar: AvatarModel, mesh: RestMesh | None, path: Path, title: str) -> 
         if mesh is not None:
             tri = mesh.vertices[mesh.triangles][:, :, list(axes)]
             ax.add_collection(
-                PolyCollection(tri, facecolors="0.85", edgecolors="0.6", linewidths=0.2)
+                PolyCollection(list(tri), facecolors="0.85", edgecolors="0.6", linewidths=0.2)
             )
         shapes = outlines(avatar, axes)
         ax.add_collection(
