@@ -22,6 +22,13 @@ def register(sub: Any) -> None:
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--seconds", type=float, default=math.inf, help="stop after this long")
     p.add_argument("--out", default=None, help="(unused; accepted for `make demo OUT=...`)")
+    p.add_argument(
+        "--avatar",
+        nargs="*",
+        default=None,
+        help="VRM files for the bots (default: the two in ../shared/avatars if there; none: "
+        "the mannequin)",
+    )
     p.set_defaults(run=run)
 
 
@@ -63,6 +70,12 @@ def run(args: argparse.Namespace) -> int:
         ]
         if math.isfinite(args.seconds):
             cmd += ["--seconds", str(args.seconds)]
+        if args.avatar is None:
+            from pliant.bench.avatars import DEFAULT_FILES
+
+            args.avatar = [str(f) for f in DEFAULT_FILES if f.is_file()]
+        if args.avatar:
+            cmd += ["--avatar", *args.avatar]
         proc = subprocess.Popen(cmd, env=os.environ.copy())
         print(f"\nPliant demo: open http://{args.host}:{args.port}/?room=demo  (Ctrl-C stops)")
         print(

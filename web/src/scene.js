@@ -4,6 +4,7 @@
 
 import * as THREE from "three";
 import { OrbitControls } from "three/examples/jsm/controls/OrbitControls.js";
+import { VrmAvatars } from "./vrm.js";
 
 /**
  * @typedef {object} GeomSpec
@@ -209,6 +210,8 @@ export class RoomView {
     /** fixed props, in world coordinates */
     this.fixed = new THREE.Group();
     this.scene.add(this.avatarRoot, this.propRoot, this.fixed);
+    /** skinned avatars of the players who brought a VRM file (vrm.js) */
+    this.vrms = new VrmAvatars(this.avatarRoot, new URLSearchParams(location.search).get("room") || "demo");
 
     /** @type {{mesh: THREE.Mesh, born: number}[]} */
     this.flashes = [];
@@ -280,8 +283,10 @@ export class RoomView {
    * @param {Map<string, Pose>} props
    */
   draw(avatars, props) {
+    this.vrms.refresh();
     for (const [pid, view] of this.avatars) {
       if (!avatars.has(pid)) {
+        this.vrms.drop(pid);
         this.avatarRoot.remove(view.root);
         dispose(view.root);
         this.avatars.delete(pid);
@@ -302,6 +307,7 @@ export class RoomView {
         this.avatarRoot.add(view.root);
       }
       view.update(pose);
+      view.root.visible = !this.vrms.pose(pid, pose, spec?.bodies ?? []);
     }
     for (const [name, pose] of props) {
       const group = this.props.get(name);
@@ -347,6 +353,7 @@ export class RoomView {
       return true;
     });
     this.controls.update();
+    this.vrms.update();
     this.renderer.render(this.scene, this.camera);
   }
 

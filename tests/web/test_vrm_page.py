@@ -1,0 +1,100 @@
+"""Two VRM avatars on the spectator page, hugging: skinned (three-vrm), posed by the
+simulation, in headless Chromium against a real server with two real bots."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import shutil
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from pliant.bench.serverproc import ServerProcess
+from pliant.client.bot import make_bots, run_bots
+from pliant.client.vrm_upload import vrm_avatar
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+STATIC = Path(__file__).resolve().parents[2] / "server" / "static" / "app.js"
+AVATARS = Path(__file__).resolve().parents[2] / ".." / "shared" / "avatars"
+FILES = (AVATARS / "godette" / "Godette_vrm_v4.vrm", AVATARS / "debug_robot" / "debug_robot.vrm")
+#: where to keep the screenshot too (the README's picture), if set
+SAVE = os.environ.get("PLIANT_VRM_SCREENSHOT")
+
+BONES = """() => [...window.pliant.view.vrms.players.entries()].map(([pid, e]) => ({
+  pid, loaded: !!e.vrm, error: e.error, vrm0: e.vrm0,
+  holder: [e.holder.position.x, e.holder.position.y, e.holder.position.z],
+  arm: e.vrm ? Math.abs(e.vrm.humanoid.getNormalizedBoneNode("leftUpperArm").quaternion.w) : null,
+}))"""
+
+
+@pytest.fixture(scope="module")
+def hugging() -> Iterator[ServerProcess]:
+    if not STATIC.is_file():
+        pytest.fail("the page is not built: run `make web`")
+    with ServerProcess() as srv:
+        srv.create_room("vrmhug", "empty")
+        descs = [vrm_avatar(f, srv.ws) for f in FILES]  # uploads both files
+        bots = make_bots(f"{srv.ws}/ws/vrmhug", "hug", 2, descriptions=descs)
+        t = threading.Thread(
+            target=lambda: asyncio.run(run_bots(bots, 300.0, stagger_s=0.2)), daemon=True
+        )
+        t.start()
+        yield srv
+        for b in bots:
+            b.stop()
+        t.join(timeout=30)
+
+
+def test_two_vrm_avatars_are_drawn_skinned_and_posed(
+    hugging: ServerProcess, tmp_path: Path
+) -> None:
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(
+            executable_path=CHROMIUM,
+            args=["--use-gl=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"],
+        )
+        page = browser.new_page(viewport={"width": 1000, "height": 700})
+        errors: list[str] = []
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(f"{hugging.url}/?room=vrmhug", timeout=120_000)  # a loaded machine
+        page.wait_for_function(
+            "() => window.pliant && window.pliant.state.snapshots > 30"
+            " && (window.pliant.view.vrms.loaded == 2 || window.pliant.view.vrms.errors.length)",
+            timeout=120_000,
+        )
+        assert page.evaluate("() => window.pliant.view.vrms.errors") == []
+        first = page.evaluate(BONES)
+        # the arms move: wait for the hug's wrap (the actor's upper arm swung forward about
+        # the vertical, which is the model's y), its stance (arms down) being about x
+        page.wait_for_function(
+            "() => [...window.pliant.view.vrms.players.values()].some((e) => e.vrm &&"
+            " Math.abs(e.vrm.humanoid.getNormalizedBoneNode('leftUpperArm').quaternion.y) > 0.45)",
+            timeout=180_000,
+        )
+        page.evaluate(
+            "() => { const v = window.pliant.view; v.camera.position.set(1.6, -1.9, 1.5);"
+            " v.controls.target.set(0.2, 0, 0.9); v.controls.update(); }"
+        )
+        page.wait_for_timeout(300)  # a few frames at the new camera (a picture, not a check)
+        later = page.evaluate(BONES)
+        counts = page.evaluate("() => window.pliant.view.counts()")
+        shot = tmp_path / "vrm_hug.png"
+        page.screenshot(path=str(shot))
+        if SAVE:
+            shutil.copy(shot, SAVE)
+        browser.close()
+    assert not errors, errors
+    assert sorted(e["vrm0"] for e in first) == [False, True]  # Godette 0.x, robot 1.0
+    assert all(e["loaded"] and e["error"] is None for e in later)
+    assert min(e["arm"] for e in later) < 0.9  # a simulated rotation (> 50 deg) reached it
+    assert counts["players"] == sorted(e["pid"] for e in later)
+    for e in later:  # the model stands where its simulated hips are (the floor is z = 0)
+        assert -3.0 < e["holder"][0] < 3.0 and abs(e["holder"][2]) < 0.5
+    assert shot.stat().st_size > 10_000
