@@ -36,7 +36,7 @@ BONES = """() => [...window.pliant.view.vrms.players.entries()].map(([pid, e]) =
 def hugging() -> Iterator[ServerProcess]:
     if not STATIC.is_file():
         pytest.fail("the page is not built: run `make web`")
-    with ServerProcess() as srv:
+    with ServerProcess(timeout=300.0) as srv:  # a start-up, not an event: a loaded machine
         srv.create_room("vrmhug", "empty")
         descs = [vrm_avatar(f, srv.ws) for f in FILES]  # uploads both files
         bots = make_bots(f"{srv.ws}/ws/vrmhug", "hug", 2, descriptions=descs)
