@@ -29,7 +29,7 @@ sysdeps:
 	@bash docker/sysdeps.sh
 
 web:
-	@if [ -f web/package.json ]; then cd web && { [ -d node_modules ] || npm ci --no-audit --no-fund; } && npm run --silent build; fi
+	@if [ -f web/package.json ]; then cd web && { [ node_modules/.package-lock.json -nt package-lock.json ] || npm ci --no-audit --no-fund; } && npm run --silent build; fi
 
 lint: venv
 	$(VENV)/bin/ruff check .
