@@ -14,9 +14,12 @@ import pytest
 
 from pliant.bench.serverproc import ServerProcess
 from pliant.client.bot import make_bots, run_bots
+from pliant.client.scenarios import scenario
 from pliant.client.vrm_upload import vrm_avatar
+from pliant.shared.avatar import build_avatar
 
-pytestmark = [pytest.mark.browser, pytest.mark.slow]
+# a whole loop of the paper's scenes must pass on a loaded machine: more than the default
+pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(1200)]
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 STATIC = Path(__file__).resolve().parents[2] / "server" / "static" / "app.js"
@@ -37,11 +40,13 @@ def hugging() -> Iterator[ServerProcess]:
     if not STATIC.is_file():
         pytest.fail("the page is not built: run `make web`")
     with ServerProcess(timeout=300.0) as srv:  # a start-up, not an event: a loaded machine
-        srv.create_room("vrmhug", "empty")
+        spawns = [(p.x, p.y, p.yaw) for p in scenario("paper-loop", build_avatar()).spawns]
+        srv.create_room("vrmhug", "empty", spawns=spawns)
         descs = [vrm_avatar(f, srv.ws) for f in FILES]  # uploads both files
-        bots = make_bots(f"{srv.ws}/ws/vrmhug", "hug", 2, descriptions=descs)
+        # the paper's scenes in a loop (a single hug plays once, maybe before the page is up)
+        bots = make_bots(f"{srv.ws}/ws/vrmhug", "paper-loop", 2, descriptions=descs)
         t = threading.Thread(
-            target=lambda: asyncio.run(run_bots(bots, 300.0, stagger_s=0.2)), daemon=True
+            target=lambda: asyncio.run(run_bots(bots, 900.0, stagger_s=0.2)), daemon=True
         )
         t.start()
         yield srv
@@ -76,7 +81,7 @@ def test_two_vrm_avatars_are_drawn_skinned_and_posed(
         page.wait_for_function(
             "() => [...window.pliant.view.vrms.players.values()].some((e) => e.vrm &&"
             " Math.abs(e.vrm.humanoid.getNormalizedBoneNode('leftUpperArm').quaternion.y) > 0.45)",
-            timeout=180_000,
+            timeout=600_000,  # the loop's hug comes after its hit, slap and stroke
         )
         page.evaluate(
             "() => { const v = window.pliant.view; v.camera.position.set(1.6, -1.9, 1.5);"
