@@ -31,9 +31,9 @@ import numpy.typing as npt
 
 from pliant.bench.serverproc import ServerProcess
 from pliant.client.sources import make_source
-from pliant.server.simulation import MainSimulation
+from pliant.server.simulation import Command, MainSimulation
 from pliant.shared.avatar import AvatarModel, build_avatar
-from pliant.shared.config import Method
+from pliant.shared.config import UNIT_K_STIFF, Method
 from pliant.shared.control.tracker import PliantTracker
 from pliant.shared.room.geometry import room_geometry
 from pliant.shared.room.model import AvatarEntry, Placement
@@ -76,8 +76,11 @@ def main_follows(
     err = np.empty((len(targets), int(hinges.sum())))
     for k in range(len(targets)):
         err[k] = (sim.qpos(1) - q_track[k])[hinges]
-        sim.set_command(1, targets[k], torques[k], 1.0, velocities[k])
-        sim.set_command(2, rest, bot.step(rest, 1.0, np.zeros_like(rest)).torque, 1.0)
+        sim.set_command(
+            1, Command.check(avatar, targets[k], torques[k], UNIT_K_STIFF, velocities[k])
+        )
+        bot_torque = bot.step(rest, UNIT_K_STIFF, np.zeros_like(rest)).torque
+        sim.set_command(2, Command.check(avatar, rest, bot_torque))
         sim.step()
     return float(np.sqrt(np.mean(err**2)))
 
@@ -137,7 +140,7 @@ def run(
     py = PliantTracker(avatar, use_target_velocity=True)
     py.reset(targets[0])
     m = min(torque_steps, n)
-    want = np.array([py.step(targets[k], 1.0, velocities[k]).torque for k in range(m)])
+    want = np.array([py.step(targets[k], UNIT_K_STIFF, velocities[k]).torque for k in range(m)])
     report["torque_max_abs_diff"] = float(np.abs(records["torques"][:m] - want).max())
     report["torque_steps"] = m
     report["fidelity_rad_rms"] = main_follows(avatar, records, targets, velocities)

@@ -28,7 +28,7 @@ def register(sub: Any) -> None:
     tb.add_argument("--out", type=Path, default=Path("out"))
     tb.set_defaults(run=_tables)
 
-    for name in ("server", "room", "browser"):  # a missing dependency fails here, loudly
+    for name in ("server", "room", "browser", "avatars"):  # a missing dependency fails here
         module = importlib.import_module(f"pliant.bench.{name}_cli")
         module.register(bs)
 

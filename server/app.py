@@ -36,6 +36,7 @@ from pliant.server.metrics import render
 from pliant.server.reports import FailureLog, ResetReport
 from pliant.server.room import Room
 from pliant.server.session import TRANSPORT_KEY, AvatarCache, Session
+from pliant.server.vrm_store import VrmStore, vrm_router
 from pliant.shared.errors import ConfigError, PliantError
 from pliant.shared.protocol import MAX_MESSAGE_BYTES, Limits, Snapshot, broadcast
 from pliant.shared.room.model import Placement
@@ -121,6 +122,7 @@ class Server:
         self.gate = ConnectionGate(
             config.connections_per_s, config.connection_burst, config.max_handshakes
         )
+        self.vrms = VrmStore()
         self._creating: set[str] = set()
 
     async def create_room(self, spec: RoomSpec) -> Hub:
@@ -263,6 +265,9 @@ def create_app(
     )
     app.state.server = server
     app.add_middleware(TransportOf)
+    app.include_router(
+        vrm_router(server.vrms, lambda n: h.room.players if (h := server.hubs.get(n)) else None)
+    )
 
     def need_admin(key: str | None) -> None:
         if not admin_ok(cfg.admin_key, key):

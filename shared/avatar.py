@@ -38,6 +38,7 @@ import numpy.typing as npt
 
 from pliant.shared.anthropometry import segment_masses
 from pliant.shared.avatar_checks import check_description
+from pliant.shared.collider import Collider
 from pliant.shared.config import GainConfig
 from pliant.shared.errors import ConfigError, SkeletonError
 from pliant.shared.gains import avatar_gains
@@ -71,17 +72,33 @@ def _rv(v: Array | tuple[float, ...] | list[float]) -> list[float]:
     return [_r(x) for x in v]
 
 
+def _is_sha256(text: str) -> bool:
+    return len(text) == 64 and all(c in "0123456789abcdef" for c in text)
+
+
 @dataclass(frozen=True)
 class AvatarDescription:
-    """What a client says its avatar is: a skeleton and a total mass [kg]."""
+    """What a client says its avatar is: a skeleton and a total mass [kg].
+
+    `colliders`, where given (fitted to a mesh: shared/vrm/), replace the rule
+    colliders of their bones; at most one per bone. `vrm`: the SHA-256 (hex) of the
+    VRM file it was read from, under which the server serves that file to pages.
+    """
 
     skeleton: Skeleton = field(default_factory=default_skeleton)
     total_mass: float = 50.0
     name: str = "avatar"
+    colliders: tuple[Collider, ...] = ()
+    vrm: str | None = None
 
     def __post_init__(self) -> None:
+        if self.vrm is not None and not _is_sha256(self.vrm):
+            raise SkeletonError("vrm must be a SHA-256 digest: 64 lowercase hex digits")
         if not (np.isfinite(self.total_mass) and 1.0 <= self.total_mass <= 500.0):
             raise ConfigError(f"total_mass = {self.total_mass!r} is out of range [1, 500] kg")
+        bones = [c.bone for c in self.colliders]
+        if len(set(bones)) != len(bones) or not all(b in self.skeleton for b in bones):
+            raise SkeletonError("colliders: one at most per bone, and only the skeleton's bones")
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-safe mapping (the form a hello message carries)."""
@@ -93,6 +110,8 @@ class AvatarDescription:
                 {"name": b.name, "parent": b.parent, "offset": _rv(b.offset), "tail": _rv(b.tail)}
                 for b in self.skeleton.bones
             ],
+            **({"colliders": [c.to_dict() for c in self.colliders]} if self.colliders else {}),
+            **({"vrm": self.vrm} if self.vrm is not None else {}),
         }
 
     @classmethod
@@ -112,7 +131,10 @@ class AvatarDescription:
                 if len(b.offset) != 3 or len(b.tail) != 3:
                     raise SkeletonError(f"bone {b.name!r}: offset and tail need 3 numbers")
             skel = Skeleton(bones, float(d["height"]), str(d.get("name", "avatar")))
-            return cls(skel, float(d["total_mass"]), str(d.get("name", "avatar")))
+            cols = tuple(Collider.from_dict(c) for c in d.get("colliders", ()))
+            vrm = d.get("vrm")
+            name = str(d.get("name", "avatar"))
+            return cls(skel, float(d["total_mass"]), name, cols, None if vrm is None else str(vrm))
         except (KeyError, TypeError, ValueError) as e:
             if isinstance(e, SkeletonError | ConfigError):
                 raise
@@ -320,6 +342,7 @@ def _build_spec(
     spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
 
     rest_z = {name: float(p[2]) for name, p in skel.rest_positions().items()}
+    fitted = {c.bone: c.geom() for c in desc.colliders}
     dofs: list[Dof] = []
     bodies: dict[str, Any] = {}
     for bone in skel.bones:
@@ -347,7 +370,7 @@ def _build_spec(
                     range=list(rng),
                 )
                 dofs.append(Dof(name, bone.name, "hinge", h.axis, rng))
-        g = _collider(bone, s, rest_z[bone.name])
+        g = fitted.get(bone.name) or _collider(bone, s, rest_z[bone.name])
         geom = body.add_geom(name=f"{bone.name}_geom", type=_GEOM_TYPES[g["type"]])
         geom.size = _rv(g["size"])
         if "fromto" in g:

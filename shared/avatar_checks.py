@@ -68,7 +68,7 @@ def check_description(d: object) -> None:
     description of human size and mass (the form `AvatarDescription.to_dict` writes)."""
     if not isinstance(d, Mapping):
         raise SkeletonError("an avatar description must be a map")
-    known = {"name", "total_mass", "height", "bones"}
+    known = {"name", "total_mass", "height", "bones", "colliders", "vrm"}  # colliders: collider.py
     unknown = sorted(str(k) for k in d if k not in known)
     if unknown:
         raise SkeletonError(f"unknown avatar fields {unknown}; known: {sorted(known)}")
