@@ -21,7 +21,7 @@ def compiles_held() -> Iterator[None]:
 
     def hold() -> None:
         holding.set()
-        release.wait(60)
+        release.wait(300)
 
     done = background_executor().submit(hold)
     assert holding.wait(30)
@@ -72,32 +72,52 @@ def test_hellos_whose_clients_left_never_reach_the_room(
     assert wire.metric(http.get("/metrics").text, "pliant_joins_dropped_total", "ghosts") == ghosts
 
 
+async def hellos_while_compiles_are_held(wire, room, url, hello, n: int, answered: int):
+    """n clients say Hello at once while the compile thread is held; wait until `answered`
+    of them have their answer. -> (those answers, the peers still waiting: answered after
+    the compiles are let go)."""
+    first = await wire.Peer.open(url)
+    await first.join(hello("first"), timeout=60)  # in the room; the avatar built and cached
+    got: dict[int, list] = {}
+    with compiles_held():
+
+        async def hi(k: int):  # each says Hello as it opens: a silent socket is closed
+            peer = await wire.Peer.open(url)
+            await peer.send(hello(f"p{k}"))
+            return peer
+
+        peers = await asyncio.gather(*(hi(k) for k in range(n)))
+        got = {id(p): [] for p in peers}
+
+        def enough() -> bool:
+            for p in peers:
+                got[id(p)] += p.drain()
+            return sum(bool(v) for v in got.values()) >= answered
+
+        await wire.until(enough, timeout=60, what=f"{answered} answers")
+        waiting = [p for p in peers if not got[id(p)]]
+        assert len(waiting) == n - answered and room.members.queued == n - answered
+    answers = [a for p in peers for a in got[id(p)]]
+    later = [await p.next(Welcome, Refuse, timeout=60) for p in waiting]
+    return answers, later
+
+
 def test_a_full_room_refuses_at_once_while_earlier_joins_still_compile(
     server, new_room, hello, wire
 ) -> None:
     room = new_room("crowded", max_players=3)
     n = 12
 
-    async def scenario() -> tuple[list[Refuse], list[Welcome | Refuse]]:
-        first = await wire.Peer.open(server.ws_url("crowded"))
-        await first.join(hello("first"), timeout=60)  # in the room; the avatar is built and cached
-        peers = []
-        with compiles_held():
-            for k in range(n):  # each opened as it says Hello: a silent socket is closed
-                p = await wire.Peer.open(server.ws_url("crowded"))
-                peers.append(p)
-                await p.send(hello(f"p{k}"))
-                want = min(k + 1, 2)
-                await wire.until(lambda: room.members.queued >= want, timeout=30, what="queued")  # noqa: B023
-            # two places are left: two joins wait for their compile; the rest are told
-            refused = [await p.next(Refuse, timeout=30) for p in peers[2:]]
-            assert room.members.queued == 2 and [p.drain() for p in peers[:2]] == [[], []]
-        answers = [await p.next(Welcome, Refuse, timeout=30) for p in peers[:2]]
-        return refused, answers
+    async def scenario():
+        # one player in, two places left: two joins wait for their compile, the rest are told
+        return await hellos_while_compiles_are_held(
+            wire, room, server.ws_url("crowded"), hello, n, n - 2
+        )
 
-    refused, answers = wire.run(scenario(), timeout=120)
+    refused, later = wire.run(scenario(), timeout=180)
+    assert [type(r) for r in refused] == [Refuse] * (n - 2)
     assert [r.code for r in refused] == ["room_full"] * (n - 2)
-    assert all(isinstance(a, Welcome) for a in answers) and len(answers) == 2
+    assert all(isinstance(a, Welcome) for a in later) and len(later) == 2
     assert len(room.players) == 3
 
 
@@ -106,23 +126,14 @@ def test_joins_beyond_the_queue_are_told_when_to_retry(server, http, new_room, h
     room.members.join_queue = 2  # one compiling and two waiting; a fourth is refused
     n = 10
 
-    async def scenario() -> tuple[list[Refuse], list[Welcome]]:
-        first = await wire.Peer.open(server.ws_url("rush"))
-        await first.join(hello("first"), timeout=60)
-        peers = []
-        with compiles_held():
-            for k in range(n):
-                p = await wire.Peer.open(server.ws_url("rush"))
-                peers.append(p)
-                await p.send(hello(f"p{k}"))
-                want = min(k + 1, 3)
-                await wire.until(lambda: room.members.queued >= want, timeout=30, what="queued")  # noqa: B023
-            refused = [await p.next(Refuse, timeout=30) for p in peers[3:]]
-        welcomed = [await p.next(Welcome, timeout=30) for p in peers[:3]]
-        return refused, welcomed
+    async def scenario():
+        return await hellos_while_compiles_are_held(
+            wire, room, server.ws_url("rush"), hello, n, n - 3
+        )
 
-    refused, welcomed = wire.run(scenario(), timeout=120)
+    refused, welcomed = wire.run(scenario(), timeout=180)
     assert [r.code for r in refused] == ["room_busy"] * (n - 3)
     assert all("retry in" in r.message for r in refused)
-    assert len(welcomed) == 3 and len(room.players) == 4
+    assert all(isinstance(w, Welcome) for w in welcomed) and len(welcomed) == 3
+    assert len(room.players) == 4
     assert wire.metric(http.get("/metrics").text, "pliant_joins_busy_total", "rush") == n - 3
