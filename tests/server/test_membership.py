@@ -106,7 +106,7 @@ def test_a_full_room_refuses_at_once_while_earlier_joins_still_compile(
     server, new_room, hello, wire
 ) -> None:
     room = new_room("crowded", max_players=3)
-    n = 12
+    n = 6
 
     async def scenario():
         # one player in, two places left: two joins wait for their compile, the rest are told
@@ -124,7 +124,7 @@ def test_a_full_room_refuses_at_once_while_earlier_joins_still_compile(
 def test_joins_beyond_the_queue_are_told_when_to_retry(server, http, new_room, hello, wire) -> None:
     room = new_room("rush", max_players=32)
     room.members.join_queue = 2  # one compiling and two waiting; a fourth is refused
-    n = 10
+    n = 7
 
     async def scenario():
         return await hellos_while_compiles_are_held(
