@@ -474,6 +474,7 @@ class Session:
         if self.player is None or self.hub is None:
             return
         if self._said_bye:
-            await self.hub.room.leave(self.player.player_id, self.generation)
+            if await self.hub.room.leave(self.player.player_id, self.generation):
+                self.hub.player_tokens.pop(self.player.player_id, None)
         else:
             self.hub.room.disconnected(self.player.player_id, self.generation)
