@@ -6,8 +6,14 @@ import argparse
 import asyncio
 import contextlib
 import math
+import os
 import signal
+import threading
 from typing import Any
+
+#: Seconds the bots have, after SIGTERM, to leave by themselves before they are ended
+#: (and the process 1 s later at most: below Docker's and Kubernetes' grace periods).
+STOP_GRACE_S = 1.0
 
 
 def register(sub: Any) -> None:
@@ -41,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
 
     async def main() -> list[Any]:
         byes: list[asyncio.Task[None]] = []
+        loop = asyncio.get_running_loop()
+        playing = asyncio.ensure_future(run_bots(bots, args.seconds, stagger_s=0.3))
 
         async def leave(b: Any) -> None:
             # Bye first, then stop at once: the server's answer to the Bye (it closes the
@@ -53,13 +61,25 @@ def run(args: argparse.Namespace) -> int:
         def terminate() -> None:  # SIGTERM (docker stop): every bot leaves with Bye
             for b in bots:
                 if b.link is not None and not b.link.closed.is_set():
-                    byes.append(asyncio.get_running_loop().create_task(leave(b)))
+                    byes.append(loop.create_task(leave(b)))
                 else:
                     b.stop()
+            # a bot in the middle of a join (or a backoff) does not see the stop: end it
+            loop.call_later(STOP_GRACE_S, playing.cancel)
 
-        asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, terminate)
-        stats = await run_bots(bots, args.seconds, stagger_s=0.3)
-        await asyncio.gather(*byes)
+        def on_sigterm(signum: int, frame: Any) -> None:
+            # Python runs this between two bytecodes even while a long step holds the
+            # event loop (decoding a backlog of snapshots on a busy machine); if the loop
+            # cannot let the bots leave in time, the process ends without them.
+            loop.call_soon_threadsafe(terminate)
+            threading.Timer(STOP_GRACE_S + 1.0, os._exit, (0,)).start()
+
+        signal.signal(signal.SIGTERM, on_sigterm)
+        try:
+            stats = await playing
+        except asyncio.CancelledError:
+            stats = [b.stats for b in bots]
+        await asyncio.gather(*byes, return_exceptions=True)
         return stats
 
     stats = asyncio.run(main())
