@@ -30,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
     bench.register(sub)
-    for name in ("server", "client", "bot", "demo"):
+    for name in ("server", "client", "bot", "demo", "record", "load", "fuzz"):
         try:
             module = __import__(f"pliant.cli.{name}", fromlist=["register"])
         except ModuleNotFoundError:

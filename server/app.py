@@ -28,6 +28,8 @@ from pliant.server.auth import MAX_TOKEN_TTL_S, admin_ok
 from pliant.server.config import RoomConfig, ServerConfig
 from pliant.server.gcwatch import GC_PAUSES
 from pliant.server.metrics import render
+from pliant.server.process_metrics import process_metrics
+from pliant.server.recording_api import add_recording_routes
 from pliant.server.room import Room
 from pliant.server.session import AvatarCache, Session
 from pliant.shared.errors import ConfigError, PliantError
@@ -188,6 +190,7 @@ def create_app(
         for name, scene in cfg.rooms:
             await server.create_room(RoomSpec(name=name, scene=scene))
         yield
+        await asyncio.to_thread(recordings.stop_all)
         await server.shutdown()
 
     app = FastAPI(
@@ -227,6 +230,7 @@ def create_app(
     @app.get("/metrics", response_class=PlainTextResponse)
     async def metrics() -> Response:
         text = render(((n, h.room.metrics) for n, h in server.hubs.items()), GC_PAUSES)
+        text += process_metrics()
         return PlainTextResponse(text, media_type="text/plain; version=0.0.4")
 
     @app.get("/rooms")
@@ -275,6 +279,8 @@ def create_app(
         if not hub_of(name).room.tokens.revoke(token):
             raise HTTPException(404, f"room {name!r} has no such token (or it expired)")
         return Response(status_code=204)
+
+    recordings = add_recording_routes(app, server, need_admin)
 
     @app.websocket("/ws/{name}")
     async def ws(websocket: WebSocket, name: str) -> None:

@@ -1,0 +1,336 @@
+"""Replaying bots: players that send a recorded Upstream stream, with no simulation of their own.
+
+`record_stream` runs a performer's pipeline once (motion source, targets, the PLIANT
+tracking simulation) and keeps every record: targets, target velocities, torques, and the
+tracking simulation's body rotations relative to their parents (what the room's snapshot
+should show of that step). A `ReplayBot` then loops over those records in real time, as
+many bots as the machine holds beside the server, and measures, from what crosses the
+wire: snapshot arrivals and gaps, Errors, reconnects, its latency (the time from
+sending a record to the arrival of the snapshot that shows its avatar in that step) and
+its fidelity (the mean angle [rad] between the snapshot's relative body rotations and the
+recorded ones of the step it shows).
+
+Latency needs to know which of its steps a snapshot tick shows (the server's jitter
+buffer decides); it is found by matching the snapshot's relative body rotations (placement-
+free) against the recorded ones over a window of snapshots, as `pliant bench room` aligns
+its bots' tracking simulation.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from pliant.client.motion.quat_batch import qconj, qmul, qnormalize
+from pliant.client.motion.sampling import TargetStream
+from pliant.client.net import ConnectionRefused, Link, ServerGone
+from pliant.client.sources import make_source
+from pliant.shared.avatar import TIMESTEP, AvatarDescription, build_avatar
+from pliant.shared.control.tracker import PliantTracker
+from pliant.shared.errors import ConfigError
+from pliant.shared.protocol import Bye, Error, Hello, Ping, Pong, Snapshot, Upstream
+from pliant.shared.skeleton import BONE_PARENTS
+
+Array = npt.NDArray[np.float64]
+Clock = Callable[[], float]
+
+MAX_LATENCY_S = 1.5  # [s] the longest latency the step alignment looks for
+ALIGN_WINDOW = 24  # snapshots per alignment
+CONTRAST = 1.6  # an alignment holds when the best step matches this much better than most
+GAP_FACTOR = 3.0  # a gap: snapshots further apart than this many snapshot periods
+
+
+def _parents(bodies: tuple[str, ...]) -> tuple[Array, Array]:
+    """Indices of the non-root bodies and of their parents, in `bodies` order."""
+    index = {b: i for i, b in enumerate(bodies)}
+    kids = [i for i, b in enumerate(bodies) if BONE_PARENTS[b] is not None]
+    parents = [index[str(BONE_PARENTS[bodies[i]])] for i in kids]
+    return np.array(kids), np.array(parents)
+
+
+def relative_rotations(quats: Array, bodies: tuple[str, ...]) -> Array:
+    """(..., nb - 1, 4) each non-root body's rotation relative to its parent (placement-free)
+    from world rotations (..., nb, 4)."""
+    kids, parents = _parents(bodies)
+    q = qnormalize(quats)
+    out: Array = qmul(qconj(q[..., parents, :]), q[..., kids, :])
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class UpstreamStream:
+    """One performer's records at `timestep` [s]: targets, target_velocities, torques
+    (L, nv), and the tracking simulation's relative body rotations after each (L, nb-1, 4)."""
+
+    timestep: float
+    targets: Array
+    target_velocities: Array
+    torques: Array
+    relative: Array
+    motion: str = ""
+
+    @property
+    def length(self) -> int:
+        return int(self.targets.shape[0])
+
+    def save(self, path: Path) -> None:
+        np.savez_compressed(
+            path,
+            timestep=self.timestep,
+            targets=self.targets,
+            target_velocities=self.target_velocities,
+            torques=self.torques,
+            relative=self.relative,
+            motion=self.motion,
+        )
+
+    @classmethod
+    def load(cls, path: Path) -> UpstreamStream:
+        with np.load(path) as z:
+            return cls(
+                float(z["timestep"]),
+                z["targets"],
+                z["target_velocities"],
+                z["torques"],
+                z["relative"],
+                str(z["motion"]),
+            )
+
+
+def record_stream(
+    motion: str = "clip:punch", seconds: float | None = None, timestep: float = TIMESTEP
+) -> UpstreamStream:
+    """Run the performer's pipeline over `seconds` of `motion` (default: one loop of it)."""
+    avatar = build_avatar()
+    source = make_source(motion, avatar)
+    seconds = source.duration if seconds is None else seconds
+    if not 0.1 <= seconds <= 60.0:
+        raise ConfigError(f"a recorded stream lasts 0.1 to 60 s, not {seconds}")
+    n = round(seconds / timestep)
+    stream = TargetStream(source, avatar, timestep)
+    tracker = PliantTracker(avatar, use_target_velocity=True)
+    q0, _ = stream.at(0.0)
+    tracker.reset(q0)
+    nv = avatar.nv
+    targets, vels, torques = np.empty((n, nv)), np.empty((n, nv)), np.empty((n, nv))
+    world = np.empty((n, len(avatar.bodies), 4))
+    data = tracker.tracking.data
+    for k in range(n):
+        targets[k], vels[k] = stream.at_step(k)
+        torques[k] = tracker.step(targets[k], 1.0, vels[k]).torque
+        world[k] = data.xquat[1 : 1 + len(avatar.bodies)]
+    rel = relative_rotations(world, avatar.bodies)
+    return UpstreamStream(timestep, targets, vels, torques, rel, motion)
+
+
+@dataclass
+class ReplayStats:
+    """What a replaying bot measured; times on its clock [s]."""
+
+    name: str
+    player_id: int | None = None
+    joined_at: float | None = None
+    batches: int = 0
+    snapshots: int = 0
+    snapshot_times: list[float] = field(default_factory=list)
+    gaps: int = 0
+    longest_gap_s: float = 0.0
+    errors: list[str] = field(default_factory=list)
+    reconnects: int = 0
+    refused: str | None = None
+    latencies: list[tuple[float, float]] = field(default_factory=list)  # (arrival, latency)
+    unaligned: int = 0  # alignment windows in which no step matched
+    fidelity: list[tuple[float, float]] = field(default_factory=list)  # (arrival, error [rad])
+    rtt: list[float] = field(default_factory=list)
+
+
+class ReplayBot:
+    """Plays an UpstreamStream into a room from step `phase` on, in full mode (PLIANT)."""
+
+    def __init__(
+        self,
+        url: str,
+        stream: UpstreamStream,
+        name: str,
+        *,
+        phase: int = 0,
+        batch: int = 10,
+        token: str | None = None,
+        clock: Clock = time.monotonic,
+        sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
+    ) -> None:
+        self.url = url
+        self.stream = stream
+        self.batch = batch
+        self.token = token
+        self.clock = clock
+        self._sleep = sleep
+        self.description = AvatarDescription()
+        self.bodies = build_avatar(self.description).bodies
+        self.stats = ReplayStats(name)
+        self.phase = phase
+        self._sent: dict[int, float] = {}  # own step -> when its batch was sent
+        self._window: list[tuple[float, int, Array]] = []  # (arrival, tick, relative rots)
+        self._offset: int | None = None
+        self._resume: str | None = None
+        self._stop = asyncio.Event()
+        self.link: Link | None = None
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    async def run(self, seconds: float) -> ReplayStats:
+        """Play for `seconds` (wall); reconnect and resume when the connection drops."""
+        end = self.clock() + seconds
+        step = 0
+        attempt = 0
+        while not self._stop.is_set() and self.clock() < end:
+            link = Link(self.url, self.clock)
+            hello = Hello(
+                self.stats.name,
+                avatar=self.description.to_dict(),
+                token=self.token,
+                resume_id=self._resume,
+            )
+            try:
+                welcome = await link.connect(hello, timeout=max(min(end - self.clock(), 60), 1))
+            except ConnectionRefused as e:
+                if e.code == "bad_resume" and self._resume is not None:
+                    self._resume = None
+                    continue
+                self.stats.refused = e.code
+                self.stats.errors.append(f"refused: {e.code}")
+                await link.close()
+                break
+            except ServerGone as e:
+                await link.close()
+                attempt += 1
+                if attempt > 6 or self.clock() >= end:
+                    self.stats.errors.append(f"cannot join: {e}")
+                    break
+                await self._sleep(min(0.25 * 2**attempt, 4.0))
+                continue
+            if self._resume is not None:
+                self.stats.reconnects += 1
+            attempt = 0
+            self._resume = welcome.resume_id
+            self.stats.player_id = int(welcome.player_id)
+            if self.stats.joined_at is None:
+                self.stats.joined_at = self.clock()
+            self.link = link
+            step = await self._play(link, step, end)
+            with contextlib.suppress(ServerGone):
+                if self._stop.is_set() or self.clock() >= end:
+                    await link.send(Bye("done"))
+            await link.close()
+        return self.stats
+
+    def _upstream(self, step: int) -> Upstream:
+        s = self.stream
+        idx = (self.phase + step + np.arange(self.batch)) % s.length
+        return Upstream(
+            step,
+            s.targets[idx],
+            np.ones(self.batch),
+            torques=s.torques[idx],
+            target_velocities=s.target_velocities[idx],
+        )
+
+    async def _play(self, link: Link, step: int, end: float) -> int:
+        h = self.stream.timestep
+        reader = asyncio.create_task(self._receive(link))
+        t0 = self.clock() - step * h
+        last_ping = -1.0
+        try:
+            while not self._stop.is_set() and not link.closed.is_set() and self.clock() < end:
+                await self._sleep(max(t0 + (step + self.batch) * h - self.clock(), 0.0))
+                try:
+                    await link.send(self._upstream(step))
+                except ServerGone:
+                    break
+                now = self.clock()
+                for k in range(step, step + self.batch):
+                    self._sent[k] = now
+                step += self.batch
+                self.stats.batches += 1
+                if now - last_ping >= 1.0:
+                    with contextlib.suppress(ServerGone):
+                        await link.send(Ping(now))
+                    last_ping = now
+                horizon = step - round(4 * MAX_LATENCY_S / h)
+                if len(self._sent) > 8 * round(MAX_LATENCY_S / h):
+                    self._sent = {k: v for k, v in self._sent.items() if k >= horizon}
+        finally:
+            reader.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await reader
+        return step
+
+    async def _receive(self, link: Link) -> None:
+        period = 1.0 / 60.0
+        while True:
+            msg = await link.inbox.get()
+            now = self.clock()
+            if isinstance(msg, Snapshot):
+                st = self.stats
+                if st.snapshot_times:
+                    gap = now - st.snapshot_times[-1]
+                    if gap > GAP_FACTOR * period:
+                        st.gaps += 1
+                        st.longest_gap_s = max(st.longest_gap_s, gap)
+                st.snapshots += 1
+                st.snapshot_times.append(now)
+                self._observe(now, msg)
+            elif isinstance(msg, Pong):
+                self.stats.rtt.append(now - msg.client_time)
+            elif isinstance(msg, Error):
+                self.stats.errors.append(f"{msg.code}: {msg.message}")
+
+    def _observe(self, arrival: float, snap: Snapshot) -> None:
+        pid = self.stats.player_id
+        mine = next((b for b in snap.bodies if int(b.player_id) == pid), None)
+        if mine is None or mine.quaternions.shape[0] != len(self.bodies):
+            return
+        self._window.append((arrival, snap.tick, relative_rotations(mine.quaternions, self.bodies)))
+        if len(self._window) >= ALIGN_WINDOW:
+            self._align()
+            self._window = []
+
+    def _align(self) -> None:
+        """Find the step offset (step = tick + offset) that matches the window best, then
+        take each snapshot's latency from when that step was sent."""
+        h = self.stream.timestep
+        arrivals = np.array([a for a, _, _ in self._window])
+        ticks = np.array([t for _, t, _ in self._window])
+        seen = np.stack([r for _, _, r in self._window])  # (W, nb-1, 4)
+        sent = np.array(sorted(self._sent))
+        if sent.size == 0:
+            return
+        hi = int(sent[-1]) - int(ticks[-1])
+        lo = max(int(sent[0]), int(sent[-1]) - round(MAX_LATENCY_S / h)) - int(ticks[0])
+        if hi < lo:
+            self.stats.unaligned += 1
+            return
+        offsets = np.arange(lo, hi + 1)
+        steps = (self.phase + ticks[None, :] + offsets[:, None]) % self.stream.length  # (O, W)
+        ref = self.stream.relative[steps]  # (O, W, nb-1, 4)
+        dots = np.abs(np.einsum("owbk,wbk->owb", ref, seen)).clip(0.0, 1.0)
+        err = np.mean(2.0 * np.arccos(dots), axis=(1, 2))  # (O,) mean angle [rad]
+        best = int(np.argmin(err))
+        # a still pose matches every offset alike: no latency from such a window
+        if float(np.median(err)) < CONTRAST * err[best] + 1e-3:
+            self.stats.unaligned += 1
+            return
+        off = int(offsets[best])
+        self.stats.fidelity.append((float(arrivals[-1]), float(err[best])))
+        for a, t in zip(arrivals, ticks, strict=True):
+            made = self._sent.get(int(t) + off)
+            if made is not None:
+                self.stats.latencies.append((float(a), float(a - made)))
