@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
@@ -42,6 +43,7 @@ Array = npt.NDArray[np.float64]
 Clock = Callable[[], float]
 
 MAX_LATENCY_S = 1.5  # [s] the longest latency the step alignment looks for
+JOIN_TIMEOUT_S = 120.0  # [s] a join (the room compiles the avatar in) may take this long
 ALIGN_WINDOW = 24  # snapshots per alignment
 CONTRAST = 1.6  # an alignment holds when the best step matches this much better than most
 GAP_FACTOR = 3.0  # a gap: snapshots further apart than this many snapshot periods
@@ -186,9 +188,10 @@ class ReplayBot:
     def stop(self) -> None:
         self._stop.set()
 
-    async def run(self, seconds: float) -> ReplayStats:
-        """Play for `seconds` (wall); reconnect and resume when the connection drops."""
-        end = self.clock() + seconds
+    async def run(self, seconds: float, join_timeout: float = JOIN_TIMEOUT_S) -> ReplayStats:
+        """Play for `seconds` (wall) from the first Welcome on; reconnect and resume when
+        the connection drops. A join that takes longer than `join_timeout` [s] is an error."""
+        end = math.inf
         step = 0
         attempt = 0
         while not self._stop.is_set() and self.clock() < end:
@@ -200,14 +203,14 @@ class ReplayBot:
                 resume_id=self._resume,
             )
             try:
-                welcome = await link.connect(hello, timeout=max(min(end - self.clock(), 60), 1))
+                welcome = await link.connect(hello, timeout=min(end - self.clock(), join_timeout))
             except ConnectionRefused as e:
+                await link.close()
                 if e.code == "bad_resume" and self._resume is not None:
                     self._resume = None
                     continue
                 self.stats.refused = e.code
                 self.stats.errors.append(f"refused: {e.code}")
-                await link.close()
                 break
             except ServerGone as e:
                 await link.close()
@@ -224,6 +227,7 @@ class ReplayBot:
             self.stats.player_id = int(welcome.player_id)
             if self.stats.joined_at is None:
                 self.stats.joined_at = self.clock()
+                end = self.stats.joined_at + seconds
             self.link = link
             step = await self._play(link, step, end)
             with contextlib.suppress(ServerGone):

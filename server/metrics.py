@@ -95,6 +95,11 @@ def render(rooms: Iterable[tuple[str, RoomMetrics]], gc: GcPauses | None = None)
         with m.lock:
             lab = f'room="{_escape(name)}"'
             _histogram(out, "pliant_tick_duration_seconds", m.tick_seconds, lab)
+    family("pliant_tick_lateness_seconds", "histogram", "How far each tick ended past the next.")
+    for name, m in rooms:
+        with m.lock:
+            lab = f'room="{_escape(name)}"'
+            _histogram(out, "pliant_tick_lateness_seconds", m.lateness_seconds, lab)
     simple = (
         (
             "pliant_realtime_factor",
