@@ -66,6 +66,13 @@ def relative_rotations(quats: Array, bodies: tuple[str, ...]) -> Array:
     return out
 
 
+def _finite(snap: Snapshot) -> bool:
+    """Whether every pose in the snapshot is finite."""
+    return all(
+        np.isfinite(b.positions).all() and np.isfinite(b.quaternions).all() for b in snap.bodies
+    ) and all(np.isfinite(p.position).all() and np.isfinite(p.quaternion).all() for p in snap.props)
+
+
 @dataclass(frozen=True, eq=False)
 class UpstreamStream:
     """One performer's records at `timestep` [s]: targets, target_velocities, torques
@@ -151,6 +158,7 @@ class ReplayStats:
     unaligned: int = 0  # alignment windows in which no step matched
     fidelity: list[tuple[float, float]] = field(default_factory=list)  # (arrival, error [rad])
     rtt: list[float] = field(default_factory=list)
+    nonfinite: int = 0  # snapshots holding a NaN or an infinity (there must be none)
 
 
 class ReplayBot:
@@ -291,6 +299,8 @@ class ReplayBot:
                         st.longest_gap_s = max(st.longest_gap_s, gap)
                 st.snapshots += 1
                 st.snapshot_times.append(now)
+                if not _finite(msg):
+                    st.nonfinite += 1
                 self._observe(now, msg)
             elif isinstance(msg, Pong):
                 self.stats.rtt.append(now - msg.client_time)
