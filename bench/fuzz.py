@@ -37,6 +37,7 @@ from pliant.shared.protocol import Hello, Ping, Upstream, Welcome, decode, encod
 ROOM = "fuzz"
 PACE_S = 1.0 / 150.0  # [s] between an attacker's frames: under the frame rate limit
 BEFORE_S = 4.0  # [s] of the witness's play before the attack (its fidelity "before")
+START_TIMEOUT_S = 180.0  # [s] a server process on a busy machine may take this long to start
 
 
 @dataclass
@@ -132,14 +133,15 @@ async def fuzz(
                 raise ConfigError(f"cannot create room {ROOM!r}: {r.status_code} {r.text}")
         witness = ReplayBot(ws, stream, "witness")
         play = asyncio.create_task(witness.run(24 * 3600.0))
-        deadline = time.monotonic() + 180.0  # the join, then its "before" fidelity
-        while (
-            witness.stats.joined_at is None
-            or witness.clock() < witness.stats.joined_at + before_s
-            or len(witness.stats.fidelity) < 2
+        deadline = time.monotonic() + 180.0  # the join, then its "before" window
+        while witness.stats.joined_at is None or witness.clock() < (
+            witness.stats.joined_at + before_s
         ):
             if play.done() or time.monotonic() > deadline:
                 raise ConfigError(f"the witness did not play: {witness.stats.errors}")
+            await asyncio.sleep(0.05)
+        settle = time.monotonic() + 30.0  # a fidelity sample before, where the room allows
+        while not witness.stats.fidelity and time.monotonic() < settle and not play.done():
             await asyncio.sleep(0.05)
         rss_before = await _rss(client)
         attack_start = witness.clock()
@@ -176,6 +178,7 @@ async def fuzz(
             "errors": st.errors,
             "reconnects": st.reconnects,
             "fidelity_before_rad": float(np.mean(before)) if before else None,
+            "unaligned_windows": st.unaligned,
             "fidelity_during_rad": float(np.mean(during)) if during else None,
             "fidelity_series": [(t - attack_start, e) for t, e in st.fidelity],
         },
@@ -193,7 +196,7 @@ def run(out_dir: Path, messages: int, server: str | None = None, seed: int = 0) 
         rep = asyncio.run(fuzz(server, messages, seed))
         rep["crashes"] = int(rep["healthz_after"] != 200)
     else:
-        with ServerProcess() as srv:
+        with ServerProcess(timeout=START_TIMEOUT_S) as srv:
             rep = asyncio.run(fuzz(srv.url, messages, seed))
             assert srv.proc is not None
             alive = srv.proc.poll() is None
