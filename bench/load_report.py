@@ -166,6 +166,8 @@ def report(run: LoadRun) -> dict[str, Any]:
             "realtime_factor_median": float(np.median(rtf)) if rtf else None,
             "tick_lateness_p99_ms": _ms(bucket_quantile(lateness, 0.99)),
             "tick_lateness_p999_ms": _ms(late_p999),
+            # past the histogram's last bucket (50 ms): the figure is only a lower bound
+            "tick_lateness_p999_beyond_buckets": late_p999 == math.inf,
             "cpu_pct_mean": float(np.mean(cpu)) if cpu else None,
             "rss_mb_start": _mb(first),
             "rss_mb_end": _mb(last),
