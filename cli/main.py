@@ -33,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.register(sub)
     # imported eagerly: a missing dependency is an install error, said at once, never a
     # subcommand that silently disappears from --help
-    for name in ("server", "client", "bot", "demo", "avatar"):
+    for name in ("server", "client", "bot", "demo", "avatar", "record", "load", "fuzz"):
         module = importlib.import_module(f"pliant.cli.{name}")
         module.register(sub)
     return parser

@@ -33,6 +33,8 @@ from pliant.server.config import RoomConfig, ServerConfig
 from pliant.server.gate import ConnectionGate
 from pliant.server.gcwatch import GC_PAUSES
 from pliant.server.metrics import render
+from pliant.server.process_metrics import process_metrics
+from pliant.server.recording_api import add_recording_routes
 from pliant.server.reports import FailureLog, ResetReport
 from pliant.server.room import Room
 from pliant.server.session import TRANSPORT_KEY, AvatarCache, Session
@@ -255,6 +257,7 @@ def create_app(
         yield
         if agones:
             await agones.stop()
+        await asyncio.to_thread(recordings.stop_all)
         await server.shutdown()
 
     app = FastAPI(
@@ -300,6 +303,7 @@ def create_app(
         for hub in server.hubs.values():  # the latest resets, by reason
             hub.resets.report(hub.room, clock())
         text = render(((n, h.room.metrics) for n, h in server.hubs.items()), GC_PAUSES)
+        text += process_metrics()
         return PlainTextResponse(text, media_type="text/plain; version=0.0.4")
 
     @app.get("/rooms")
@@ -350,6 +354,8 @@ def create_app(
             raise HTTPException(404, f"room {name!r} has no such token (or it expired)")
         await server.revoked(hub, token)
         return Response(status_code=204)
+
+    recordings = add_recording_routes(app, server, need_admin)
 
     @app.websocket("/ws/{name}")
     async def ws(websocket: WebSocket, name: str) -> None:
