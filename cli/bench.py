@@ -23,6 +23,14 @@ def register(sub: Any) -> None:
     c.add_argument("--no-frames", action="store_true", help="skip the rendered pictures")
     c.set_defaults(run=_contact)
 
+    mo = bs.add_parser("motion", help="real clips with the floor: tracking, feet, flips")
+    mo.add_argument("--out", type=Path, default=Path("out/motion"))
+    mo.add_argument("--clip", type=Path, action="append", default=[], help="BVH or DeepMimic")
+    mo.add_argument("--only", action="store_true", help="run the --clip files alone")
+    mo.add_argument("--seconds", type=float, default=None, help="cap each clip [s]")
+    mo.add_argument("--no-frames", action="store_true", help="skip the rendered pictures")
+    mo.set_defaults(run=_motion)
+
     tb = bs.add_parser("tables", help="print the README's tables from the benchmarks' JSON files")
     tb.add_argument("--out", type=Path, default=Path("out"))
     tb.set_defaults(run=_tables)
@@ -49,6 +57,24 @@ def _tracking(args: argparse.Namespace) -> int:
     report = run(args.out, args.hand_speed)
     _table(report["methods"], ["lag_ms", "overshoot_deg", "settle_s", "rms_deg"])
     print(f"wrote {args.out / 'tracking.json'} and {args.out / 'tracking.png'}")
+    return 0
+
+
+def _motion(args: argparse.Namespace) -> int:
+    from pliant.bench.motion import default_clips, file_clip, run
+    from pliant.shared.errors import ConfigError
+
+    for p in args.clip:
+        if not p.is_file():
+            raise ConfigError(f"--clip {p}: no such file")
+    clips = ([] if args.only else default_clips()) + [file_clip(p) for p in args.clip]
+    report = run(args.out, clips, args.seconds, frames=not args.no_frames)
+    cols = ["resets", "ff_clamped_steps", "fidelity_rad_rms", "rms_deg", "max_deg"]
+    cols += ["max_target_jump_rad", "sole_min_mm", "sole_max_mm", "slip_mm_s", "target_slip_mm_s"]
+    for name, methods in report["clips"].items():
+        print(f"\n{name}")
+        _table(methods, cols)
+    print(f"\nwrote {args.out / 'motion.json'} and {args.out / 'motion.png'}")
     return 0
 
 
