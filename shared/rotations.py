@@ -141,6 +141,28 @@ def _wrap(x: Array) -> Array:
     return out
 
 
+def _alternate(angles: Array) -> Array:
+    """The other Euler branch (bones, 2 or 3): (a + pi, pi - b[, c + pi])."""
+    out = angles + np.pi
+    out[:, 1] = np.pi - angles[:, 1]
+    return out
+
+
+def _excess(x: Array, lo: Array, hi: Array) -> Array:
+    """How far [rad] each angle lies outside its range (0 inside)."""
+    out: Array = np.maximum(np.maximum(lo - x, x - hi), 0.0)
+    return out
+
+
+def _nearest_in_range(x: Array, lo: Array, hi: Array) -> Array:
+    """Each angle's representative among x, x +- 2 pi that lies nearest its range [lo, hi]."""
+    cands = np.stack([x, x - 2 * np.pi, x + 2 * np.pi])  # (3, ...)
+    ex = np.stack([_excess(c, lo, hi) for c in cands])
+    pick = np.argmin(ex, axis=0)  # the first (x itself) on a tie
+    out: Array = np.take_along_axis(cands, pick[None], axis=0)[0]
+    return out
+
+
 class EulerBatch:
     """euler_from_quat for many bones at once, each with its own axes (vectorised).
 
@@ -152,12 +174,14 @@ class EulerBatch:
     def __init__(self, axes: list[str]) -> None:
         self.axes = axes
         rows_i, rows_j, rows_k, sign, pick, bone_of = [], [], [], [], [], []
-        twist_bones, twist_comp, twist_pos, triples = [], [], [], []
+        twist_bones, twist_comp, twist_pos, triples, pairs = [], [], [], [], []
         pos = 0
         for b, ax in enumerate(axes):
             euler_from_quat(ax, IDENTITY)  # validates
             if len(ax) == 3:
                 triples.append(pos)
+            if len(ax) == 2:
+                pairs.append(pos)
             if len(ax) == 1:
                 twist_bones.append(b)
                 twist_comp.append(1 + _AXIS_INDEX[ax])
@@ -177,6 +201,7 @@ class EulerBatch:
                 pos += 1
         self.size = pos
         self._triples = np.array(triples, dtype=np.int64)  # first output index of 3-angle bones
+        self._pairs = np.array(pairs, dtype=np.int64)  # and of 2-angle bones
         self._i, self._j, self._k = np.array(rows_i), np.array(rows_j), np.array(rows_k)
         self._e = np.array(sign)
         self._which = np.array([p[0] for p in pick])
@@ -187,29 +212,54 @@ class EulerBatch:
         self._tp = np.array(twist_pos, dtype=np.int64)
 
     def closest(self, angles: Array, near: Array, unwrap: Array | None = None) -> Array:
-        """Pick, per three-angle bone, the Euler branch closest to `near`.
+        """Pick, per bone of two or three angles, the Euler branch closest to `near`.
 
         A rotation has two Tait-Bryan decompositions, (a, b, c) and
-        (a + pi, pi - b, c + pi); following a motion means staying on one.
+        (a + pi, pi - b, c + pi); following a motion means staying on one. A
+        two-angle bone (its third angle dropped) has the same two, less c: both
+        keep the direction of the dropped axis (the bone's twist axis).
         Angles come back in [-pi, pi], except where `unwrap` (bool, size,)
-        is set: those (unlimited hinges) continue from `near` without a jump.
+        is set: those continue from `near` without a jump.
         """
         out = angles.copy()
-        t = self._triples
-        if t.size:
-            a, b, c = angles[t], angles[t + 1], angles[t + 2]
-            alt = np.stack([a + np.pi, np.pi - b, c + np.pi], axis=1)
-            cur = np.stack([a, b, c], axis=1)
-            ref = np.stack([near[t], near[t + 1], near[t + 2]], axis=1)
+        for rows in self._branch_rows():
+            cur = angles[rows]
+            alt = _alternate(cur)
+            ref = near[rows]
             d_cur = np.abs(_wrap(cur - ref)).sum(axis=1)
             d_alt = np.abs(_wrap(alt - ref)).sum(axis=1)
             use = d_alt < d_cur
-            chosen = np.where(use[:, None], alt, cur)
-            out[t], out[t + 1], out[t + 2] = chosen[:, 0], chosen[:, 1], chosen[:, 2]
+            out[rows[use]] = alt[use]
         result: Array = _wrap(out)
         if unwrap is not None:
             result[unwrap] = near[unwrap] + _wrap(out[unwrap] - near[unwrap])
         return result
+
+    def _branch_rows(self) -> list[npt.NDArray[np.int64]]:
+        """Output indices (bones, 3) of the three-angle bones and (bones, 2) of the two-angle."""
+        t, p = self._triples, self._pairs
+        return [
+            r
+            for r in (np.stack([t, t + 1, t + 2], axis=1), np.stack([p, p + 1], axis=1))
+            if r.size
+        ]
+
+    def least_violation(self, angles: Array, lo: Array, hi: Array) -> Array:
+        """The decomposition that lies nearest to the ranges [lo, hi] (size,) [rad].
+
+        Each angle takes its 2 pi representative nearest its range; each bone
+        of two or three angles the Euler branch whose angles then lie outside
+        their ranges by the least in total (the current one on a tie).
+        Infinite bounds (the root) leave angles in [-pi, pi].
+        """
+        out = _nearest_in_range(angles, lo, hi)
+        for rows in self._branch_rows():
+            cur = out[rows]
+            alt = _nearest_in_range(_wrap(_alternate(angles[rows])), lo[rows], hi[rows])
+            worse = _excess(cur, lo[rows], hi[rows]).sum(axis=1)
+            use = _excess(alt, lo[rows], hi[rows]).sum(axis=1) < worse
+            out[rows[use]] = alt[use]
+        return out
 
     def __call__(self, quats: Array) -> Array:
         """quats (B, 4) -> angles (size,) [rad]."""

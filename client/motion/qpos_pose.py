@@ -22,21 +22,39 @@ Array = npt.NDArray[np.float64]
 
 
 def pose_to_qpos(avatar: AvatarModel, pose: Pose, near: Array | None = None) -> Array:
-    """Joint targets (nv,) for a pose, clamped to the avatar's joint ranges.
+    """Joint targets (nv,) for a pose, within the avatar's joint ranges.
 
-    near: the previous targets (nv,), when following a motion: each
-    bone's Euler angles then stay on the branch closest to them, and the
-    unlimited root hinges unwrap instead of jumping by 2 pi.
+    near: the previous targets (nv,), when following a motion: each bone's
+    Euler angles then stay on the branch closest to them and every hinge
+    continues from them without a 2 pi jump (see `pose_angles`).
+    """
+    return avatar.clamp(pose_angles(avatar, pose, near))
+
+
+def pose_angles(avatar: AvatarModel, pose: Pose, near: Array | None = None) -> Array:
+    """Joint coordinates (nv,) of a pose before the joint ranges apply [m | rad].
+
+    Without `near`, each limited hinge takes the 2 pi representative of its
+    angle nearest to its range (so an angle just past -180 deg outside a
+    range ending at -110 deg means -110, not the other limit), and each
+    three-hinge bone the Euler branch that violates its ranges least.
+    With `near` (the previous unclamped coordinates of a motion), each
+    bone stays on the branch nearest them and every hinge unwraps from them:
+    the result is continuous in time, and so is its clamp to the ranges,
+    which only ever stops a hinge at the limit it crossed.
     """
     bones = avatar.description.skeleton.names
     quats = np.array([pose.rotation(b) for b in bones])
     q = np.empty(avatar.nv)
     q[:3] = pose.root_position - np.asarray(avatar.description.skeleton.bone("hips").offset)
     angles = avatar.euler(quats)
+    lo, hi = avatar.limits
     if near is not None:
-        angles = avatar.euler.closest(angles, near[3:], avatar.unlimited_hinges)
+        angles = avatar.euler.closest(angles, near[3:], np.ones(angles.size, dtype=bool))
+    else:
+        angles = avatar.euler.least_violation(angles, lo[3:], hi[3:])
     q[3:] = angles
-    return avatar.clamp(q)
+    return q
 
 
 def bone_hinges(avatar: AvatarModel) -> list[tuple[str, str, list[int]]]:
