@@ -39,8 +39,15 @@ import numpy.typing as npt
 from pliant.shared.anthropometry import segment_masses
 from pliant.shared.config import GainConfig
 from pliant.shared.errors import ConfigError, SkeletonError
-from pliant.shared.gains import avatar_gains
-from pliant.shared.joints import AXES, ROOT_HINGES, ROOT_SLIDES, hinges_of, joint_name
+from pliant.shared.gains import avatar_gains, joint_inertia
+from pliant.shared.joints import (
+    AXES,
+    ROOT_DOFS,
+    ROOT_HINGES,
+    ROOT_SLIDES,
+    hinges_of,
+    joint_name,
+)
 from pliant.shared.rotations import EulerBatch
 from pliant.shared.skeleton import Bone, Skeleton, default_skeleton
 
@@ -58,6 +65,15 @@ CONTACT_SOLIMP = (0.95, 0.99, 0.001, 0.5, 2.0)
 #: which costs Newton iterations and adds a disturbance the contact-free tracking
 #: simulation knows nothing of. A foot pushed further in meets the floor as before.
 FOOT_MARGIN = -0.001
+#: Feedforward bounds (see `_torque_limit`): angular acceleration [rad/s^2] of a joint's
+#: moved inertia, linear acceleration [m/s^2] of the whole body, and the tracking
+#: error [rad, m] at the tracking gains that a client may ask for. Above what any clip
+#: needs (`pliant bench motion`, `ff_clamped_steps`), so that free motion is never
+#: clamped.
+ANGULAR_ACCEL_LIMIT = 20000.0
+ROOT_ACCEL_LIMIT = 300.0
+TRACKING_ERROR_LIMIT = 0.15
+TRACKING_SLIDE_LIMIT = 0.01
 _DIGITS = 6  # rounding of every number written into the model
 
 
@@ -386,11 +402,30 @@ def moved_inertia(model: mujoco.MjModel) -> Array:
     return out
 
 
-def _torque_limit(model: mujoco.MjModel, inertia: Array, total_mass: float) -> Array:
-    """A generous bound: 20000 rad/s^2 on the moved inertia plus the subtree's full weight lever."""
+def _torque_limit(
+    model: mujoco.MjModel,
+    inertia: Array,
+    total_mass: float,
+    groups: list[str],
+    kp_track: Array,
+) -> Array:
+    """Bound (nv,) on the feedforward [N for the root slides, N m for every hinge].
+
+    The feedforward is what the tracking simulation's servo needs, so the bound
+    follows its gains: kp_track (nv,) times the tracking error it may reach
+    (TRACKING_ERROR_LIMIT [rad], TRACKING_SLIDE_LIMIT [m] at the root), which
+    covers a sole meeting the floor, whose reaction the servo fights at x1000
+    gains, on top of ANGULAR_ACCEL_LIMIT on the joint's moved inertia and the
+    subtree's whole weight on its lever. The inertia is the one the gains use (a
+    ball joint's largest, `joint_inertia`): a hinge that twists at T pose swings
+    the limb once the arm is raised. Root slides: ROOT_ACCEL_LIMIT on the whole
+    mass plus its weight.
+    """
     g = 9.81
-    lim = 20000.0 * inertia
-    lim[:3] = total_mass * (300.0 + g)  # root slides [N]
+    shared = inertia.copy()
+    shared[ROOT_DOFS:] = joint_inertia(inertia[ROOT_DOFS:], groups[ROOT_DOFS:])
+    lim = ANGULAR_ACCEL_LIMIT * shared
+    lim[:3] = total_mass * (ROOT_ACCEL_LIMIT + g)  # root slides [N]
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     for j in range(3, model.nv):
@@ -404,6 +439,8 @@ def _torque_limit(model: mujoco.MjModel, inertia: Array, total_mass: float) -> A
             if _is_descendant(model, b, body):
                 lever += model.body_mass[b] * float(np.linalg.norm(data.xipos[b] - anchor))
         lim[j] += g * lever
+    lim[:3] += kp_track[:3] * TRACKING_SLIDE_LIMIT
+    lim[3:] += kp_track[3:] * TRACKING_ERROR_LIMIT
     return np.round(lim, 3)
 
 
@@ -427,7 +464,8 @@ def build_avatar(
     spec, dofs = _build_spec(desc, kp, kv)
     mjcf = spec.to_xml()
     model = mujoco.MjModel.from_xml_string(mjcf)
-    limit = _torque_limit(model, inertia, desc.total_mass)
+    groups = [d.bone for d in dofs]
+    limit = _torque_limit(model, inertia, desc.total_mass, groups, kp * cfg.tracking_scale)
     bodies = tuple(model.body(i).name for i in range(1, model.nbody))
     digest = hashlib.sha256(mjcf.encode()).hexdigest()
     return AvatarModel(desc, mjcf, digest, tuple(dofs), kp, kv, inertia, limit, bodies, cfg)
