@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -41,9 +42,17 @@ Array = npt.NDArray[np.float64]
 #: pybullet's global scale for humanoid.urdf.
 URDF_SCALE = 0.25
 FRAME_SIZE = 44
-#: Largest accepted |norm - 1| of a quaternion in the file (it is renormalised):
-#: pybullet's own punch clip has neck quaternions of norm down to 0.917.
+#: Largest |norm - 1| of a quaternion in the file renormalised without a word:
+#: pybullet's own punch clip has neck quaternions of norm down to 0.917. Beyond it
+#: the quaternion is still renormalised (a stock clip of the same collection has hip
+#: quaternions of norm down to 0.58, smooth once normalised), with a warning that
+#: counts them; only a norm under QUAT_MIN_NORM (zero: no rotation at all) is refused.
 QUAT_TOLERANCE = 0.1
+QUAT_MIN_NORM = 1e-6
+
+
+class UnnormalisedWarning(UserWarning):
+    """A clip's quaternions were far from unit length and were renormalised."""
 
 # name, parent, offset from the parent's joint (URDF units, y up), first column,
 # kind ("q": quaternion, "z": an angle about the joint's z), Pliant bone.
@@ -125,13 +134,19 @@ def _parse(text: str, source: str) -> tuple[Array, bool]:
         if kind != "q":
             continue
         norms = np.linalg.norm(table[:, col : col + 4], axis=1)
-        bad = np.abs(norms - 1.0) > QUAT_TOLERANCE
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise MotionError(
-                f"frame {i}: {name} rotation is not a unit quaternion (norm {norms[i]:.4f})",
-                source,
-                line(i),
+        zero = norms < QUAT_MIN_NORM
+        if zero.any():
+            i = int(np.argmax(zero))
+            raise MotionError(f"frame {i}: {name} rotation is a zero quaternion", source, line(i))
+        far = np.abs(norms - 1.0) > QUAT_TOLERANCE
+        if far.any():
+            warnings.warn(
+                UnnormalisedWarning(
+                    f"{source}: {name} rotation renormalised in {int(far.sum())} frames "
+                    f"(norms {norms[far].min():.3f} to {norms[far].max():.3f}, first in frame "
+                    f"{int(np.argmax(far))})"
+                ),
+                stacklevel=2,
             )
     loop = data.get("Loop")
     return table, loop is True or (isinstance(loop, str) and loop.lower() == "wrap")

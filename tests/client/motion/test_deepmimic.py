@@ -8,7 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pliant.client.motion.deepmimic import MAPPING, deepmimic_source, load_deepmimic
+from pliant.client.motion.deepmimic import (
+    MAPPING,
+    UnnormalisedWarning,
+    deepmimic_source,
+    load_deepmimic,
+)
 from pliant.client.motion.fk import clip_joint_positions, clip_tip_positions
 from pliant.client.motion.pose import Clip, compose_world
 from pliant.client.motion.quat_batch import qmul
@@ -237,13 +242,29 @@ def test_nan_and_non_numbers(tmp_path: Path) -> None:
     assert e.line == FIRST_FRAME_LINE and "'high' is not a number" in str(e)
 
 
-def test_non_unit_quaternion(tmp_path: Path) -> None:
-    frames = [frame(), frame(left_ankle=[2.0, 0.0, 0.0, 0.0])]
-    e = error(tmp_path, text(frames))
-    assert e.line == FIRST_FRAME_LINE + 1 and "left_ankle" in str(e) and "2.0000" in str(e)
-    ok = [frame(left_ankle=[1.02, 0.0, 0.0, 0.0])]  # small drift is renormalised
+def test_an_unnormalised_file_loads_renormalised_with_a_count_in_a_warning(
+    tmp_path: Path,
+) -> None:
+    # as a stock clip of the collection: hip quaternions of norm down to 0.58 over 13 frames
+    bent = np.array([np.cos(0.3), 0.0, np.sin(0.3), 0.0])
+    frames = [frame(right_hip=list(bent)) for _ in range(20)]
+    for i, k in enumerate(range(4, 17)):
+        frames[k] = frame(right_hip=list(bent * (0.58 + 0.01 * i)))
+    with pytest.warns(UnnormalisedWarning, match=r"right_hip rotation renormalised in 13 frames"):
+        clip = load_text(tmp_path, text(frames))
+    np.testing.assert_allclose(np.linalg.norm(clip.rotations, axis=-1), 1.0)
+    # normalised, the scaled frames are the same rotation as the others
+    k = clip.bones.index("rightUpperLeg")
+    np.testing.assert_allclose(np.abs(clip.rotations[:, k] @ clip.rotations[0, k]), 1.0)
+    ok = [frame(left_ankle=[1.02, 0.0, 0.0, 0.0])]  # small drift: renormalised, no word
     clip = load_text(tmp_path, text(ok))
     np.testing.assert_allclose(np.linalg.norm(clip.rotations, axis=-1), 1.0)
+
+
+def test_a_zero_quaternion_is_refused(tmp_path: Path) -> None:
+    frames = [frame(), frame(left_ankle=[0.0, 0.0, 0.0, 0.0])]
+    e = error(tmp_path, text(frames))
+    assert e.line == FIRST_FRAME_LINE + 1 and "left_ankle" in str(e) and "zero" in str(e)
 
 
 def test_structure_errors(tmp_path: Path) -> None:
