@@ -239,9 +239,7 @@ class EulerBatch:
         """Output indices (bones, 3) of the three-angle bones and (bones, 2) of the two-angle."""
         t, p = self._triples, self._pairs
         return [
-            r
-            for r in (np.stack([t, t + 1, t + 2], axis=1), np.stack([p, p + 1], axis=1))
-            if r.size
+            r for r in (np.stack([t, t + 1, t + 2], axis=1), np.stack([p, p + 1], axis=1)) if r.size
         ]
 
     def least_violation(self, angles: Array, lo: Array, hi: Array) -> Array:

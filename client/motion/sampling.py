@@ -6,7 +6,8 @@ import numpy as np
 import numpy.typing as npt
 
 from pliant.client.motion.pose import MotionSource
-from pliant.client.motion.qpos_pose import pose_to_qpos
+from pliant.client.motion.qpos_pose import pose_angles
+from pliant.client.motion.soles import FloorFit
 from pliant.shared.avatar import AvatarModel
 
 Array = npt.NDArray[np.float64]
@@ -15,10 +16,14 @@ Array = npt.NDArray[np.float64]
 class TargetStream:
     """Samples a MotionSource at a fixed step into joint targets (nv,) and velocities (nv,).
 
-    Each sample stays on the Euler branch nearest the previous one, and
-    unlimited hinges (the root's yaw, pitch, roll) unwrap, so that a turn
-    through +/-180 deg does not make the servo spin the other way round.
-    Velocities are central differences over one step. Stepping forward one
+    Each sample stays on the Euler branch nearest the previous one and every
+    hinge unwraps from it (`pose_angles`), before the joint ranges clamp it:
+    a turn through +/-180 deg does not make the servo spin the other way
+    round, and a hinge held at a limit stays at that limit however far past
+    it the performer goes (it never jumps to the opposite one). Velocities
+    are central differences over one step of the clamped targets. The root
+    height rests the avatar's colliders on the floor (`FloorFit`): soles near
+    it on it, nothing inside it. Stepping forward one
     step at a time costs one new sample per step.
     """
 
@@ -27,10 +32,14 @@ class TargetStream:
         self.avatar = avatar
         self.timestep = timestep
         self.t0 = t0
-        self._window: tuple[float, Array, Array, Array] | None = None  # t, q(t-h), q(t), q(t+h)
+        self.floor = FloorFit(avatar)
+        # t, then q(t-h), q(t), q(t+h) unclamped
+        self._window: tuple[float, Array, Array, Array] | None = None
 
     def _sample(self, t: float, near: Array | None) -> Array:
-        return pose_to_qpos(self.avatar, self.source.pose_at(self.t0 + t), near)
+        q = pose_angles(self.avatar, self.source.pose_at(self.t0 + t), near)
+        q[2] += self.floor.shift(self.avatar.clamp(q))
+        return q
 
     def at(self, t: float) -> tuple[Array, Array]:
         """Target and target velocity at time t [s] (relative to the stream's start)."""
@@ -44,7 +53,8 @@ class TargetStream:
             qa = self._sample(t - h, q)
         qb = self._sample(t + h, q)
         self._window = (t, qa, q, qb)
-        return q.copy(), (qb - qa) / (2 * h)
+        clamp = self.avatar.clamp
+        return clamp(q), (clamp(qb) - clamp(qa)) / (2 * h)
 
     def at_step(self, k: int) -> tuple[Array, Array]:
         return self.at(k * self.timestep)

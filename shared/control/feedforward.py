@@ -5,10 +5,12 @@ simulation, the torque is
 
     tau = ID_main(q, v, (v_next - v) / h) - PD_main(q, v)
 
-where ID_main is MuJoCo's inverse dynamics (`mj_inverse`) on a contact-free
-copy of the *main* model, with the `invdiscrete` flag so that it inverts the
-`discrete` integrator's implicit PD exactly, and PD_main the main servo's
-explicit force. Applied in the main simulation together with its own PD,
+where ID_main is MuJoCo's inverse dynamics (`mj_inverse`) on a copy of the
+*main* model that holds, like the tracking simulation, the avatar and the
+floor (`floor_model`; the floor's reaction to the step is then left out of
+tau, since the main simulation's floor supplies it), with the `invdiscrete`
+flag so that it inverts the `discrete` integrator's implicit PD exactly, and
+PD_main the main servo's explicit force. Applied in the main simulation together with its own PD,
 the main simulation then takes exactly the tracking simulation's step when
 it is in the same state (checked to ~1e-12 rad).
 
@@ -38,18 +40,18 @@ from pliant.shared.avatar import AvatarModel
 from pliant.shared.config import check_k_stiff
 from pliant.shared.control.pd import pd_force
 from pliant.shared.control.servo import set_servo_gains
+from pliant.shared.control.tracking import floor_model
 from pliant.shared.gains import stiffened
 
 Array = npt.NDArray[np.float64]
 
 
 class FeedforwardSolver:
-    """Owns a contact-free copy of the main model used for inverse dynamics."""
+    """Owns a copy of the main model (the avatar on the floor) used for inverse dynamics."""
 
     def __init__(self, avatar: AvatarModel) -> None:
         self.avatar = avatar
-        self.model = mujoco.MjModel.from_xml_string(avatar.mjcf)
-        self.model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+        self.model = floor_model(avatar)
         self.model.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_INVDISCRETE)
         self.data = mujoco.MjData(self.model)
         self._k_stiff = 0.0

@@ -1,8 +1,24 @@
-"""The tracking simulation: one avatar, no contact, high-gain implicit PD.
+"""The tracking simulation: one avatar on the room's floor, high-gain implicit PD.
 
 It answers one question per step: how does the avatar move when it follows
 the performer as quickly as the tracking gains allow? Its realised motion is
-what the main simulation reproduces in free space (feedforward.py).
+what the main simulation reproduces away from other avatars and props
+(feedforward.py).
+
+It sees the floor (the scene's own, `floor_model`) and nothing else: the
+ground's reaction is then part of the step the feedforward reproduces, and
+the main simulation, whose floor pushes the same way in the same state,
+follows it with the floor as closely as without (`pliant bench motion`:
+1e-8 rad RMS on the bundled walk, dance and run; 0.02 to 0.08 before, when
+the tracker held the feet where the main floor stopped them).
+
+Its own body does not collide with itself here, though it does in the main
+simulation: real clips put a hand 10 cm inside the hips (the CMU clip), and
+a tracker at x1000 gains pressed against its own body gave the main
+simulation torques it could not reproduce open-loop (563 resets over that
+clip, measured). Without, such a target is one more contact the main
+simulation yields to (0 resets; 0.03 to 0.07 rad RMS apart on the clips
+whose targets touch the own body: the punch, the CMU clip).
 """
 
 from __future__ import annotations
@@ -16,6 +32,7 @@ import numpy.typing as npt
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.control.servo import set_servo_gains
 from pliant.shared.gains import tracking_gains
+from pliant.shared.room.scene import Scene, add_scene
 
 Array = npt.NDArray[np.float64]
 
@@ -30,8 +47,17 @@ class TrackingStep:
     q_next: Array
 
 
+def floor_model(avatar: AvatarModel) -> mujoco.MjModel:
+    """The avatar alone on the room's floor (an empty scene: floor and light, no props)."""
+    spec = avatar.spec()
+    for g in spec.geoms:
+        g.conaffinity = 0  # the floor (contype and conaffinity 1) touches them, nothing else
+    add_scene(spec, Scene())
+    return spec.compile()
+
+
 class TrackingSimulation:
-    """Owns a contact-free MjModel/MjData of one avatar at the tracking gains.
+    """Owns an MjModel/MjData of one avatar on the floor at the tracking gains.
 
     Args:
         avatar: the built avatar.
@@ -43,8 +69,7 @@ class TrackingSimulation:
     def __init__(self, avatar: AvatarModel, *, use_target_velocity: bool = False) -> None:
         self.avatar = avatar
         self.use_target_velocity = use_target_velocity
-        self.model = mujoco.MjModel.from_xml_string(avatar.mjcf)
-        self.model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+        self.model = floor_model(avatar)
         self.kp, self.kv = tracking_gains(avatar.kp, avatar.kv, avatar.gains.tracking_scale)
         set_servo_gains(self.model, slice(None), self.kp, self.kv)
         self.data = mujoco.MjData(self.model)

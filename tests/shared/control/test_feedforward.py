@@ -9,12 +9,13 @@ from pliant.shared.avatar import AvatarModel
 from pliant.shared.control.feedforward import FeedforwardSolver
 from pliant.shared.control.servo import set_servo_gains
 from pliant.shared.control.tracker import PliantTracker
+from pliant.shared.control.tracking import floor_model
 from pliant.shared.gains import stiffened
 
 
 def _free_main(avatar: AvatarModel, k_stiff: float = 1.0) -> tuple[mujoco.MjModel, mujoco.MjData]:
-    m = mujoco.MjModel.from_xml_string(avatar.mjcf)
-    m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    """A main model as the tracking simulation sees the world: the avatar on the floor."""
+    m = floor_model(avatar)
     kp, kv = stiffened(avatar.kp, avatar.kv, k_stiff)
     set_servo_gains(m, slice(None), kp, kv)
     return m, mujoco.MjData(m)
@@ -29,10 +30,11 @@ def _targets(avatar: AvatarModel, n: int) -> np.ndarray:
 
 
 def test_one_step_from_the_same_state_is_reproduced_exactly(avatar: AvatarModel) -> None:
-    # from identical states, one main step lands on the tracking step
+    # from identical states, one main step lands on the tracking step, floor contacts
+    # included (the root's targets move it 5 cm up and down: the feet meet the floor)
     tracker = PliantTracker(avatar)
     m, d = _free_main(avatar, 3.0)
-    worst = 0.0
+    worst, touched = 0.0, 0
     for target in _targets(avatar, 300):
         q, v = tracker.tracking.data.qpos.copy(), tracker.tracking.data.qvel.copy()
         rec = tracker.step(target, k_stiff=3.0)
@@ -40,6 +42,8 @@ def test_one_step_from_the_same_state_is_reproduced_exactly(avatar: AvatarModel)
         d.ctrl[:], d.qfrc_applied[:] = target, rec.torque
         mujoco.mj_step(m, d)
         worst = max(worst, float(np.abs(d.qvel - tracker.tracking.data.qvel).max()))
+        touched = max(touched, int(d.ncon))
+    assert touched > 0
     assert worst < 1e-8
 
 

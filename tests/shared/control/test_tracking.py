@@ -67,6 +67,9 @@ def _fidelity(avatar: AvatarModel, motion: object, seconds: float) -> float:
     sim.add_avatar(AvatarEntry(1, avatar, Method.PLIANT))
     sim.model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)  # free space
     drv = MethodDriver(avatar, Method.PLIANT, motion, TIMESTEP)  # type: ignore[arg-type]
+    assert drv.tracker is not None
+    for model in (drv.tracker.tracking.model, drv.tracker.solver.model):  # free space too
+        model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
     sim.reset_avatar(1, drv.initial_qpos)
     sq, n = 0.0, 0
     for _ in range(round(seconds / TIMESTEP)):
