@@ -37,6 +37,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pliant.client.driver import MethodDriver
+from pliant.client.motion.pose import MotionSource
 from pliant.client.sources import make_source
 from pliant.server.simulation import MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel, build_avatar
@@ -134,14 +135,25 @@ class Trace:
 def run_clip(
     avatar: AvatarModel, spec: str, method: Method, seconds: float | None = None
 ) -> tuple[dict[str, Any], Trace, MainSimulation]:
-    """Run one clip once through under one method; -> metrics, trace, the simulation."""
-    h = TIMESTEP
+    """Run one clip (a `make_source` spec) once through, or for at most `seconds`."""
     source = make_source(spec, avatar, loop=False)
+    capped = source.duration if seconds is None else min(seconds, source.duration)
+    return run_source(avatar, source, method, capped)
+
+
+def run_source(
+    avatar: AvatarModel, source: MotionSource, method: Method, seconds: float | None = None
+) -> tuple[dict[str, Any], Trace, MainSimulation]:
+    """Run a source for its duration (or `seconds`: a source holds its last pose) under
+    one method. -> the metrics (see the module doc), the trace, the main simulation."""
+    h = TIMESTEP
     sim = MainSimulation(Scene(), h)
     idx = sim.add_avatar(AvatarEntry(1, avatar, method))
     drv = MethodDriver(avatar, method, source, h, use_target_velocity=USE_TARGET_VELOCITY)
     sim.reset_avatar(1, drv.initial_qpos)
-    duration = source.duration if seconds is None else min(seconds, source.duration)
+    duration = source.duration if seconds is None else seconds
+    if not np.isfinite(duration):
+        raise ValueError("a source without an end needs `seconds`")
     n = max(1, round(duration / h))
     m = sim.model
     feet = _Feet.of(m, idx.entry.prefix)

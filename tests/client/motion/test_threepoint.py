@@ -196,7 +196,9 @@ def test_motion_feeds_target_stream(avatar: AvatarModel) -> None:
     for k in range(0, 200, 7):
         q, v = stream.at_step(k)
         assert np.all(np.isfinite(q)) and np.all(np.isfinite(v))
-        np.testing.assert_allclose(q, motion.qpos_at(k * 0.002), atol=1e-9)
+        want = motion.qpos_at(k * 0.002)
+        want[2] += stream.floor.shift(want)  # the stream rests the soles on the floor
+        np.testing.assert_allclose(q, want, atol=1e-9)
 
 
 def test_nan_from_the_track_raises(avatar: AvatarModel) -> None:

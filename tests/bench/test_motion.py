@@ -1,0 +1,40 @@
+"""`pliant bench motion`'s measurements on real physics: a stance, a clip with the floor."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pliant.bench.motion import run_clip, run_source
+from pliant.client.motion.scripted import Keyframe, KeyframeMotion
+from pliant.client.situations import STANCE
+from pliant.shared.avatar import AvatarModel
+from pliant.shared.config import Method
+
+
+@pytest.mark.slow
+def test_a_stance_holds_10_s_on_the_floor_without_slip(avatar: AvatarModel) -> None:
+    stance = KeyframeMotion((Keyframe(0.0, STANCE),), avatar.description.skeleton)
+    metrics, trace, _ = run_source(avatar, stance, Method.PLIANT, 10.0)
+    assert metrics["planted_fraction"] > 0.99  # both feet stand, as the input says
+    assert metrics["resets"] == 0 and metrics["ff_clamped_steps"] == 0
+    assert metrics["fidelity_rad_rms"] < 1e-3
+    assert metrics["slip_mm_s"] < 1.0  # [mm/s] mean speed of a planted foot
+    feet = np.array(trace.main_feet)  # (n, 2, 3)
+    drift = np.linalg.norm(feet[-1, :, :2] - feet[0, :, :2], axis=1)
+    assert drift.max() < 0.002  # [m] after 10 s
+    assert metrics["main_sole_min_mm"] * 1e-3 > -0.002 and metrics["main_sole_max_mm"] < 5.0
+
+
+@pytest.mark.slow
+def test_pliant_follows_its_tracking_simulation_with_the_floor_over_a_bundled_clip(
+    avatar: AvatarModel,
+) -> None:
+    metrics, _, sim = run_clip(avatar, "clip:walk", Method.PLIANT)
+    assert sim.model.ngeom > avatar.compile()[0].ngeom  # the room's floor is there
+    assert metrics["planted_fraction"] > 0.3  # the feet meet the floor
+    assert metrics["resets"] == 0 and metrics["ff_clamped_steps"] == 0
+    assert metrics["fidelity_rad_rms"] < 1e-3
+    assert metrics["rms_deg"] < 2.0 and metrics["max_deg"] < 15.0
+    assert metrics["sole_min_mm"] >= -5.0 and metrics["sole_max_mm"] <= 5.0
+    assert metrics["slip_mm_s"] <= metrics["target_slip_mm_s"] + 20.0
