@@ -130,8 +130,12 @@ class Clip:
         Catmull-Rom splines through the frames (quaternions aligned to one
         hemisphere, then renormalised): velocities stay continuous at frame
         boundaries, so a high-gain tracker sees no acceleration spikes there.
-        A looping clip carries its horizontal root displacement on from one
-        cycle to the next instead of jumping back.
+        A looping clip loops in place: the horizontal root displacement of
+        one cycle (last frame minus first) is taken off linearly over the
+        cycle, so the root comes back to where it started at every loop
+        without a jump, and an avatar stays in its room however long it
+        plays (carried on from cycle to cycle, a bot's punch had drifted
+        600 m from its spawn after three hours).
         """
         if self.n_frames == 1:
             u, i = 0.0, 0
@@ -142,9 +146,9 @@ class Clip:
             x = min(max(x, 0.0), self.n_frames - 1.0)
             i = min(int(x), self.n_frames - 2)
             u = x - i
-        cycle = 0.0
+        phase = 0.0  # [0, 1) through a looping clip's cycle
         if self.loop and self.n_frames > 1:
-            cycle = float(np.floor(t / self.frame_time / (self.n_frames - 1)))
+            phase = (i + u) / (self.n_frames - 1)
         if u == 0.0 or self.n_frames == 1:
             root = self.root_positions[i].copy()
             rots = {b: self.rotations[i, k].copy() for k, b in enumerate(self.bones)}
@@ -158,9 +162,9 @@ class Clip:
             blended = np.einsum("k,kb,kbj->bj", w, signs, quats)
             blended /= np.linalg.norm(blended, axis=1, keepdims=True)
             rots = {b: blended[k] for k, b in enumerate(self.bones)}
-        if cycle:
+        if phase:
             drift = self.root_positions[-1] - self.root_positions[0]
-            root = root + cycle * np.array([drift[0], drift[1], 0.0])
+            root = root - phase * np.array([drift[0], drift[1], 0.0])
         return Pose(root, rots)
 
 
