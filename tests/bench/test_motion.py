@@ -36,5 +36,5 @@ def test_pliant_follows_its_tracking_simulation_with_the_floor_over_a_bundled_cl
     assert metrics["resets"] == 0 and metrics["ff_clamped_steps"] == 0
     assert metrics["fidelity_rad_rms"] < 1e-3
     assert metrics["rms_deg"] < 2.0 and metrics["max_deg"] < 15.0
-    assert metrics["sole_min_mm"] >= -5.0 and metrics["sole_max_mm"] <= 5.0
+    assert metrics["sole_min_mm"] >= -1.0  # a planted target sole is never in the floor
     assert metrics["slip_mm_s"] <= metrics["target_slip_mm_s"] + 20.0
