@@ -54,6 +54,7 @@ QUAT_MIN_NORM = 1e-6
 class UnnormalisedWarning(UserWarning):
     """A clip's quaternions were far from unit length and were renormalised."""
 
+
 # name, parent, offset from the parent's joint (URDF units, y up), first column,
 # kind ("q": quaternion, "z": an angle about the joint's z), Pliant bone.
 _JOINTS: tuple[tuple[str, int, tuple[float, float, float], int, str, str], ...] = (

@@ -85,7 +85,9 @@ def test_the_bundled_dance_has_no_target_jump(avatar: AvatarModel) -> None:
     """Its right upper arm went -110 -> +100 deg in one step at 1.424 s before."""
     clip = builtin_clip("dance", avatar.description.skeleton, loop=False)
     stream = TargetStream(clip, avatar, TIMESTEP)
-    qs = np.array([stream.at_step(k)[0] for k in range(round(1.3 / TIMESTEP), round(1.6 / TIMESTEP))])
+    qs = np.array(
+        [stream.at_step(k)[0] for k in range(round(1.3 / TIMESTEP), round(1.6 / TIMESTEP))]
+    )
     assert np.abs(np.diff(qs[:, 3:], axis=0)).max() < 0.1  # [rad per 2 ms step]
     lo, hi = avatar.limits
     assert np.all(qs >= lo - 1e-12) and np.all(qs <= hi + 1e-12)
