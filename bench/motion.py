@@ -158,7 +158,6 @@ def run_source(
     m = sim.model
     feet = _Feet.of(m, idx.entry.prefix)
     ghost = mujoco.MjData(m)
-    lo, hi = avatar.torque_bounds
     tr = Trace()
     wall = 0.0
     for _ in range(n):
@@ -171,7 +170,7 @@ def run_source(
         main_q = sim.qpos(1)
         sim.step()
         wall += time.perf_counter() - t0
-        if cmd.torque is not None and bool(np.any((cmd.torque < lo) | (cmd.torque > hi))):
+        if cmd.clamped:  # the tracking torque, before the driver clamps it as the server does
             tr.clamped += 1
         tr.target.append(cmd.target)
         tr.main.append(main_q)

@@ -49,6 +49,8 @@ class StepCommand:
         target_velocity: (nv,) [rad/s | m/s].
         tracking_q: (nv,) the tracking simulation's state before the step (what the main
             simulation reproduces in free space); None unless this client tracks.
+        clamped: whether the tracking torque had to be clamped to the avatar's torque
+            bounds (the main simulation then cannot reproduce the tracking one).
     """
 
     step: int
@@ -57,6 +59,7 @@ class StepCommand:
     k_stiff: KStiff
     target_velocity: Array
     tracking_q: Array | None
+    clamped: bool = False
 
 
 def on_grid(x: Array, bits: int, field: str) -> Array:
@@ -114,15 +117,17 @@ class MethodDriver:
         velocity = on_grid(qd, e.velocity_bits, "target velocity")
         k = k_stiff_on_grid(k_stiff, e.stiffness_bits)
         torque = tracking_q = None
+        clamped = False
         if self.tracker is not None:
             tracking_q = self.tracker.tracking.data.qpos.copy()
             rec = self.tracker.step(target, k, velocity)
             lo, hi = self.avatar.torque_bounds  # as the server clamps it
+            clamped = bool(np.any((rec.torque < lo) | (rec.torque > hi)))
             want = np.minimum(np.maximum(rec.torque, lo), hi) + self._torque_residual
             torque = on_grid(want, e.torque_bits, "torque")
             self._torque_residual = want - torque  # (nv,) |.| <= half a step [N m]
         self.step_index += 1
-        return StepCommand(i, target, torque, k, velocity, tracking_q)
+        return StepCommand(i, target, torque, k, velocity, tracking_q, clamped)
 
     @property
     def tracking_qpos(self) -> Array | None:
