@@ -15,6 +15,7 @@ export const CODE_TEXTS = {
   too_many_errors: { text: "The server closed the connection after repeated errors: rejoining.", retry: true },
   bad_token: { text: "This room needs a join token for your name: add &token=... to the address.", retry: false },
   room_full: { text: "The room is full: try again later or pick another room.", retry: false },
+  room_busy: { text: "Many people are joining this room right now: retrying shortly.", retry: true },
   bad_avatar: { text: "The server could not build this avatar.", retry: false },
   unknown_avatar: { text: "The server does not know this avatar: reload the page.", retry: false },
   unknown_room: { text: "There is no room of that name on this server: check ?room= in the address.", retry: false },
