@@ -97,7 +97,9 @@ def vrm_router(store: VrmStore, players: Callable[[str], Mapping[int, Any] | Non
         body = f'{{"sha256": "{sha}", "bytes": {len(data)}}}'
         return Response(body, 201 if new else 200, media_type="application/json")
 
-    @router.api_route("/vrm/{sha}", methods=["GET", "HEAD"])
+    # HEAD (does the server have it?) shares GET's handler; one operation in the schema
+    @router.head("/vrm/{sha}", include_in_schema=False)
+    @router.get("/vrm/{sha}")
     async def download(sha: str) -> Response:
         data = store.get(sha)
         if data is None:

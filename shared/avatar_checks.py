@@ -90,11 +90,20 @@ def check_description(d: object) -> None:
         raise SkeletonError(f"an avatar has 1 to {MAX_BONES} bones, not {len(bones)}")
     longest = MAX_BONE_FRACTION * height
     rest: dict[str, np.ndarray] = {}
+    cols = d.get("colliders", ())
+    # a bone with a collider fitted to a mesh (shared/vrm) is not sized along its tail
+    fitted = (
+        {c.get("bone") for c in cols if isinstance(c, Mapping)}
+        if isinstance(cols, Sequence)
+        else set()
+    )
     for i, b in enumerate(bones):
-        _check_bone(b, i, height, longest, rest)
+        _check_bone(b, i, height, longest, rest, fitted)
 
 
-def _check_bone(b: Any, i: int, height: float, longest: float, rest: dict[str, np.ndarray]) -> None:
+def _check_bone(
+    b: Any, i: int, height: float, longest: float, rest: dict[str, np.ndarray], fitted: set[Any]
+) -> None:
     if not isinstance(b, Mapping):
         raise SkeletonError(f"bones[{i}] must be a map of name, parent, offset and tail")
     name = _text(b.get("name"), f"bones[{i}].name")
@@ -117,12 +126,12 @@ def _check_bone(b: Any, i: int, height: float, longest: float, rest: dict[str, n
                 f"avatar's height ({height} m)"
             )
     shortest = MIN_TAIL_FRACTION * height
-    if float(np.linalg.norm(tail)) < shortest:
+    if name not in fitted and float(np.linalg.norm(tail)) < shortest:
         raise SkeletonError(
             f"bone {name!r}: its tail is shorter than {shortest:.3g} m (1 % of the height); "
             "the colliders are sized along it"
         )
-    if name.endswith("Foot") and tail[0] < shortest:
+    if name not in fitted and name.endswith("Foot") and tail[0] < shortest:
         raise SkeletonError(
             f"bone {name!r}: its tail must point forward (+X) by at least {shortest:.3g} m, "
             "from the ankle to the toes"

@@ -16,9 +16,28 @@ def _choices(parser: object) -> set[str]:
 
 def test_every_subcommand_is_registered() -> None:
     parser = build_parser()
-    assert _choices(parser) == {"bench", "server", "client", "bot", "demo"}
+    assert _choices(parser) == {
+        "bench",
+        "server",
+        "client",
+        "bot",
+        "demo",
+        "avatar",
+        "record",
+        "load",
+        "fuzz",
+    }
     bench = parser._subparsers._group_actions[0].choices["bench"]  # type: ignore[union-attr]
-    assert _choices(bench) == {"tracking", "contact", "tables", "server", "room"}
+    assert _choices(bench) == {
+        "tracking",
+        "contact",
+        "tables",
+        "server",
+        "room",
+        "motion",
+        "browser",
+        "avatars",
+    }
 
 
 @pytest.mark.parametrize("module", ["pliant.cli.demo", "pliant.bench.room_cli"])

@@ -288,7 +288,9 @@ def test_huge_torques_are_clamped_to_the_avatars_limits(
             assert applied[j] == pytest.approx(limit[j])  # exactly at the limit
             assert applied[j + 1] == pytest.approx(-limit[j + 1])
         # bounded: the avatar is put back whenever it runs away
-        assert np.all(np.isfinite(qvel)) and np.abs(qvel).max() < 1000.0
+        # (a step at the torque limit can spin a light joint past MAX_SPEED; the next tick
+        # resets it: see server/simulation.py)
+        assert np.all(np.isfinite(qvel)) and np.abs(qvel).max() < 5000.0
         lo, hi = avatar.limits
         assert np.all(np.isfinite(qpos)) and lo[j] - 0.2 <= qpos[j] <= hi[j] + 0.2
 

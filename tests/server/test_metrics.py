@@ -13,6 +13,7 @@ from pliant.shared.protocol import Error, Ping, Snapshot, Upstream, encode
 
 FAMILIES = {
     "pliant_tick_duration_seconds": "histogram",
+    "pliant_tick_lateness_seconds": "histogram",
     "pliant_realtime_factor": "gauge",
     "pliant_players": "gauge",
     "pliant_bytes_received_total": "counter",
@@ -21,11 +22,16 @@ FAMILIES = {
     "pliant_avatar_resets_total": "counter",
     "pliant_join_lateness_max_steps": "gauge",
     "pliant_physics_realtime": "gauge",
+    "pliant_physics_failures_total": "counter",
+    "pliant_joins_dropped_total": "counter",
+    "pliant_joins_busy_total": "counter",
     "pliant_avatar_resets_by_reason_total": "counter",
     "pliant_room_failures_total": "counter",
     "pliant_rooms": "gauge",
 }
 GC_FAMILY = {"pliant_gc_pause_seconds": "histogram", "pliant_gc_pause_longest_seconds": "gauge"}
+#: What /metrics adds of the process itself (server/process_metrics.py).
+PROCESS_FAMILY = {"process_cpu_seconds_total": "counter", "process_resident_memory_bytes": "gauge"}
 LABEL = r'[a-z_]+="(?:[^"\\]|\\.)*"'
 SAMPLE = re.compile(rf"^([a-z_]+)(\{{{LABEL}(?:,{LABEL})*\}})? (\S+)$")
 
@@ -115,7 +121,7 @@ def test_the_series_move_with_the_room(server, http, new_room, hello, wire, avat
         r = http.get("/metrics")
         assert r.status_code == 200
         assert r.headers["content-type"].startswith("text/plain")
-        return parse(r.text)
+        return parse(r.text, FAMILIES | GC_FAMILY | PROCESS_FAMILY)
 
     def value(s: dict[str, dict[str, float]], name: str) -> float:
         return s[name][lab]

@@ -109,7 +109,10 @@ def test_a_join_leaves_everyone_elses_state_exactly_as_it_was(avatar: AvatarMode
         for s in (sim, twin):
             s.set_command(1, Command.check(avatar, cmd.target, cmd.torque))
             s.step()
-    np.testing.assert_allclose(sim.qpos(1), twin.qpos(1), atol=1e-9)
+    # The state is carried bit for bit (above); afterwards the two rooms solve constraint
+    # problems of different sizes (with the soles' contacts, the wire's grid puts them on
+    # the floor), so they agree to the solver's tolerance, not to the last bit.
+    np.testing.assert_allclose(sim.qpos(1), twin.qpos(1), atol=1e-6)
 
 
 def _two_standing(avatar: AvatarModel, x2: float) -> MainSimulation:
