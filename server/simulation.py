@@ -144,7 +144,7 @@ class MainSimulation:
         self.tick = 0
         self.resets: dict[int, int] = {}  # resets by player id
         self.reset_reasons: dict[tuple[int, str], int] = {}  # by (player id, reason)
-        self._roots: tuple[RoomModel | None, npt.NDArray[np.intp]] = (None, np.zeros(0, int))
+        self._roots = _root_slides_of(self.room)  # set again at every swap
         self._init_props(self.room, self.data, set(self.room.props))
         mujoco.mj_forward(self.room.model, self.data)
 
@@ -198,6 +198,7 @@ class MainSimulation:
         nd.ctrl[an] = od.ctrl[ao]
         self._init_props(room, nd, set(carry.fresh_props))
         self.room, self.data = room, nd
+        self._roots = _root_slides_of(room)
         self._k_applied = {}
         self.commands = {pid: c for pid, c in self.commands.items() if pid in room.avatars}
         mujoco.mj_kinematics(room.model, nd)  # poses for readers; the next step does the rest
@@ -288,13 +289,8 @@ class MainSimulation:
         return []
 
     def _root_slides(self) -> npt.NDArray[np.intp]:
-        """qpos addresses of every avatar's three root slides (cached per room model)."""
-        room, roots = self._roots
-        if room is not self.room:
-            starts = [idx.qpos.start for idx in self.room.avatars.values()]
-            roots = (np.asarray(starts, dtype=np.intp)[:, None] + np.arange(3)).ravel()
-            self._roots = (self.room, roots)
-        return roots
+        """qpos addresses of every avatar's three root slides (derived at each swap)."""
+        return self._roots
 
     def _diverged(self) -> dict[int, str]:
         """The avatars to reset now, with why: player id -> reason."""
@@ -407,3 +403,10 @@ class MainSimulation:
         va = self.room.prop_address(name)[1]
         out: Array = self.data.qvel[va : va + 3].copy()
         return out
+
+
+def _root_slides_of(room: RoomModel) -> npt.NDArray[np.intp]:
+    """qpos addresses of every avatar's three root slides in a compiled room."""
+    starts = [idx.qpos.start for idx in room.avatars.values()]
+    out: npt.NDArray[np.intp] = (np.asarray(starts, dtype=np.intp)[:, None] + np.arange(3)).ravel()
+    return out
