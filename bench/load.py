@@ -7,7 +7,7 @@ Each measures its snapshot rate, gaps, Errors, reconnects and latency (input -> 
 in a snapshot); the server's /metrics is scraped every `scrape_s` (players, real-time
 factor, tick lateness, bytes, resets, the process's CPU and RSS). A child process runs the
 machine's floor meanwhile: a loop on the room's 2 ms schedule that does nothing, whose
-lateness is what the OS alone costs (`pliant.bench.server.paced_floor`).
+lateness is what the OS alone costs (`pliant.bench.server_joins.floor`, through the room's Ticker).
 
 The report (`load.json`, `load.png`; pliant.bench.load_report) states the soak's figures:
 RSS growth after the first 5 minutes, tick lateness p99.9 against the floor's, reconnects,
@@ -96,8 +96,8 @@ async def _ensure_room(client: httpx.AsyncClient, cfg: LoadConfig) -> None:
 
 def _floor_process(seconds: float) -> subprocess.Popen[bytes]:
     code = (
-        "import json, sys; from pliant.bench.server import paced_floor; "
-        f"late = paced_floor({max(int(seconds / FLOOR_STEP_S), 1)}, {FLOOR_STEP_S}); "
+        "import json, sys; from pliant.bench.server_joins import floor; "
+        f"late = floor({max(int(seconds / FLOOR_STEP_S), 1)}, {FLOOR_STEP_S}); "
         "sys.stdout.write(json.dumps(late.tolist()))"
     )
     return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE)
