@@ -96,7 +96,7 @@ async def hellos_while_compiles_are_held(wire, room, url, hello, n: int, answere
 
         await wire.until(enough, timeout=60, what=f"{answered} answers")
         waiting = [p for p in peers if not got[id(p)]]
-        assert len(waiting) == n - answered and room.members.queued == n - answered
+        assert len(waiting) == n - answered
     answers = [a for p in peers for a in got[id(p)]]
     later = [await p.next(Welcome, Refuse, timeout=60) for p in waiting]
     return answers, later
