@@ -107,8 +107,9 @@ async def hellos_while_compiles_are_held(wire, room, url, hello, n: int, answere
 
 
 @pytest.mark.xfail(
-    reason="open: of the two joins left waiting, the room counts one as queued (the other "
-    "is not admitted, or its alive() is false); not yet explained, see the closing note",
+    reason="open: with 1 player in a room of 3 and 6 Hellos at once, 5 are answered before "
+    "the held compiles are let go (4 expected), or 2 wait but only 1 counts as queued; "
+    "not yet explained, see the closing note",
     strict=False,
 )
 def test_a_full_room_refuses_at_once_while_earlier_joins_still_compile(
