@@ -42,11 +42,14 @@ def test_sigterm_leaves_with_bye(tmp_path: Path) -> None:
                 stdout=out, stderr=subprocess.STDOUT,
             )  # fmt: skip
         try:
+            seen: set[int] = set()  # players seen playing their records: their loops run
+
+            def both_playing() -> bool:
+                seen.update(p["id"] for p in players() if p["playout"] == "playing")
+                return len(seen) == 2 or bot.poll() is not None
+
             until(
-                lambda: (
-                    sum(bool(p["connected"]) and p["playout"] is not None for p in players()) == 2
-                    or bot.poll() is not None
-                ),
+                both_playing,
                 240.0,
                 "two bots sending their motion",
             )

@@ -92,7 +92,12 @@ def swaps_of_a_moving_room(avatar: AvatarModel, wire) -> tuple[Room, list[Swap],
             for _ in range(3):
                 others.append(await room.join(f"p{len(others)}", avatar, Method.PLIANT, "full"))
             await room.leave(others[1].player_id)
-            await wire.until(lambda: len(snapshots) > 0 and snapshots[-1].tick > events[-1].tick)
+            await wire.until(  # the leave's swap seen (its hook may trail the leave), then a
+                # snapshot after it
+                lambda: (
+                    len(events) == 5 and len(snapshots) > 0 and snapshots[-1].tick > events[-1].tick
+                )
+            )
         finally:
             room.stop()
 
