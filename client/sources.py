@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from pliant.client.motion.pose import Clip, MotionSource, Pose
+from pliant.client.motion.pose import Clip, FramedSource, MotionSource, Pose
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.errors import ConfigError
 from pliant.shared.skeleton import Skeleton
@@ -38,6 +38,20 @@ class TimeScaled:
         return self.source.duration / self.speed
 
 
+@dataclass(frozen=True)
+class TimeScaledFrames(TimeScaled):
+    """A framed source (`FramedSource`) played at `speed`: the same frames, closer in time."""
+
+    source: FramedSource
+
+    @property
+    def frame_period(self) -> float:
+        return self.source.frame_period / self.speed
+
+    def frame_pose(self, k: int) -> Pose:
+        return self.source.frame_pose(k)
+
+
 class LiveVmc:
     """The latest pose a VMC sender sent (the rest pose until the first frame)."""
 
@@ -49,6 +63,7 @@ class LiveVmc:
         self._rest = rest_pose(skeleton)
 
     def pose_at(self, t: float) -> Pose:
+        """The latest complete frame (the same object until the next one arrives)."""
         return self.receiver.latest_pose() or self._rest
 
     @property
@@ -105,4 +120,10 @@ def make_source(
         )
     if not (math.isfinite(speed) and 0.05 <= speed <= 20):
         raise ConfigError(f"speed = {speed!r} is out of range [0.05, 20]")
-    return source if speed == 1.0 else TimeScaled(source, speed)
+    if speed == 1.0:
+        return source
+    return (
+        TimeScaledFrames(source, speed)
+        if isinstance(source, FramedSource)
+        else TimeScaled(source, speed)
+    )

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 import numpy.typing as npt
@@ -57,6 +57,17 @@ class Pose:
             if abs(n - 1.0) > 1e-3:
                 raise MotionError(f"rotation of {bone!r} is not a unit quaternion (norm {n:.4f})")
 
+    @classmethod
+    def unchecked(cls, root_position: Array, rotations: Mapping[str, Array]) -> Pose:
+        """A Pose of values already checked where they entered (a Clip's frames, a VMC
+        frame whose every message was checked): a finite (3,) root and unit quaternions of
+        known bones, by construction. Skips the per-pose check, which costs more than the
+        conversion it guards at the rate poses are made."""
+        pose = object.__new__(cls)
+        object.__setattr__(pose, "root_position", root_position)
+        object.__setattr__(pose, "rotations", rotations)
+        return pose
+
     def rotation(self, bone: str) -> Array:
         return self.rotations.get(bone, IDENTITY)
 
@@ -70,6 +81,24 @@ class MotionSource(Protocol):
     def duration(self) -> float:
         """Length [s]; a looping or live source may return math.inf."""
         ...
+
+
+@runtime_checkable
+class FramedSource(MotionSource, Protocol):
+    """A MotionSource sampled at a fixed rate (a clip, a three-point track): its frames.
+
+    `frame_pose(k)` is the input's own k-th frame on the source's time line, at
+    k * frame_period [s] (k may run past either end: a looping source wraps, another
+    holds its end frames), so a consumer can convert each frame once and interpolate
+    between them instead of converting the source at every step.
+    """
+
+    @property
+    def frame_period(self) -> float:
+        """[s] between frames."""
+        ...
+
+    def frame_pose(self, k: int) -> Pose: ...
 
 
 @dataclass(frozen=True)
@@ -115,6 +144,13 @@ class Clip:
         )
         if bad.any():
             raise MotionError(f"frame {int(np.argmax(bad))} has a non-finite value", self.source)
+        zero = np.linalg.norm(self.rotations, axis=2) < 1e-6  # (F, B); unit norm is made on use
+        if zero.any():
+            fi, bi = np.unravel_index(int(np.argmax(zero)), zero.shape)
+            raise MotionError(
+                f"frame {int(fi)}: rotation of {self.bones[int(bi)]!r} is a zero quaternion",
+                self.source,
+            )
 
     @property
     def n_frames(self) -> int:
@@ -123,6 +159,29 @@ class Clip:
     @property
     def duration(self) -> float:
         return (self.n_frames - 1) * self.frame_time
+
+    @property
+    def frame_period(self) -> float:
+        return self.frame_time
+
+    def frame_pose(self, k: int) -> Pose:
+        """Frame k exactly, as `pose_at(k * frame_time)` gives it (a looping clip wraps,
+        in place; another holds its first and last frames)."""
+        n = self.n_frames
+        phase = 0.0
+        if n == 1:
+            i = 0
+        elif self.loop:
+            i = k % (n - 1)
+            phase = i / (n - 1)
+        else:
+            i = min(max(k, 0), n - 1)
+        root = self.root_positions[i].copy()
+        if phase:
+            drift = self.root_positions[-1] - self.root_positions[0]
+            root -= phase * np.array([drift[0], drift[1], 0.0])
+        quats = self.rotations[i] / np.linalg.norm(self.rotations[i], axis=1, keepdims=True)
+        return Pose.unchecked(root, dict(zip(self.bones, quats, strict=True)))
 
     def pose_at(self, t: float) -> Pose:
         """The pose at time t [s], interpolated between frames.
@@ -151,10 +210,11 @@ class Clip:
             phase = (i + u) / (self.n_frames - 1)
         if u == 0.0 or self.n_frames == 1:
             root = self.root_positions[i].copy()
-            rots = {b: self.rotations[i, k].copy() for k, b in enumerate(self.bones)}
+            frame = self.rotations[i] / np.linalg.norm(self.rotations[i], axis=1, keepdims=True)
+            rots = dict(zip(self.bones, frame, strict=True))
         else:
             idx = [max(i - 1, 0), i, i + 1, min(i + 2, self.n_frames - 1)]
-            w = _catmull_rom(u)
+            w = catmull_rom_weights(u)
             root = w @ self.root_positions[idx]
             quats = self.rotations[idx]  # (4, B, 4)
             signs = np.sign(np.einsum("kbj,bj->kb", quats, quats[1]))
@@ -165,10 +225,10 @@ class Clip:
         if phase:
             drift = self.root_positions[-1] - self.root_positions[0]
             root = root - phase * np.array([drift[0], drift[1], 0.0])
-        return Pose(root, rots)
+        return Pose.unchecked(root, rots)  # checked as a Clip, unit by construction
 
 
-def _catmull_rom(u: float) -> Array:
+def catmull_rom_weights(u: float) -> Array:
     """Weights of the four control points of a uniform Catmull-Rom segment at u in [0, 1]."""
     u2, u3 = u * u, u * u * u
     return 0.5 * np.array([-u3 + 2 * u2 - u, 3 * u3 - 5 * u2 + 2, -3 * u3 + 4 * u2 + u, u3 - u2])

@@ -86,4 +86,4 @@ def qpos_to_pose(avatar: AvatarModel, q: Array) -> Pose:
         raise MotionError(f"qpos entry {int(np.argmax(~np.isfinite(q)))} is not finite")
     root = avatar.root_rest_position() + q[:3]
     rotations = {bone: quat_from_euler(axes, q[idx]) for bone, axes, idx in bone_hinges(avatar)}
-    return Pose(root, rotations)
+    return Pose.unchecked(root, rotations)  # the avatar's own bones, unit quaternions

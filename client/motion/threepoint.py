@@ -269,6 +269,14 @@ class ThreePointMotion:
     def pose_at(self, t: float) -> Pose:
         return qpos_to_pose(self.avatar, self.qpos_at(t))
 
+    @property
+    def frame_period(self) -> float:
+        """[s] between device ticks (a `FramedSource`: `TargetStream` converts ticks only)."""
+        return 1.0 / self.rate
+
+    def frame_pose(self, k: int) -> Pose:
+        return qpos_to_pose(self.avatar, self._tick(max(k, 0)))
+
 
 def scripted_three_point(kind: str, avatar: AvatarModel | None = None) -> ScriptedThreePoint:
     """A synthetic track ("wave", "reach", "nod"): t [s] -> ThreePointSample (threepoint_tracks)."""
