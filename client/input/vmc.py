@@ -33,7 +33,7 @@ import math
 import socket
 import threading
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
 
@@ -43,9 +43,9 @@ from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
 from pythonosc.osc_message import OscMessage
 from pythonosc.osc_message_builder import OscMessageBuilder
-from pythonosc.osc_packet import OscPacket
 from pythonosc.osc_server import BlockingOSCUDPServer
 
+from pliant.client.input.vmc_parse import BONE_POS, ROOT_POS, OscError, parse_datagram
 from pliant.client.motion.pose import Pose
 from pliant.shared.rotations import IDENTITY, quat_mul, quat_rotate
 from pliant.shared.skeleton import BONE_NAMES, Skeleton, default_skeleton
@@ -55,8 +55,6 @@ Array = npt.NDArray[np.float64]
 #: The port a VMC "Marionette" (renderer) listens on by convention.
 VMC_PORT = 39539
 
-ROOT_POS = "/VMC/Ext/Root/Pos"
-BONE_POS = "/VMC/Ext/Bone/Pos"
 OK = "/VMC/Ext/OK"
 TIME = "/VMC/Ext/T"
 
@@ -124,16 +122,19 @@ def _number(v: Any) -> float:
     return f
 
 
-def _transform(args: Sequence[Any]) -> tuple[str, Array, Array]:
-    """(name, Pliant position (3,), Pliant quaternion (4,) w x y z) of a Root or Bone message."""
-    if not isinstance(args[0], str):
-        raise _Malformed(f"expected a bone name, got {args[0]!r}")
-    values = [_number(v) for v in args[1:8]]
-    try:
-        q = unity_to_pliant_quat(values[3:7])
-    except ValueError as e:
-        raise _Malformed(str(e)) from None
-    return args[0], unity_to_pliant_position(values[0:3]), q
+def _transforms(raw: Array) -> tuple[npt.NDArray[np.bool_], Array, Array]:
+    """(n, 7) Unity px py pz qx qy qz qw rows checked and converted at once: (ok (n,) bool,
+    Pliant positions (n, 3), Pliant unit quaternions (n, 4) w x y z), as
+    `unity_to_pliant_position` and `unity_to_pliant_quat` convert one. A row is not ok if
+    a value is not finite or its quaternion has no direction."""
+    ok: npt.NDArray[np.bool_] = np.asarray(np.isfinite(raw).all(axis=1))
+    raw = np.where(ok[:, None], raw, 0.0)
+    pos = raw[:, [2, 0, 1]] * np.array([1.0, -1.0, 1.0])  # (z, -x, y)
+    quat = raw[:, [6, 5, 3, 4]] * np.array([1.0, -1.0, 1.0, -1.0])  # (qw, -qz, qx, -qy)
+    norm = np.linalg.norm(quat, axis=1)
+    ok &= norm > 1e-6
+    quat[ok] /= norm[ok, None]
+    return ok, pos, quat
 
 
 class _VmcDispatcher(Dispatcher):
@@ -153,23 +154,32 @@ class _VmcServer(BlockingOSCUDPServer):
         return True  # let the dispatcher count datagrams that are not OSC
 
 
+_COUNTERS = tuple(VmcStats.__dataclass_fields__)
+
+
 class VmcReceiver:
     """Listens for VMC on UDP (host, port) in a background thread; port 0 picks a free one.
 
     The socket is bound on construction; `start()` (or entering the context) starts the
-    thread and `close()` stops it. `latest_pose()` combines the latest message of each bone.
+    thread and `close()` stops it. Messages are checked where they arrive (`handle_datagram`,
+    a datagram at a time: one lock, one array conversion for all its bones), and each
+    /VMC/Ext/T closes a frame: `latest_pose()` is the pose of the latest complete frame,
+    made once per frame (before the first T, of the messages so far).
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = VMC_PORT) -> None:
         self._lock = threading.Lock()
         self._frame = threading.Condition(self._lock)
-        self._stats = VmcStats()
+        self._counts = dict.fromkeys(_COUNTERS, 0)
         self._root_pos: Array | None = None
         self._root_rot: Array | None = None
         self._hips_pos: Array | None = None
         self._rotations: dict[str, Array] = {}
         self._loaded: int | None = None
         self._time: float | None = None
+        self._version = 0  # bumped by every Root or Bone applied
+        self._frame_pose: Pose | None = None  # the pose at the latest /VMC/Ext/T
+        self._pending: tuple[int, Pose] | None = None  # before any T: (version, its pose)
         self._server = _VmcServer((host, port), _VmcDispatcher(self))
         self._thread: threading.Thread | None = None
 
@@ -213,7 +223,7 @@ class VmcReceiver:
     @property
     def stats(self) -> VmcStats:
         with self._lock:
-            return self._stats
+            return VmcStats(**self._counts)
 
     @property
     def sender_time(self) -> float | None:
@@ -230,94 +240,122 @@ class VmcReceiver:
     def wait_for_frames(self, count: int, timeout_s: float) -> bool:
         """Block until `count` /VMC/Ext/T messages have arrived in all, or timeout_s [s]."""
         with self._frame:
-            return self._frame.wait_for(lambda: self._stats.frames >= count, timeout_s)
+            return self._frame.wait_for(lambda: self._counts["frames"] >= count, timeout_s)
 
     def latest_pose(self) -> Pose | None:
-        """The performer's pose from the latest messages (None before any Root or Bone).
+        """The performer's pose at the latest /VMC/Ext/T (None before any Root or Bone).
 
         root_position is the hips' world position, rotations["hips"] their world
         orientation (root composed with the hips' local pose); bones never received are
-        absent (identity).
+        absent (identity). The same object is returned until the next frame closes (or,
+        before the first T, until the next message), so a consumer converts it once.
         """
         with self._lock:
-            if self._root_pos is None and self._root_rot is None and not self._rotations:
-                return None
-            root_rot = IDENTITY if self._root_rot is None else self._root_rot
-            root_pos = np.zeros(3) if self._root_pos is None else self._root_pos
-            hips_local = np.zeros(3) if self._hips_pos is None else self._hips_pos
-            rotations = dict(self._rotations)
+            if self._frame_pose is not None:
+                return self._frame_pose
+            if self._pending is not None and self._pending[0] == self._version:
+                return self._pending[1]
+            pose = self._compose()
+            if pose is not None:
+                self._pending = (self._version, pose)
+            return pose
+
+    def _compose(self) -> Pose | None:
+        """The pose of the messages applied so far (lock held)."""
+        if self._root_pos is None and self._root_rot is None and not self._rotations:
+            return None
+        root_rot = IDENTITY if self._root_rot is None else self._root_rot
+        root_pos = np.zeros(3) if self._root_pos is None else self._root_pos
+        hips_local = np.zeros(3) if self._hips_pos is None else self._hips_pos
+        rotations = dict(self._rotations)
         rotations["hips"] = quat_mul(root_rot, rotations.get("hips", IDENTITY))
-        return Pose(root_pos + quat_rotate(root_rot, hips_local), rotations)
+        # every value was checked as its message arrived: finite, unit, a Pliant bone
+        return Pose.unchecked(root_pos + quat_rotate(root_rot, hips_local), rotations)
 
     # ---------------------------------------------------------------- messages
-
-    def _count(self, **increments: int) -> None:
-        s = self._stats
-        self._stats = replace(s, **{k: getattr(s, k) + n for k, n in increments.items()})
 
     def handle_datagram(self, data: bytes) -> None:
         """Apply one UDP datagram (an OSC message or bundle); bad input is counted, not raised."""
         try:
-            messages = [m.message for m in OscPacket(data).messages]
-        except Exception:  # python-osc raises ParseError, or worse on odd bytes
+            datagram = parse_datagram(data)
+        except OscError:
             with self._lock:
-                self._count(malformed=1)
+                self._counts["malformed"] += 1
             return
-        for message in messages:
-            try:
-                self._handle(message.address, list(message.params))
-            except Exception:
-                with self._lock:
-                    self._count(messages=1, malformed=1)
-
-    def _handle(self, address: str, args: list[Any]) -> None:
-        try:
-            if address == BONE_POS:
-                self._bone(args)
-            elif address == ROOT_POS:
-                self._root(args)
-            elif address == OK:
-                if not args or isinstance(args[0], bool) or not isinstance(args[0], int):
-                    raise _Malformed("OK needs an int")
-                with self._lock:
-                    self._loaded = args[0]
-                    self._count(messages=1)
-            elif address == TIME:
-                if len(args) != 1:
-                    raise _Malformed("T needs one float")
-                t = _number(args[0])
-                with self._lock:
-                    self._time = t
-                    self._count(messages=1, frames=1)
-                    self._frame.notify_all()
+        # every transform of the datagram checked and converted at once
+        fast = datagram.transforms
+        slow: list[list[float]] = []  # transforms python-osc read (other argument types)
+        todo: list[tuple[str, Any, int, tuple[Any, ...]]] = []  # address, name, row, args
+        for address, params, is_fast in datagram.messages:
+            if is_fast:
+                name, row, nargs = params  # Bone/Pos has no v2.1 extra arguments
+                todo.append((address, name, row if nargs == 8 or address == ROOT_POS else -1, ()))
+            elif address in (BONE_POS, ROOT_POS):
+                todo.append((address, None, self._slow_row(address, params, slow, len(fast)), ()))
             else:
-                with self._lock:
-                    self._count(messages=1, ignored=1)
+                todo.append((address, None, -1, params))
+        raw = np.vstack([fast, np.array(slow).reshape(-1, 7)]) if slow else fast
+        ok, pos, quat = _transforms(raw)
+        with self._lock:
+            c = self._counts
+            c["malformed"] += datagram.malformed
+            for address, name, row, args in todo:
+                c["messages"] += 1
+                if address in (BONE_POS, ROOT_POS):
+                    if row < 0 or not ok[row]:
+                        c["malformed"] += 1
+                    elif address == ROOT_POS:
+                        self._root_pos, self._root_rot = pos[row], quat[row]
+                        self._version += 1
+                    else:
+                        self._bone(name, pos[row], quat[row])
+                elif address == OK:
+                    if not args or isinstance(args[0], bool) or not isinstance(args[0], int):
+                        c["malformed"] += 1
+                    else:
+                        self._loaded = args[0]
+                elif address == TIME:
+                    self._frame_time(list(args))
+                else:
+                    c["ignored"] += 1
+
+    @staticmethod
+    def _slow_row(address: str, params: tuple[Any, ...], rows: list[list[float]], base: int) -> int:
+        """A transform python-osc parsed, checked as one message: its row (base + its index
+        in `rows`, where its 7 floats go), or -1 if malformed."""
+        if len(params) != 8 and not (address == ROOT_POS and len(params) == 14):
+            return -1
+        if not isinstance(params[0], str):
+            return -1
+        try:
+            rows.append([_number(v) for v in params[1:8]])
         except _Malformed:
-            with self._lock:
-                self._count(messages=1, malformed=1)
+            return -1
+        return base + len(rows) - 1
 
-    def _bone(self, args: list[Any]) -> None:
-        if len(args) != 8:
-            raise _Malformed(f"Bone/Pos needs 8 arguments, got {len(args)}")
-        name, pos, rot = _transform(args)
+    def _bone(self, name: str, pos: Array, rot: Array) -> None:
         bone = UNITY_TO_VRM.get(name)
-        with self._lock:
-            if bone is None:
-                self._count(messages=1, unknown_bones=1)
-                return
-            self._rotations[bone] = rot
-            if bone == "hips":
-                self._hips_pos = pos
-            self._count(messages=1, bones=1)
+        if bone is None:
+            self._counts["unknown_bones"] += 1
+            return
+        self._rotations[bone] = rot
+        if bone == "hips":
+            self._hips_pos = pos
+        self._counts["bones"] += 1
+        self._version += 1
 
-    def _root(self, args: list[Any]) -> None:
-        if len(args) not in (8, 14):
-            raise _Malformed(f"Root/Pos needs 8 or 14 arguments, got {len(args)}")
-        _, pos, rot = _transform(args)
-        with self._lock:
-            self._root_pos, self._root_rot = pos, rot
-            self._count(messages=1)
+    def _frame_time(self, args: list[Any]) -> None:
+        try:
+            if len(args) != 1:
+                raise _Malformed("T needs one float")
+            t = _number(args[0])
+        except _Malformed:
+            self._counts["malformed"] += 1
+            return
+        self._time = t
+        self._counts["frames"] += 1
+        self._frame_pose = self._compose() if self._version else None
+        self._frame.notify_all()
 
 
 def _message(address: str, *args: str | float | int) -> OscMessage:

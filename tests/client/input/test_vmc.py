@@ -162,3 +162,54 @@ def test_malformed_and_unknown_messages_are_counted_and_dropped(receiver: VmcRec
 def test_no_pose_before_any_bone(receiver: VmcReceiver) -> None:
     assert receiver.latest_pose() is None
     assert not receiver.wait_for_frames(1, 0.01)
+
+
+# ---------------------------------------------------------------- frames, read once
+
+
+def test_the_pose_is_that_of_the_last_complete_frame_made_once() -> None:
+    # sans-I/O: datagrams straight into the receiver (its socket is never read)
+    with VmcReceiver("127.0.0.1", 0) as r:
+        bone = "/VMC/Ext/Bone/Pos"
+        r.handle_datagram(osc(bone, "Head", 0.0, 0.1, 0.0, 0.0, 0.0, 0.0, 1.0))
+        before_t = r.latest_pose()
+        assert before_t is not None and r.latest_pose() is before_t  # made once
+        r.handle_datagram(osc("/VMC/Ext/T", 1.0))
+        first = r.latest_pose()
+        assert first is not None and r.latest_pose() is first
+        # half of the next frame: the pose stays the complete one, not a mixture
+        r.handle_datagram(osc(bone, "Head", 0.0, 0.1, 0.0, S45, 0.0, 0.0, S45))
+        assert r.latest_pose() is first
+        np.testing.assert_allclose(first.rotation("head"), [1.0, 0.0, 0.0, 0.0])
+        r.handle_datagram(osc("/VMC/Ext/T", 1.1))
+        second = r.latest_pose()
+        assert second is not None and second is not first
+        np.testing.assert_allclose(second.rotation("head"), unity_to_pliant_quat([S45, 0, 0, S45]))
+        assert r.stats.frames == 2 and r.stats.bones == 2 and r.stats.malformed == 0
+
+
+def test_the_receiver_converts_a_frame_as_the_one_message_helpers_do() -> None:
+    rng = np.random.default_rng(11)
+    with VmcReceiver("127.0.0.1", 0) as r:
+        names = ["Hips", "Spine", "LeftUpperArm", "RightLowerLeg"]
+        values = {n: rng.normal(size=7) for n in names}
+        root = rng.normal(size=7)
+        r.handle_datagram(osc("/VMC/Ext/Root/Pos", "root", *root.tolist()))
+        for n in names:
+            r.handle_datagram(osc("/VMC/Ext/Bone/Pos", n, *values[n].tolist()))
+        r.handle_datagram(osc("/VMC/Ext/T", 0.0))
+        pose = r.latest_pose()
+    assert pose is not None
+    f32 = {n: v.astype(np.float32).astype(float) for n, v in values.items()}
+    for n in names[1:]:
+        bone = n[0].lower() + n[1:]
+        np.testing.assert_allclose(
+            pose.rotation(bone), unity_to_pliant_quat(f32[n][3:]), atol=1e-12
+        )
+    root32 = root.astype(np.float32).astype(float)
+    root_rot = unity_to_pliant_quat(root32[3:])
+    hips = f32["Hips"]
+    want = unity_to_pliant_position(root32[:3]) + quat_rotate(
+        root_rot, unity_to_pliant_position(hips[:3])
+    )
+    np.testing.assert_allclose(pose.root_position, want, atol=1e-12)
