@@ -29,9 +29,12 @@ skeleton offsets, not pose, and are not read.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import select
 import socket
 import threading
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import TracebackType
@@ -39,11 +42,9 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from pythonosc.dispatcher import Dispatcher
 from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
 from pythonosc.osc_message import OscMessage
 from pythonosc.osc_message_builder import OscMessageBuilder
-from pythonosc.osc_server import BlockingOSCUDPServer
 
 from pliant.client.input.vmc_parse import BONE_POS, ROOT_POS, OscError, parse_datagram
 from pliant.client.motion.pose import Pose
@@ -137,39 +138,29 @@ def _transforms(raw: Array) -> tuple[npt.NDArray[np.bool_], Array, Array]:
     return ok, pos, quat
 
 
-class _VmcDispatcher(Dispatcher):
-    """Hands every datagram to the receiver, which parses and counts it; never raises."""
-
-    def __init__(self, receiver: VmcReceiver) -> None:
-        super().__init__(strict_timing=False)
-        self._receiver = receiver
-
-    def call_handlers_for_packet(self, data: bytes, client_address: tuple[str, int]) -> list[Any]:
-        self._receiver.handle_datagram(data)
-        return []
-
-
-class _VmcServer(BlockingOSCUDPServer):
-    def verify_request(self, request: Any, client_address: Any) -> bool:
-        return True  # let the dispatcher count datagrams that are not OSC
-
-
 _COUNTERS = tuple(VmcStats.__dataclass_fields__)
+_MAX_DATAGRAM = 65536
+_MAX_PER_POLL = 512  # datagrams read per call at most (some 8 s of a 60 Hz sender)
 
 
 class VmcReceiver:
-    """Listens for VMC on UDP (host, port) in a background thread; port 0 picks a free one.
+    """Listens for VMC on UDP (host, port); port 0 picks a free one.
 
-    The socket is bound on construction; `start()` (or entering the context) starts the
-    thread and `close()` stops it. Messages are checked where they arrive (`handle_datagram`,
+    The socket is bound on construction and read by whoever asks (`latest_pose`,
+    `stats`, `wait_for_frames`, `poll`), in that caller's thread: there is no receiver
+    thread. A client's loop asks at every step, so a frame is parsed between two steps
+    of the loop that uses it. A receiver thread competed for the GIL with that loop: on
+    the busy 2-core machine the loop's tracker step took 3 to 7 times longer with it than
+    with clip input (`pliant bench client`), each GIL hand-off waiting out the other
+    thread's switch interval. Messages are checked where they arrive (`handle_datagram`,
     a datagram at a time: one lock, one array conversion for all its bones), and each
     /VMC/Ext/T closes a frame: `latest_pose()` is the pose of the latest complete frame,
     made once per frame (before the first T, of the messages so far).
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = VMC_PORT) -> None:
-        self._lock = threading.Lock()
-        self._frame = threading.Condition(self._lock)
+        self._lock = threading.Lock()  # the state
+        self._reading = threading.Lock()  # the socket
         self._counts = dict.fromkeys(_COUNTERS, 0)
         self._root_pos: Array | None = None
         self._root_rot: Array | None = None
@@ -180,32 +171,31 @@ class VmcReceiver:
         self._version = 0  # bumped by every Root or Bone applied
         self._frame_pose: Pose | None = None  # the pose at the latest /VMC/Ext/T
         self._pending: tuple[int, Pose] | None = None  # before any T: (version, its pose)
-        self._server = _VmcServer((host, port), _VmcDispatcher(self))
-        self._thread: threading.Thread | None = None
+        family, kind, proto, _, address = socket.getaddrinfo(
+            host, port, type=socket.SOCK_DGRAM, flags=socket.AI_PASSIVE
+        )[0]
+        self._sock = socket.socket(family, kind, proto)
+        try:
+            with contextlib.suppress(OSError):  # room for a few seconds of frames
+                self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            self._sock.bind(address)
+            self._sock.setblocking(False)
+        except OSError:
+            self._sock.close()
+            raise
 
     @property
     def address(self) -> tuple[str, int]:
         """The bound (host, port)."""
-        host, port = self._server.server_address[:2]
+        host, port = self._sock.getsockname()[:2]
         return str(host), int(port)
 
     def start(self) -> VmcReceiver:
-        if self._thread is None:
-            self._thread = threading.Thread(
-                target=self._server.serve_forever,
-                kwargs={"poll_interval": 0.05},
-                name=f"vmc-receiver:{self.address[1]}",
-                daemon=True,
-            )
-            self._thread.start()
+        """The receiver itself (it reads when asked; kept for `with` and older callers)."""
         return self
 
     def close(self) -> None:
-        if self._thread is not None:
-            self._server.shutdown()
-            self._thread.join()
-            self._thread = None
-        self._server.server_close()
+        self._sock.close()
 
     def __enter__(self) -> VmcReceiver:
         return self.start()
@@ -218,29 +208,57 @@ class VmcReceiver:
     ) -> None:
         self.close()
 
+    def poll(self) -> int:
+        """Read and apply the datagrams that have arrived; how many there were."""
+        n = 0
+        with self._reading:
+            if self._sock.fileno() < 0:
+                return 0  # closed
+            while n < _MAX_PER_POLL:
+                try:
+                    data = self._sock.recv(_MAX_DATAGRAM)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:  # e.g. ICMP port unreachable reported on a UDP socket
+                    continue
+                self.handle_datagram(data)
+                n += 1
+        return n
+
     # ------------------------------------------------------------------- state
 
     @property
     def stats(self) -> VmcStats:
+        self.poll()
         with self._lock:
             return VmcStats(**self._counts)
 
     @property
     def sender_time(self) -> float | None:
         """The last /VMC/Ext/T value [s], if any."""
+        self.poll()
         with self._lock:
             return self._time
 
     @property
     def loaded(self) -> bool | None:
         """The last /VMC/Ext/OK 'loaded' flag, if any."""
+        self.poll()
         with self._lock:
             return None if self._loaded is None else self._loaded != 0
 
     def wait_for_frames(self, count: int, timeout_s: float) -> bool:
         """Block until `count` /VMC/Ext/T messages have arrived in all, or timeout_s [s]."""
-        with self._frame:
-            return self._frame.wait_for(lambda: self._counts["frames"] >= count, timeout_s)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self.poll()
+            with self._lock:
+                if self._counts["frames"] >= count:
+                    return True
+            left = deadline - time.monotonic()
+            if left <= 0 or self._sock.fileno() < 0:
+                return False
+            select.select([self._sock], [], [], left)
 
     def latest_pose(self) -> Pose | None:
         """The performer's pose at the latest /VMC/Ext/T (None before any Root or Bone).
@@ -250,6 +268,7 @@ class VmcReceiver:
         absent (identity). The same object is returned until the next frame closes (or,
         before the first T, until the next message), so a consumer converts it once.
         """
+        self.poll()
         with self._lock:
             if self._frame_pose is not None:
                 return self._frame_pose
@@ -355,7 +374,6 @@ class VmcReceiver:
         self._time = t
         self._counts["frames"] += 1
         self._frame_pose = self._compose() if self._version else None
-        self._frame.notify_all()
 
 
 def _message(address: str, *args: str | float | int) -> OscMessage:
