@@ -32,6 +32,14 @@ def register(sub: Any) -> None:
     mo.add_argument("--no-frames", action="store_true", help="skip the rendered pictures")
     mo.set_defaults(run=_motion)
 
+    cl = bs.add_parser("client", help="the performer's client loop per input kind vs real time")
+    cl.add_argument("--out", type=Path, default=Path("out/client"))
+    cl.add_argument("--seconds", type=float, default=4.0, help="motion per input kind [s]")
+    cl.add_argument("--kinds", nargs="*", default=None, help="subset of clip bvh vmc threepoint")
+    cl.add_argument("--bvh", type=Path, default=None, help="the BVH file (default: CMU 131_01)")
+    cl.add_argument("--compare", action="store_true", help="also run each kind sampled per step")
+    cl.set_defaults(run=_client)
+
     tb = bs.add_parser("tables", help="print the README's tables from the benchmarks' JSON files")
     tb.add_argument("--out", type=Path, default=Path("out"))
     tb.set_defaults(run=_tables)
@@ -56,6 +64,25 @@ def _tracking(args: argparse.Namespace) -> int:
     _table(report["methods"], ["lag_ms", "overshoot_deg", "settle_s", "rms_deg"])
     print(f"wrote {args.out / 'tracking.json'} and {args.out / 'tracking.png'}")
     return 0
+
+
+def _client(args: argparse.Namespace) -> int:
+    from pliant.bench.client import BVH, KINDS, run
+
+    kinds = tuple(args.kinds) if args.kinds else KINDS
+    report = run(args.out, args.seconds, kinds, bvh=args.bvh or BVH, compare=args.compare)
+    rows: dict[str, dict[str, Any]] = {}
+    for kind, r in report["inputs"].items():
+        if "per_step" in r:
+            rows[f"{kind}/step"] = _client_row(r["per_step"])
+        rows[kind] = _client_row(r)
+    _table(rows, ["realtime_factor", "input", "pose_to_qpos", "tracker", "driver", "encode"])
+    print(f"(ms per step; vmc_parse in client.json)\nwrote {args.out / 'client.json'}")
+    return 0
+
+
+def _client_row(r: dict[str, Any]) -> dict[str, Any]:
+    return {"realtime_factor": r["realtime_factor"], **r["split_ms_per_step"]}
 
 
 def _motion(args: argparse.Namespace) -> int:
