@@ -191,14 +191,24 @@ def test_unknown_track_is_rejected(avatar: AvatarModel) -> None:
 
 
 def test_motion_feeds_target_stream(avatar: AvatarModel) -> None:
+    """The stream converts each device tick once: at a tick its targets are the IK's
+    (every 25th 2 ms step is a 60 Hz tick), in between a spline through the ticks, near
+    the motion's own linear blend and without its velocity steps."""
     motion = ThreePointMotion(scripted_three_point("wave", avatar), avatar)
     stream = TargetStream(motion, avatar, timestep=0.002)
-    for k in range(0, 200, 7):
+    qs, vs = [], []
+    for k in range(200):
         q, v = stream.at_step(k)
         assert np.all(np.isfinite(q)) and np.all(np.isfinite(v))
         want = motion.qpos_at(k * 0.002)
         want[2] += stream.floor.shift(want)  # the stream rests the soles on the floor
-        np.testing.assert_allclose(q, want, atol=1e-9)
+        np.testing.assert_allclose(q, want, atol=1e-9 if k % 25 == 0 else 5e-3)
+        qs.append(q)
+        vs.append(v)
+    accel = np.abs(np.diff(np.array(vs), axis=0)).max() / 0.002
+    linear = np.array([motion.qpos_at(k * 0.002) for k in range(200)])
+    linear_v = (linear[2:] - linear[:-2]) / (2 * 0.002)
+    assert accel < np.abs(np.diff(linear_v, axis=0)).max() / 0.002  # [rad/s^2]
 
 
 def test_nan_from_the_track_raises(avatar: AvatarModel) -> None:
