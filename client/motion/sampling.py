@@ -34,9 +34,9 @@ class TargetStream:
     `FramedSource` (a clip, a BVH, a three-point track; 60 to 120 Hz against
     a 500 Hz step) is converted at its own frames only, and the steps in
     between are a Catmull-Rom spline through the converted joint coordinates
-    (unclamped, floor fit included): at a frame time the target is exactly
-    that of converting the frame, and velocities stay continuous across
-    frames. Any other source (live VMC) is sampled at every step, and a pose
+    (unclamped), then fit to the floor at every step: at a frame time the
+    target is exactly that of converting the frame, and velocities stay
+    continuous across frames. Any other source (live VMC) is sampled at every step, and a pose
     it returns again (the same object: the input has not changed) is not
     converted again. `per_step=True` samples a framed source at every step
     too (the reference the framed path is tested against).
@@ -66,23 +66,33 @@ class TargetStream:
         self._frames: dict[int, Array] = {}  # input frame -> unclamped q (nv,)
         self._last: tuple[Pose, Array] | None = None  # the last pose converted, its q
         self._segment: tuple[int, Array] | None = None  # frame k, then q of k-1..k+2 (4, nv)
+        self._last_fit: Array | None = None  # the last live pose's q on the floor
         # t, then q(t) clamped, q(t+h) unclamped and clamped
         self._window: tuple[float, Array, Array, Array] | None = None
 
+    def _on_floor(self, q: Array) -> Array:
+        """q (nv,) with its root shifted to rest the colliders on the floor (in place)."""
+        q[2] += self.floor.shift(self.avatar.clamp(q))
+        return q
+
     def _convert(self, pose: Pose, near: Array | None) -> Array:
-        """Unclamped joint coordinates (nv,) of a pose, its root resting on the floor."""
+        """Unclamped joint coordinates (nv,) of a pose (no floor fit yet)."""
         last = self._last
         if last is not None and last[0] is pose:
             return last[1]  # the same input again: same answer, whatever `near`
         q = pose_angles(self.avatar, pose, near)
-        q[2] += self.floor.shift(self.avatar.clamp(q))
         self._last = (pose, q)
         return q
 
     def _sample(self, t: float, near: Array | None) -> Array:
         if self.framed is not None:
-            return self._spline(t)
-        return self._convert(self.source.pose_at(self.t0 + t), near)
+            return self._on_floor(self._spline(t))
+        pose = self.source.pose_at(self.t0 + t)
+        last = self._last
+        if last is not None and last[0] is pose and self._last_fit is not None:
+            return self._last_fit  # the same live pose: the same targets, floor included
+        self._last_fit = self._on_floor(self._convert(pose, near).copy())
+        return self._last_fit
 
     def _frame(self, k: int) -> Array:
         """Input frame k converted (cached), continuing from a neighbour already converted."""
@@ -100,7 +110,10 @@ class TargetStream:
         return q
 
     def _spline(self, t: float) -> Array:
-        """Unclamped q (nv,) at stream time t [s] from the four input frames around it."""
+        """Unclamped q (nv,) at stream time t [s] from the four input frames around it (a new
+        array; the floor fit comes after, at every step: a planted sole stays on the floor
+        between frames, where a spline through fitted frames dipped it 0.8 mm in, enough
+        for the x1000 tracking simulation's contact to part it from the main one)."""
         assert self.framed is not None
         x = (self.t0 + t) / self.framed.frame_period
         k = math.floor(x)
