@@ -26,6 +26,7 @@ import logging
 import threading
 import time
 from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
 from typing import Any
 
 from pliant.server.config import RoomConfig
@@ -57,6 +58,15 @@ Install = Callable[[RoomModel, tuple[int, ...], tuple[int, ...]], Awaitable[None
 
 def _always() -> bool:
     return True
+
+
+@dataclass
+class _Pending:
+    """An admitted join not yet done: its connection's `alive()`, and whether its player
+    is already in `players` (then it is counted there, not as a promise)."""
+
+    alive: Callable[[], bool]
+    seated: bool = False
 
 
 class JoinError(PliantError):
@@ -97,7 +107,7 @@ class Membership:
         self.players: dict[int, Player] = {}
         self.lock = threading.Lock()
         self.changing = 0  # membership changes under way (their ticks count as join ticks)
-        self._joining: list[Callable[[], bool]] = []  # admitted joins' alive(), in order
+        self._joining: list[_Pending] = []  # admitted joins, in order
         self._serial: asyncio.Lock | None = None
         self._next_id = 1
         self._join_s = FIRST_JOIN_S  # how long the last join took [s]
@@ -107,7 +117,13 @@ class Membership:
     def queued(self) -> int:
         """Joins admitted and not yet done (the one compiling and those waiting) whose
         connections are still there: a ghost takes no place in the room or the queue."""
-        return sum(alive() for alive in self._joining)
+        return sum(j.alive() for j in self._joining)
+
+    @property
+    def promised(self) -> int:
+        """Places promised to live joins whose players are not yet in `players`: with
+        `players`, the places taken (a join under way is counted once, not twice)."""
+        return sum(j.alive() for j in self._joining if not j.seated)
 
     def _serialised(self) -> asyncio.Lock:
         if self._serial is None:
@@ -137,11 +153,11 @@ class Membership:
             raise JoinError(ErrorCode.SERVER_ERROR, self.closed)
         with self.lock:
             present = len(self.players)
-        cap, joining = self.config.max_players, self.queued
-        if present + joining >= cap:
+        cap, promised, joining = self.config.max_players, self.promised, self.queued
+        if present + promised >= cap:
             raise JoinError(
                 ErrorCode.ROOM_FULL,
-                f"room {self.name!r} is full ({cap}: {present} in it, {joining} joining)",
+                f"room {self.name!r} is full ({cap}: {present} in it, {promised} more joining)",
             )
         if joining > self.join_queue:
             with self.metrics.lock:
@@ -165,17 +181,18 @@ class Membership:
         alive: whether the joining connection is still there; a join whose connection
         is gone is dropped (JoinError `gone`) before its compile and before its swap."""
         self._admit()
-        self._joining.append(alive)
+        pending = _Pending(alive)
+        self._joining.append(pending)
         try:
             async with self._serialised():
                 if not alive():
                     raise self._gone(name, "before its compile")
                 t0 = time.perf_counter()
-                player = await self._join(name, avatar, method, mode, alive)
+                player = await self._join(name, avatar, method, mode, pending)
                 self._join_s = time.perf_counter() - t0
                 return player
         finally:
-            self._joining.remove(alive)
+            self._joining.remove(pending)
 
     def _gone(self, name: str, when: str) -> JoinError:
         with self.metrics.lock:
@@ -186,8 +203,9 @@ class Membership:
         return JoinError(GONE, "the connection went away")
 
     async def _join(
-        self, name: str, avatar: AvatarModel, method: Method, mode: Mode, alive: Callable[[], bool]
+        self, name: str, avatar: AvatarModel, method: Method, mode: Mode, pending: _Pending
     ) -> Player:
+        alive = pending.alive
         with self.lock:
             pid = self._next_id
         entry = AvatarEntry(pid, avatar, method, self._free_spawn())
@@ -197,6 +215,7 @@ class Membership:
         with self.lock:
             self._next_id += 1
             self.players[pid] = player
+            pending.seated = True  # counted in `players` from now on
         self._count_players()
         self.changing += 1
         try:

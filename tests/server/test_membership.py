@@ -9,8 +9,6 @@ import contextlib
 import threading
 from collections.abc import Iterator
 
-import pytest
-
 from pliant.server.threads import background_executor
 from pliant.shared.protocol import Refuse, Welcome
 
@@ -106,12 +104,6 @@ async def hellos_while_compiles_are_held(wire, room, url, hello, n: int, answere
     return answers, later
 
 
-@pytest.mark.xfail(
-    reason="open: with 1 player in a room of 3 and 6 Hellos at once, 5 are answered before "
-    "the held compiles are let go (4 expected), or 2 wait but only 1 counts as queued; "
-    "not yet explained, see the closing note",
-    strict=False,
-)
 def test_a_full_room_refuses_at_once_while_earlier_joins_still_compile(
     server, new_room, hello, wire
 ) -> None:
