@@ -42,12 +42,9 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pliant.client.input.gamepad import (
-        FixedStiffness,
-        GamepadManager,
-        GamepadUnavailable,
-        KeyboardStiffness,
-    )
+    from pliant.client.input.gamepad import GamepadManager
+    from pliant.client.input.gamepad_hid import GamepadUnavailable
+    from pliant.client.input.stiffness import FixedStiffness, KeyboardStiffness
     from pliant.client.keys import read_keys
     from pliant.client.player import Player, PlayerOptions
     from pliant.client.sources import make_source

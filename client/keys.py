@@ -6,7 +6,7 @@ import sys
 import threading
 from typing import TextIO
 
-from pliant.client.input.gamepad import KeyboardStiffness
+from pliant.client.input.stiffness import KeyboardStiffness
 
 
 def read_keys(target: KeyboardStiffness, stream: TextIO | None = None) -> threading.Thread:

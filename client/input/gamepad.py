@@ -1,16 +1,10 @@
-"""The performer's stiffness control: a gamepad trigger, the keyboard, or a fixed value.
+"""The performer's gamepad: the first supported HID controller, polled without blocking.
 
-The paper's k_stiff multiplies the avatar's PD gains by a value from 1 to 9, set with the
-performer's analog trigger. `GamepadManager` reads that trigger from a HID controller
-(`gamepad_reports` knows the layouts) without blocking, survives the controller being
-unplugged and plugged back, says in `status` what it sees, and rumbles the controller on
-request. `KeyboardStiffness` (keys 1..9) and `FixedStiffness` (a command-line value) are
-the fallbacks; all three are a `StiffnessSource`.
-
-The HID layer is injected: by default the `hid` module of the hidapi package, imported
-only when first needed, so that a machine without libhidapi gets a message, not a
-traceback. Anything with hidapi's `enumerate()` and `device()` (open_path, read(size,
-timeout_ms), write, close) will do.
+`GamepadManager` reads k_stiff's trigger from a HID controller (`gamepad_reports` knows
+the layouts, `gamepad_hid` the HID layer) without blocking, survives the controller
+being unplugged and plugged back, says in `status` what it sees, and rumbles the
+controller on request. It is a `StiffnessSource` (`stiffness`), as are the keyboard and
+fixed fallbacks.
 """
 
 from __future__ import annotations
@@ -20,137 +14,41 @@ import enum
 import math
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal, Protocol, cast
+from typing import Literal
 
+from pliant.client.input.gamepad_hid import (
+    DeviceInfo,
+    GamepadUnavailable,
+    HidDevice,
+    HidModule,
+    load_hid,
+    supported_names,
+)
 from pliant.client.input.gamepad_reports import (
-    KNOWN_CONTROLLERS,
-    NEUTRAL,
     RUMBLE_REFRESH_S,
-    ControllerKind,
-    ControllerModel,
-    GamepadState,
-    ReportError,
-    Transport,
-    identify,
     parse_report,
     report_transport,
     rumble_report,
-    switch_pro_init_reports,
 )
-from pliant.shared.config import K_STIFF_MAX, K_STIFF_MIN, UNIT_K_STIFF, KStiff, check_k_stiff
-from pliant.shared.errors import ConfigError, PliantError
+from pliant.client.input.gamepad_state import (
+    NEUTRAL,
+    ControllerKind,
+    GamepadState,
+    ReportError,
+    Transport,
+)
+from pliant.client.input.gamepad_switch import switch_pro_init_reports
+from pliant.client.input.stiffness import k_stiff_from_trigger
+from pliant.shared.config import UNIT_K_STIFF, KStiff
+from pliant.shared.errors import ConfigError
 
 #: Sony feature report 0x05 (calibration, 41 B): reading it switches a DualShock 4 or
 #: DualSense on Bluetooth from the short 0x01 report to the full one (hid-playstation.c).
 _SONY_CALIBRATION_REPORT = (0x05, 41)
 #: hid-nintendo.c joycon_enforce_subcmd_rate: >= 25 ms between output reports.
 _SWITCH_WRITE_SPACING_S = 0.03
-
-
-class HidDevice(Protocol):
-    """The part of hidapi's `hid.device` used here."""
-
-    def open_path(self, path: bytes) -> None: ...
-
-    def read(self, max_length: int, timeout_ms: int = 0) -> list[int]: ...
-
-    def write(self, buff: bytes) -> int: ...
-
-    def close(self) -> None: ...
-
-
-class HidModule(Protocol):
-    """The part of hidapi's `hid` module used here."""
-
-    def enumerate(self, vendor_id: int = 0, product_id: int = 0) -> list[dict[str, Any]]: ...
-
-    def device(self) -> HidDevice: ...
-
-
-class GamepadUnavailable(PliantError, RuntimeError):
-    """The HID library cannot be loaded; the message says what to install."""
-
-
-def load_hid() -> HidModule:
-    """hidapi's `hid` module, or GamepadUnavailable with an installation hint."""
-    try:
-        import hid
-    except (ImportError, OSError) as e:
-        raise GamepadUnavailable(
-            f"gamepad support is off: the hidapi library could not be loaded ({e}). "
-            "Install it with `pip install hidapi` (the wheel bundles libhidapi; otherwise "
-            "install libhidapi-hidraw0 or your system's hidapi package). Meanwhile set "
-            "k_stiff with the keys 1-9 or --k-stiff."
-        ) from None
-    return cast(HidModule, hid)
-
-
-def k_stiff_from_trigger(value: float) -> KStiff:
-    """A trigger position in [0, 1] (clamped) mapped linearly onto k_stiff's range."""
-    t = 0.0 if not math.isfinite(value) else min(max(value, 0.0), 1.0)
-    return KStiff(K_STIFF_MIN + (K_STIFF_MAX - K_STIFF_MIN) * t)  # in range by construction
-
-
-def _supported_names() -> str:
-    return ", ".join(sorted({m.name for m in KNOWN_CONTROLLERS.values()}))
-
-
-@dataclass(frozen=True)
-class DeviceInfo:
-    """One HID device as hidapi lists it, with a human name where the model is known.
-
-    transport: from hidapi's bus_type where present, else guessed (hidapi reports
-    interface -1 for Bluetooth devices; Sony's USB pads are composite, interface >= 0).
-    """
-
-    path: bytes
-    vendor_id: int
-    product_id: int
-    name: str
-    product_string: str
-    serial_number: str
-    interface_number: int
-    usage_page: int
-    usage: int
-    transport: Transport
-    model: ControllerModel | None
-
-    @property
-    def supported(self) -> bool:
-        return self.model is not None
-
-    @classmethod
-    def from_hid(cls, d: Mapping[str, Any]) -> DeviceInfo:
-        vid, pid = int(d.get("vendor_id", 0)), int(d.get("product_id", 0))
-        model = identify(vid, pid)
-        product = str(d.get("product_string") or "").strip()
-        interface = int(d.get("interface_number", -1))
-        bus = d.get("bus_type")
-        if bus == 1:
-            transport = Transport.USB
-        elif bus == 2 or (model is not None and model.kind is ControllerKind.XBOX_WIRELESS):
-            transport = Transport.BLUETOOTH
-        elif interface >= 0:
-            transport = Transport.USB
-        elif model is not None and model.kind is not ControllerKind.SWITCH_PRO:
-            transport = Transport.BLUETOOTH
-        else:
-            transport = Transport.UNKNOWN
-        return cls(
-            path=bytes(d.get("path", b"")),
-            vendor_id=vid,
-            product_id=pid,
-            name=model.name if model else product or f"HID device {vid:04x}:{pid:04x}",
-            product_string=product,
-            serial_number=str(d.get("serial_number") or ""),
-            interface_number=interface,
-            usage_page=int(d.get("usage_page", 0)),
-            usage=int(d.get("usage", 0)),
-            transport=transport,
-            model=model,
-        )
 
 
 class ConnectionState(enum.Enum):
@@ -166,15 +64,6 @@ class RumbleResult:
 
     sent: bool
     reason: str
-
-
-class StiffnessSource(Protocol):
-    """Anything that gives the current k_stiff (checked) and says where it comes from."""
-
-    def k_stiff(self) -> KStiff: ...
-
-    @property
-    def status(self) -> str: ...
 
 
 class GamepadManager:
@@ -317,7 +206,7 @@ class GamepadManager:
                 self._detail = f"disconnected: {lost} is gone; {again}"
             else:
                 self._detail = (
-                    f"no gamepad found (supported: {_supported_names()}); {again}; "
+                    f"no gamepad found (supported: {supported_names()}); {again}; "
                     "meanwhile set k_stiff with the keys 1-9 or --k-stiff"
                 )
             return
@@ -483,52 +372,3 @@ class GamepadManager:
         self._out.clear()
         if self._connection is ConnectionState.CONNECTED:
             self._connection, self._detail = ConnectionState.NO_DEVICE, "gamepad closed"
-
-
-def parse_k_stiff(text: str) -> KStiff:
-    """A k_stiff given on the command line: a number in k_stiff's range."""
-    try:
-        return check_k_stiff(float(text))
-    except (ValueError, ConfigError):
-        raise ConfigError(
-            f"k_stiff must be a number from {K_STIFF_MIN:g} to {K_STIFF_MAX:g}, got {text!r}"
-        ) from None
-
-
-class KeyboardStiffness:
-    """k_stiff from the number keys: pressing 1..9 sets it to that value."""
-
-    def __init__(self, initial: float = K_STIFF_MIN) -> None:
-        self._value = parse_k_stiff(str(initial))
-
-    def feed(self, key: str) -> bool:
-        """Take one typed character; True when it was a digit 1..9 and set k_stiff."""
-        if len(key) == 1 and "1" <= key <= "9":
-            self._value = check_k_stiff(float(key))
-            return True
-        return False
-
-    def k_stiff(self) -> KStiff:
-        return self._value
-
-    @property
-    def status(self) -> str:
-        return f"keyboard: k_stiff {self._value:g} (keys 1-9)"
-
-
-class FixedStiffness:
-    """A constant k_stiff, e.g. from --k-stiff."""
-
-    def __init__(self, value: float) -> None:
-        self._value = parse_k_stiff(str(value))
-
-    @classmethod
-    def from_text(cls, text: str) -> FixedStiffness:
-        return cls(parse_k_stiff(text))
-
-    def k_stiff(self) -> KStiff:
-        return self._value
-
-    @property
-    def status(self) -> str:
-        return f"fixed k_stiff {self._value:g} (command line)"

@@ -7,7 +7,7 @@ import io
 import mujoco
 import numpy as np
 
-from pliant.client.input.gamepad import KeyboardStiffness
+from pliant.client.input.stiffness import KeyboardStiffness
 from pliant.client.keys import read_keys
 from pliant.client.viewer import RoomView
 from pliant.server.simulation import MainSimulation

@@ -15,19 +15,14 @@ from typing import Any
 
 import pytest
 
-from pliant.client.input.gamepad import (
-    ConnectionState,
+from pliant.client.input.gamepad import ConnectionState, GamepadManager
+from pliant.client.input.gamepad_hid import GamepadUnavailable, load_hid
+from pliant.client.input.gamepad_state import Transport
+from pliant.client.input.stiffness import (
     FixedStiffness,
-    GamepadManager,
-    GamepadUnavailable,
     KeyboardStiffness,
     StiffnessSource,
-    k_stiff_from_trigger,
-    load_hid,
-    parse_k_stiff,
 )
-from pliant.client.input.gamepad_reports import Transport
-from pliant.shared.errors import ConfigError
 
 # --------------------------------------------------------------------------- fake hidapi
 
@@ -177,7 +172,6 @@ def test_trigger_maps_linearly_onto_k_stiff() -> None:
     unit.reports.append(dualsense_usb(l2=255, r2=0))
     left.poll()
     assert left.k_stiff() == 9.0
-    assert k_stiff_from_trigger(-0.5) == 1.0 and k_stiff_from_trigger(2.0) == 9.0
 
 
 def test_poll_drains_pending_reports_and_keeps_the_latest() -> None:
@@ -347,18 +341,10 @@ def test_missing_hidapi_gives_a_message_not_a_traceback(monkeypatch: pytest.Monk
     assert "hidapi" in m.status and m.k_stiff() == 1.0 and m.list_devices() == []
 
 
-def test_keyboard_and_fixed_fallbacks() -> None:
-    keys = KeyboardStiffness()
-    assert keys.k_stiff() == 1.0
-    assert keys.feed("7") and keys.k_stiff() == 7.0
-    assert not keys.feed("0") and not keys.feed("x") and not keys.feed("12")
-    assert keys.k_stiff() == 7.0 and "keys 1-9" in keys.status
-
-    fixed = FixedStiffness.from_text("4.5")
-    assert fixed.k_stiff() == 4.5 and "command line" in fixed.status
-    for bad in ["0.5", "10", "nan", "soft"]:
-        with pytest.raises(ConfigError, match="1 to 9"):
-            parse_k_stiff(bad)
-
-    sources: list[StiffnessSource] = [keys, fixed, manager(FakeHid(), Clock())]
+def test_the_manager_is_a_stiffness_source_like_the_fallbacks() -> None:
+    sources: list[StiffnessSource] = [
+        KeyboardStiffness(7.0),
+        FixedStiffness(4.5),
+        manager(FakeHid(), Clock()),  # no controller: k_stiff 1
+    ]
     assert [s.k_stiff() for s in sources] == [7.0, 4.5, 1.0]
