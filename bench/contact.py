@@ -18,7 +18,6 @@ Writes contact.json and one picture of frames per situation.
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from pliant.bench.render import images
 from pliant.client.driver import MethodDriver
 from pliant.client.situations import SITUATIONS, Situation
 from pliant.server.simulation import Command, MainSimulation
@@ -155,30 +155,16 @@ def _recovery(in_contact: npt.NDArray[np.bool_], err: Array, h: float) -> float 
 def render_frames(
     sim: MainSimulation, sit: Situation, frames: list[Array], size: tuple[int, int]
 ) -> list[Any]:
-    """RGB images (H, W, 3) of the recorded states, or [] when no GL context can be made.
-
-    Offscreen rendering needs MUJOCO_GL=osmesa (or egl) set before mujoco is
-    imported; `pliant` sets it when there is no display.
-    """
-    if not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY"):
-        return []
-    try:
-        renderer = mujoco.Renderer(sim.model, size[0], size[1])
-    except Exception:  # no OSMesa/EGL: the benchmark still writes its figures
-        return []
-    d = mujoco.MjData(sim.model)
+    """RGB images (H, W, 3) of the recorded states, or [] when no GL context can be made."""
     cam = mujoco.MjvCamera()
     cam.lookat[:] = sit.camera[:3]
     cam.distance = sit.camera[3]
     cam.azimuth, cam.elevation = sit.view
-    out = []
-    for q in frames:
+
+    def place(d: mujoco.MjData, q: Array) -> None:
         d.qpos[:] = q
-        mujoco.mj_forward(sim.model, d)
-        renderer.update_scene(d, cam)
-        out.append(renderer.render().copy())
-    renderer.close()
-    return out
+
+    return images(sim.model, frames, size, cam, place)
 
 
 def _picture(

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
@@ -10,6 +9,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from pliant.bench.render import images
 from pliant.server.simulation import MainSimulation
 
 Array = npt.NDArray[np.float64]
@@ -17,26 +17,18 @@ Array = npt.NDArray[np.float64]
 
 def _images(sim: MainSimulation, poses: list[Array], size: tuple[int, int]) -> list[Any]:
     """RGB images of avatar 1 at each qpos (nv,), camera on its hips; [] without GL."""
-    if not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY"):
-        return []
-    try:
-        renderer = mujoco.Renderer(sim.model, size[0], size[1])
-    except Exception:  # no OSMesa/EGL: the benchmark still writes its figures
-        return []
     idx = sim.index(1)
     hips = idx.bodies.start
-    d = mujoco.MjData(sim.model)
     cam = mujoco.MjvCamera()
     cam.distance, cam.azimuth, cam.elevation = 3.2, 120.0, -12.0
-    out = []
-    for q in poses:
+
+    def place(d: mujoco.MjData, q: Array) -> None:
         d.qpos[idx.qpos] = q
-        mujoco.mj_forward(sim.model, d)
+
+    def aim(d: mujoco.MjData, cam: mujoco.MjvCamera) -> None:
         cam.lookat[:] = [d.xpos[hips, 0], d.xpos[hips, 1], 0.8]
-        renderer.update_scene(d, cam)
-        out.append(renderer.render().copy())
-    renderer.close()
-    return out
+
+    return images(sim.model, poses, size, cam, place, aim)
 
 
 def render_worst(

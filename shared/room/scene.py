@@ -131,25 +131,27 @@ class Scene:
         return cls.from_dict(json.loads(f.read_text()))
 
 
+def _texture(
+    spec: mujoco.MjSpec,
+    name: str,
+    kind: mujoco.mjtTexture,
+    builtin: mujoco.mjtBuiltin,
+    size: int,
+    rgb: tuple[list[float], list[float]],
+) -> None:
+    """A square texture of one of MuJoCo's builtins (gradient, checker) in two colours."""
+    tex = spec.add_texture(name=name, type=kind, builtin=builtin, width=size, height=size)
+    tex.rgb1, tex.rgb2 = rgb
+
+
 def add_scene(spec: mujoco.MjSpec, scene: Scene) -> None:
     """Add the floor, a light and the scene's props to a spec (props named `prop/NAME`)."""
     world = spec.worldbody
-    sky = spec.add_texture(
-        name="sky",
-        type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
-        builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
-        width=64,
-        height=64,
-    )
-    sky.rgb1, sky.rgb2 = [0.75, 0.82, 0.9], [0.3, 0.35, 0.42]
-    grid = spec.add_texture(
-        name="grid",
-        type=mujoco.mjtTexture.mjTEXTURE_2D,
-        builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
-        width=256,
-        height=256,
-    )
-    grid.rgb1, grid.rgb2 = [0.55, 0.57, 0.6], [0.48, 0.5, 0.53]
+    tex, builtin = mujoco.mjtTexture, mujoco.mjtBuiltin
+    sky = ([0.75, 0.82, 0.9], [0.3, 0.35, 0.42])
+    _texture(spec, "sky", tex.mjTEXTURE_SKYBOX, builtin.mjBUILTIN_GRADIENT, 64, sky)
+    grid = ([0.55, 0.57, 0.6], [0.48, 0.5, 0.53])
+    _texture(spec, "grid", tex.mjTEXTURE_2D, builtin.mjBUILTIN_CHECKER, 256, grid)
     mat = spec.add_material(name="floor")
     mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "grid"
     mat.texrepeat = [8, 8]
