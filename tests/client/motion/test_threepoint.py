@@ -80,12 +80,12 @@ def test_reproduces_reachable_site_poses(avatar: AvatarModel, ik: ThreePointIK) 
         assert np.all((q >= lo - 1e-9) & (q <= hi + 1e-9))
 
 
-def test_hips_follow_the_head_horizontally(avatar: AvatarModel, ik: ThreePointIK) -> None:
-    data = mujoco.MjData(ik.model)
-    base = sites_sample(ik.model, data, ik.standing)
-    shift = np.array([0.3, -0.2, 0.0])
-    for k in range(40):
-        d = shift * min(1.0, (k + 1) / 30)
+def glide(ik: ThreePointIK, offset: Array, solves: int = 40, ramp: int = 30) -> ThreePointSample:
+    """Solve `solves` times while the standing pose's three sites move by `offset`, reached
+    over the first `ramp` solves. -> the last sample."""
+    base = sites_sample(ik.model, mujoco.MjData(ik.model), ik.standing)
+    for k in range(solves):
+        d = offset * min(1.0, (k + 1) / ramp)
         sample = ThreePointSample(
             base.head_pos + d,
             base.head_quat,
@@ -95,26 +95,19 @@ def test_hips_follow_the_head_horizontally(avatar: AvatarModel, ik: ThreePointIK
             base.right_quat,
         )
         ik.solve(sample)
+    return sample
+
+
+def test_hips_follow_the_head_horizontally(avatar: AvatarModel, ik: ThreePointIK) -> None:
+    shift = np.array([0.3, -0.2, 0.0])
+    sample = glide(ik, shift)
     assert np.allclose(ik.q[:3], shift, atol=0.01)
     assert np.all(ik.pose_error(sample) < 0.01)
     assert np.all(ik.q[ik.legs] == 0.0)
 
 
 def test_crouching_lowers_the_hips_with_straight_legs(ik: ThreePointIK) -> None:
-    data = mujoco.MjData(ik.model)
-    base = sites_sample(ik.model, data, ik.standing)
-    down = np.array([0.0, 0.0, -0.4])
-    for k in range(40):
-        d = down * min(1.0, (k + 1) / 30)
-        sample = ThreePointSample(
-            base.head_pos + d,
-            base.head_quat,
-            base.left_pos + d,
-            base.left_quat,
-            base.right_pos + d,
-            base.right_quat,
-        )
-        ik.solve(sample)
+    sample = glide(ik, np.array([0.0, 0.0, -0.4]))
     drop = -ik.q[2]
     assert 0.4 - ik.crouch_slack - 0.05 < drop < 0.4 + 0.01
     assert np.all(ik.pose_error(sample) < 0.02)
