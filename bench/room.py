@@ -45,6 +45,8 @@ BUDGETS = {
     "down_kBps_per_avatar": 8.0,
 }
 WARMUP_S = 1.0  # the jitter buffer settles on the link's delay
+ALIGN_WINDOW = 60  # snapshots aligned with the bot's steps together
+MAX_LATENCY_S = 1.5  # [s] the longest latency the alignment looks for
 BEFORE_CONTACT_S = 0.3  # fidelity leaves out contact phases: from this long before a contact
 AFTER_CONTACT_S = 2.0  # to this long after it (the avatar yields, then slowly returns)
 
@@ -63,23 +65,50 @@ def _placements(bots: list[Player], spawns: tuple[Placement, ...]) -> dict[int, 
     return {pid: spawns[i] if i < len(spawns) else Placement() for i, pid in enumerate(ids)}
 
 
-def _offset(bot: Player, snaps: list[tuple[float, Snapshot, Array]]) -> int:
-    """client step = tick + offset: the offset that best aligns the bot's own motion."""
-    track = bot.stats.tracking_q
-    best, best_off = np.inf, 0
-    sample = snaps[len(snaps) // 4 : len(snaps) // 4 + 60]
-    candidates = {s - snap.tick for _, snap, _ in sample[:1] for s in range(max(track) + 1)}
-    ticks = [snap.tick for _, snap, _ in sample]
-    for off in sorted(candidates):
-        err, n = 0.0, 0
-        for (_, _, q), tick in zip(sample, ticks, strict=True):
+def _window_offset(
+    bot: Player, window: list[tuple[float, Snapshot, Array]], h: float
+) -> int | None:
+    """client step = tick + offset for one window of snapshots: the offset that best aligns
+    the bot's own motion among those the wire allows (every step the window pairs with
+    was made before its snapshot arrived, and at most MAX_LATENCY_S before). None: no
+    allowed offset pairs at least half of the window with a step."""
+    track, wall = bot.stats.tracking_q, bot.stats.step_wall
+    if not wall:
+        return None
+    a0, first, _ = window[0]
+    made_by_then = [s for s, made in wall.items() if made <= a0]
+    if not made_by_then:
+        return None
+    newest = max(made_by_then)  # the first snapshot shows this step or an earlier one
+    ticks = [snap.tick for _, snap, _ in window]
+    best, best_off = np.inf, None
+    for step in range(newest, max(newest - round(MAX_LATENCY_S / h), -1), -1):
+        off = step - first.tick
+        err, n, causal = 0.0, 0, True
+        for (arrival, _, q), tick in zip(window, ticks, strict=True):
+            made = wall.get(tick + off)
+            if made is not None and not arrival - MAX_LATENCY_S <= made <= arrival:
+                causal = False
+                break
             tq = track.get(tick + off)
-            if tq is not None:
+            if tq is not None and made is not None:
                 err += float(np.sum((q[3:] - tq[3:]) ** 2))
                 n += 1
-        if n >= len(sample) // 2 and err / n < best:
+        if causal and n >= len(window) // 2 and err / n < best:
             best, best_off = err / n, off
     return best_off
+
+
+def _offsets(bot: Player, snaps: list[tuple[float, Snapshot, Array]], h: float) -> list[int | None]:
+    """Per snapshot, its window's offset (`_window_offset`). One offset for the whole run
+    does not hold: a bot that falls behind real time and catches up (a loaded machine)
+    shifts its steps against the room's ticks, and a stale offset pairs snapshots with
+    steps not yet made (a negative latency) or with the wrong pose."""
+    out: list[int | None] = []
+    for w in range(0, len(snaps), ALIGN_WINDOW):
+        window = snaps[w : w + ALIGN_WINDOW]
+        out += [_window_offset(bot, window, h)] * len(window)
+    return out
 
 
 def _moves(bot: Player, snaps: list[tuple[float, Snapshot, Array]]) -> bool:
@@ -118,6 +147,7 @@ def analyse(
     traces: dict[int, Trace] = {}
     errs_all: list[float] = []
     lat_all: list[float] = []
+    unaligned = 0  # own snapshots in windows no step could be paired with
     for bot in bots:
         bot_id = bot.player_id
         if bot_id is None or bot_id not in places:
@@ -134,14 +164,17 @@ def analyse(
                 snaps.append((arrival, snap, q_prev))
         if len(snaps) < 20:
             continue
-        off = _offset(bot, snaps)
+        offsets = _offsets(bot, snaps, bot.timestep)
         contact_times = np.array(
             [a for a, s, _ in snaps if any(int(c.player_id) == pid for c in s.contacts)]
         )
         moving = _moves(bot, snaps)
         start = snaps[0][0] + WARMUP_S
         tr = Trace([], [], [])
-        for arrival, snap, q in snaps:
+        for (arrival, snap, q), off in zip(snaps, offsets, strict=True):
+            if off is None:
+                unaligned += 1
+                continue
             step = snap.tick + off
             tq = bot.stats.tracking_q.get(step)
             made = bot.stats.step_wall.get(step)
@@ -168,6 +201,8 @@ def analyse(
         "max_penetration_mm": 1e3 * pen,
         "fidelity_rad_rms": float(np.sqrt(np.mean(np.square(errs_all)))) if errs_all else None,
         "latency_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))},
+        "latency_samples": len(lat_all),
+        "unaligned_snapshots": unaligned,
         "up_kBps_per_client": float(np.mean(ups)) if ups else None,
         "down_kBps_per_avatar": float(np.mean(downs)) if downs else None,
         "snapshots_per_s": len(log) / seconds,

@@ -15,8 +15,9 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
 
 
 @pytest.mark.xfail(
-    reason="flaky: the latency alignment breaks when the bots drift behind real "
-    "time (seen once in three clean runs)",
+    reason="not yet seen passing since the latency alignment was mended (window by window, "
+    "causal; tested in test_room_align.py): the one run here, at load 30 to 46 on 2 cores, "
+    "did not end its 3 s of bots within 1800 s",
     strict=False,
 )
 def test_the_room_benchmark_reports_what_crossed_the_wire_and_the_server(
@@ -26,7 +27,13 @@ def test_the_room_benchmark_reports_what_crossed_the_wire_and_the_server(
     assert json.loads((tmp_path / "room.json").read_text()) == report
     assert (tmp_path / "room.png").stat().st_size > 0
     assert report["bots"] == 2 and set(report["within_budget"]) == set(room.BUDGETS)
-    assert 0.0 < report["latency_ms"]["p50"] <= report["latency_ms"]["p99"]
+    # each bot's snapshots were paired with the steps it made (window by window, so that a
+    # bot falling behind real time is followed): a latency is a positive time, within
+    # what the alignment looks for, and the paired poses give a fidelity figure
+    assert report["latency_samples"] > 0
+    p50, p99 = report["latency_ms"]["p50"], report["latency_ms"]["p99"]
+    assert 0.0 < p50 <= p99 <= 1e3 * room.MAX_LATENCY_S
+    assert report["fidelity_rad_rms"] is not None and report["fidelity_rad_rms"] < 0.1
     # the server's own figures: two joins happened and the room ticked through them
     assert report["server_join_ticks"] > 0
     assert 0.0 <= report["server_join_lateness_max_steps"] < 1e3
