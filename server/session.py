@@ -27,7 +27,6 @@ from pliant.server.room import JoinError
 from pliant.server.threads import in_background
 from pliant.shared.avatar import AvatarDescription, AvatarModel, build_avatar
 from pliant.shared.avatar_checks import check_model
-from pliant.shared.config import Method
 from pliant.shared.errors import ConfigError, PliantError, SkeletonError
 from pliant.shared.protocol import (
     Bye,
@@ -403,10 +402,11 @@ class Session:
                 return
             avatar = found
         try:
-            method = Method.parse(hello.method)
-            async with self.liveness.watching():
+            async with self.liveness.watching():  # Hello.method was checked on the wire
                 alive = self.liveness.alive
-                self.player = await room.join(hello.player_name, avatar, method, hello.mode, alive)
+                self.player = await room.join(
+                    hello.player_name, avatar, hello.method, hello.mode, alive
+                )
         except JoinError as e:
             self.conn.send(Refuse(e.code, str(e)[:1000]))
             return

@@ -26,7 +26,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Generic, TypeVar
 
@@ -98,9 +98,6 @@ class Hook(Generic[A]):
     def __call__(self, arg: A) -> None:
         for fn in self._fns:
             fn(arg)
-
-    def __iter__(self) -> Iterator[Callable[[A], None]]:
-        return iter(self._fns)
 
     def __bool__(self) -> bool:
         return bool(self._fns)

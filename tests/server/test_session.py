@@ -13,7 +13,12 @@ import logging
 import numpy as np
 
 from pliant.shared.avatar import AvatarModel
+from pliant.shared.config import Method
 from pliant.shared.protocol import Bye, Refuse, Snapshot, Welcome
+
+#: [s] how long an awaited event may take before the test calls it a hang: a guard, not
+#: a guess of the event's time (a first join, its compile, took over 10 s at load 40)
+WAIT_S = 120.0
 
 
 def test_an_avatar_sent_out_of_the_room_is_reset_and_nobody_loses_snapshots(
@@ -28,10 +33,11 @@ def test_an_avatar_sent_out_of_the_room_is_reset_and_nobody_loses_snapshots(
 
     async def scenario() -> tuple[list[Snapshot], int]:
         bystander = await wire.Peer.open(server.ws_url("away"))
-        await bystander.join(hello("bystander"))
+        await bystander.join(hello("bystander"), timeout=WAIT_S)
         offender = await wire.Peer.open(server.ws_url("away"))
-        me = await offender.join(hello("offender", method="ONEWAY"))
+        me = await offender.join(hello("offender", method="ONEWAY"), timeout=WAIT_S)
         pid = me.player_id
+        assert room.players[pid].method is Method.ONEWAY  # the Hello's, checked on the wire
         frame = wire.upstream_frame(me.server_step, far, np.ones(10), far * 0, bits=(0, 4, 7, 8))
         await offender.send(frame)
 
@@ -45,18 +51,18 @@ def test_an_avatar_sent_out_of_the_room_is_reset_and_nobody_loses_snapshots(
                 and 'reason="out_of_bounds"' in line
             )
 
-        await wire.until(lambda: resets() > 0, timeout=10.0, what="the reset to be counted")
+        await wire.until(lambda: resets() > 0, timeout=WAIT_S, what="the reset to be counted")
         bystander.drain()
-        later = [await bystander.next(Snapshot, timeout=5.0) for _ in range(20)]
+        later = [await bystander.next(Snapshot, timeout=WAIT_S) for _ in range(20)]
         offender.abort()  # and it drops without Bye: gone after resume_s
-        await wire.until(lambda: pid not in room.players, timeout=10.0, what="it to expire")
-        await bystander.next(Snapshot, timeout=5.0)
+        await wire.until(lambda: pid not in room.players, timeout=WAIT_S, what="it to expire")
+        await bystander.next(Snapshot, timeout=WAIT_S)
         assert [p["name"] for p in room.info()["players"]] == ["bystander"]
         await bystander.leave()
         return later, pid
 
     with caplog.at_level(logging.WARNING, logger="pliant.server"):
-        later, pid = wire.run(scenario(), timeout=60.0)
+        later, pid = wire.run(scenario(), timeout=10 * WAIT_S)
     for snap in later:
         for bodies in snap.bodies:
             assert np.abs(bodies.positions).max() < 16384.0  # what 10 position bits carry
@@ -72,9 +78,9 @@ def test_a_player_who_drops_without_bye_is_gone_after_resume_s(
 
     async def scenario() -> Refuse:
         peer = await wire.Peer.open(server.ws_url("gone"))
-        w = await peer.join(hello("ada"))
+        w = await peer.join(hello("ada"), timeout=WAIT_S)
         peer.abort()
-        await wire.until(lambda: room.players == {}, timeout=10.0, what="the player to expire")
+        await wire.until(lambda: room.players == {}, timeout=WAIT_S, what="the player to expire")
         late = await wire.Peer.open(server.ws_url("gone"))
         await late.send(hello("ada", resume_id=w.resume_id))
         return await late.next(Refuse, Welcome)
@@ -88,7 +94,7 @@ def test_a_resume_id_alone_does_not_hand_over_an_avatar(server, new_room, hello,
 
     async def scenario() -> None:
         ada = await wire.Peer.open(server.ws_url("steal"))
-        mine = await ada.join(hello("ada"))
+        mine = await ada.join(hello("ada"), timeout=WAIT_S)
         thief = await wire.Peer.open(server.ws_url("steal"))
         await thief.send(hello("mallory", resume_id=mine.resume_id))
         refused = await thief.next(Refuse, Welcome)
@@ -106,7 +112,7 @@ def test_a_resume_id_alone_does_not_hand_over_an_avatar(server, new_room, hello,
         assert (await again.next(Refuse, Welcome)).code == "bad_resume"
         # ... but its owner may
         back = await wire.Peer.open(server.ws_url("steal"))
-        w = await back.join(hello("ada", resume_id=mine.resume_id))
+        w = await back.join(hello("ada", resume_id=mine.resume_id), timeout=WAIT_S)
         assert w.player_id == mine.player_id
         await back.leave()
 
@@ -127,7 +133,7 @@ def test_a_token_admits_one_connection_and_binds_the_resume(
 
     async def scenario() -> None:
         ada = await wire.Peer.open(server.ws_url("tokened"))
-        mine = await ada.join(hello("ada", token=ada_token))
+        mine = await ada.join(hello("ada", token=ada_token), timeout=WAIT_S)
         # the same token on a second connection, while the first is in: refused
         twice = await wire.Peer.open(server.ws_url("tokened"))
         await twice.send(hello("ada", token=ada_token))
@@ -155,12 +161,12 @@ def test_a_token_admits_one_connection_and_binds_the_resume(
         assert (await fresh.next(Refuse, Welcome)).code == "bad_token"
         # ... which she takes back with token and resume id together
         back = await wire.Peer.open(server.ws_url("tokened"))
-        w = await back.join(hello("ada", token=ada_token, resume_id=mine.resume_id))
+        w = await back.join(hello("ada", token=ada_token, resume_id=mine.resume_id), timeout=WAIT_S)
         assert w.player_id == mine.player_id
         await back.leave()
         # after her Bye the token is free again
         later = await wire.Peer.open(server.ws_url("tokened"))
-        await later.join(hello("ada", token=ada_token))
+        await later.join(hello("ada", token=ada_token), timeout=WAIT_S)
         await later.leave()
 
     wire.run(scenario())
@@ -175,12 +181,12 @@ def test_revoking_a_token_closes_the_connection_holding_it(
 
     async def scenario() -> tuple[Bye, int | None]:
         ada = await wire.Peer.open(server.ws_url("revoked"))
-        await ada.join(hello("ada", token=token))
+        await ada.join(hello("ada", token=token), timeout=WAIT_S)
         bob_token = http.post(
             "/rooms/revoked/tokens", json={"player_name": "bob"}, headers=admin
         ).json()["token"]
         bob = await wire.Peer.open(server.ws_url("revoked"))
-        await bob.join(hello("bob", token=bob_token))
+        await bob.join(hello("bob", token=bob_token), timeout=WAIT_S)
         assert http.delete(f"/rooms/revoked/tokens/{token}", headers=admin).status_code == 204
         bye = await ada.next(Bye)
         code = await ada.closed()
