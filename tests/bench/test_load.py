@@ -34,11 +34,6 @@ def test_a_scrape_reads_the_servers_own_metrics() -> None:
     assert Histogram().quantile(0.5) == 0.0
 
 
-@pytest.mark.xfail(
-    reason="flaky: which bot the full room refuses depends on join order "
-    "(seen once in three clean runs)",
-    strict=False,
-)
 @pytest.mark.slow
 def test_pliant_load_runs_end_to_end(tmp_path: Path) -> None:
     with ServerProcess() as srv:
@@ -48,12 +43,17 @@ def test_pliant_load_runs_end_to_end(tmp_path: Path) -> None:
     rep = json.loads((tmp_path / "load.json").read_text())
     assert (tmp_path / "load.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
-    # the room holds two: the third bot is refused, and the report says so
-    assert rep["refused"] == ["load2"]
-    assert rep["bots"][2]["first_errors"] == ["refused: room_full"]
+    # the room holds two: one bot is refused, and the report says so. Which one depends on
+    # whose Hello reached the room third (a loaded machine may reorder the bots' starts)
+    (refused,) = rep["refused"]
+    names = [b["name"] for b in rep["bots"]]
+    assert sorted(names) == ["load0", "load1", "load2"] and refused in names
+    bot = {b["name"]: b for b in rep["bots"]}
+    assert bot[refused]["first_errors"] == ["refused: room_full"]
+    assert bot[refused]["player_id"] is None and bot[refused]["snapshots"] == 0
     # each bot plays 12 s from its own Welcome: on a slow machine the two need not overlap
     assert 1 <= rep["players_max"] <= 2
-    playing = rep["bots"][:2]
+    playing = [b for b in rep["bots"] if b["name"] != refused]
     for b in playing:
         assert b["player_id"] is not None and b["snapshots"] > 0, b
         assert b["errors"] == 0 and b["reconnects"] == 0, b
