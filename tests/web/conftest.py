@@ -1,16 +1,21 @@
 """Fixtures of the page's tests: `js`, which runs web/tools/oracle.mjs (the page's own
-modules in Node) with one JSON request and returns its JSON answer."""
+modules in Node) with one JSON request and returns its JSON answer; `chromium_page`, a
+page in Debian's headless Chromium that collects the page's uncaught errors."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 import subprocess
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
+
+if TYPE_CHECKING:
+    from playwright.sync_api import Page
 
 WEB = Path(__file__).resolve().parents[2] / "web"
 ORACLE = WEB / "tools" / "oracle.mjs"
@@ -37,3 +42,34 @@ def ask(request: dict[str, Any], timeout_s: float = 300.0) -> Any:
 @pytest.fixture(scope="session")
 def js() -> Callable[[dict[str, Any]], Any]:
     return ask
+
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+#: WebGL through SwiftShader: the test machines have no GPU.
+CHROMIUM_ARGS = ["--use-gl=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"]
+
+
+@contextlib.contextmanager
+def open_page(viewport: dict[str, int] | None = None) -> Iterator[tuple[Page, list[str]]]:
+    """A new page in Debian's headless Chromium, and the list its uncaught errors go
+    into; the browser is closed when the block ends."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport=viewport) if viewport else browser.new_page()
+            errors: list[str] = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            yield page, errors
+        finally:
+            browser.close()
+
+
+#: What the `chromium_page` fixture gives: `open_page`.
+OpenPage = Callable[..., contextlib.AbstractContextManager[tuple["Page", list[str]]]]
+
+
+@pytest.fixture(scope="session")
+def chromium_page() -> OpenPage:
+    return open_page

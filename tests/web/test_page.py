@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import shutil
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -15,7 +14,6 @@ from pliant.client.bot import make_bots, run_bots
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 STATIC = Path(__file__).resolve().parents[2] / "server" / "static" / "app.js"
 
 
@@ -40,17 +38,10 @@ def room_with_bots() -> Iterator[ServerProcess]:
         t.join(timeout=30)
 
 
-def test_the_page_draws_the_room_live(room_with_bots: ServerProcess, tmp_path: Path) -> None:
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as pw:
-        browser = pw.chromium.launch(
-            executable_path=CHROMIUM,
-            args=["--use-gl=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"],
-        )
-        page = browser.new_page(viewport={"width": 1000, "height": 700})
-        errors: list[str] = []
-        page.on("pageerror", lambda e: errors.append(str(e)))
+def test_the_page_draws_the_room_live(
+    room_with_bots: ServerProcess, tmp_path: Path, chromium_page
+) -> None:
+    with chromium_page({"width": 1000, "height": 700}) as (page, errors):
         page.goto(f"{room_with_bots.url}/?room=watch")
         page.wait_for_function(
             "() => window.pliant && window.pliant.state.connected"
@@ -65,16 +56,14 @@ def test_the_page_draws_the_room_live(room_with_bots: ServerProcess, tmp_path: P
         )
         shot = tmp_path / "page.png"
         page.screenshot(path=str(shot))
-        browser.close()
     assert not errors, errors
     assert state["meshes"] >= 44  # two avatars of 22 bodies
     assert state["snapshotRate"] > 0  # the rate itself is a benchmark figure
     assert shot.stat().st_size > 10_000
 
 
-def test_the_page_watches_a_token_room_only_with_its_token(tmp_path: Path) -> None:
+def test_the_page_watches_a_token_room_only_with_its_token(tmp_path: Path, chromium_page) -> None:
     import httpx
-    from playwright.sync_api import sync_playwright
 
     key = "page-test-admin-key"
     with ServerProcess(env={"PLIANT_ADMIN_KEY": key}) as srv:
@@ -87,12 +76,7 @@ def test_the_page_watches_a_token_room_only_with_its_token(tmp_path: Path) -> No
         )
         r.raise_for_status()
         token = r.json()["token"]
-        with sync_playwright() as pw:
-            browser = pw.chromium.launch(
-                executable_path=CHROMIUM,
-                args=["--use-gl=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"],
-            )
-            page = browser.new_page()
+        with chromium_page() as (page, _):
             page.goto(f"{srv.url}/?room=vip&name=watcher")  # no token: refused
             page.wait_for_function(
                 "() => window.pliant"
@@ -106,4 +90,3 @@ def test_the_page_watches_a_token_room_only_with_its_token(tmp_path: Path) -> No
                 " && window.pliant.state.snapshots > 5",
                 timeout=60_000,
             )
-            browser.close()

@@ -21,7 +21,6 @@ from pliant.shared.avatar import build_avatar
 # a whole loop of the paper's scenes must pass on a loaded machine: more than the default
 pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(1200)]
 
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 STATIC = Path(__file__).resolve().parents[2] / "server" / "static" / "app.js"
 AVATARS = Path(__file__).resolve().parents[2] / ".." / "shared" / "avatars"
 FILES = (AVATARS / "godette" / "Godette_vrm_v4.vrm", AVATARS / "debug_robot" / "debug_robot.vrm")
@@ -61,18 +60,9 @@ def hugging() -> Iterator[ServerProcess]:
     )
 )
 def test_two_vrm_avatars_are_drawn_skinned_and_posed(
-    hugging: ServerProcess, tmp_path: Path
+    hugging: ServerProcess, tmp_path: Path, chromium_page
 ) -> None:
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as pw:
-        browser = pw.chromium.launch(
-            executable_path=CHROMIUM,
-            args=["--use-gl=swiftshader", "--enable-unsafe-swiftshader", "--no-sandbox"],
-        )
-        page = browser.new_page(viewport={"width": 1000, "height": 700})
-        errors: list[str] = []
-        page.on("pageerror", lambda e: errors.append(str(e)))
+    with chromium_page({"width": 1000, "height": 700}) as (page, errors):
         page.goto(f"{hugging.url}/?room=vrmhug", timeout=120_000)  # a loaded machine
         page.wait_for_function(
             "() => window.pliant && window.pliant.state.snapshots > 30"
@@ -99,7 +89,6 @@ def test_two_vrm_avatars_are_drawn_skinned_and_posed(
         page.screenshot(path=str(shot))
         if SAVE:
             shutil.copy(shot, SAVE)
-        browser.close()
     assert not errors, errors
     assert sorted(e["vrm0"] for e in first) == [False, True]  # Godette 0.x, robot 1.0
     assert all(e["loaded"] and e["error"] is None for e in later)
