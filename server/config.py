@@ -72,6 +72,9 @@ class ServerConfig:
             Welcome or Refuse); more are refused with `busy`.
         shutdown_grace_s: on SIGTERM, how long the server waits [s] for its
             connections to close after saying Bye, before it exits anyway.
+        health_port: where a thread of its own answers GET /healthz (on `host`),
+            which a busy event loop cannot delay (server/health.py); 0 takes a free
+            port, None (the default) serves /healthz on `port` alone.
     """
 
     host: str = "127.0.0.1"
@@ -84,9 +87,14 @@ class ServerConfig:
     connection_burst: float = 250.0
     max_handshakes: int = 256
     shutdown_grace_s: float = 5.0
+    health_port: int | None = None
 
     def __post_init__(self) -> None:
         check_range("port", self.port, 0, 65535)
+        if self.health_port is not None:
+            check_range("health_port", self.health_port, 0, 65535)
+            if self.health_port == self.port and self.port != 0:
+                raise ConfigError(f"health_port must differ from port ({self.port})")
         check_range("max_rooms", self.max_rooms, 1, 1024)
         check_range("connections_per_s", self.connections_per_s, 0.01, 1e6)
         check_range("connection_burst", self.connection_burst, 1.0, 1e6)

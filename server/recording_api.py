@@ -13,7 +13,7 @@ from pydantic import BaseModel, Field
 from pliant.server.recording import NAME_PATTERN, Recordings
 
 if TYPE_CHECKING:
-    from pliant.server.app import Server
+    from pliant.server.service import Server
 
 
 class RecordingRequest(BaseModel):

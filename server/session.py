@@ -47,7 +47,7 @@ from pliant.shared.protocol import (
 from pliant.shared.protocol.limits import TokenBucket
 
 if TYPE_CHECKING:
-    from pliant.server.app import Hub
+    from pliant.server.hub import Hub
 
 log = logging.getLogger("pliant.session")
 
