@@ -3,8 +3,10 @@
     python netns_driver.py bot URL NAME OUT.json   # a replaying bot
     python netns_driver.py poll URL ROOM OUT.json  # /rooms/ROOM and /metrics, 50 Hz
 
-Each writes OUT.json.joined once it plays (the bot: welcomed) and OUT.json after the
-file OUT.json.stop appears. Times are CLOCK_MONOTONIC, which every namespace shares.
+Each writes OUT.json.joined once it plays (the bot: welcomed), OUT.json.progress (what
+it has seen so far, replaced atomically every 0.1 s, for the test to wait on) and
+OUT.json after the file OUT.json.stop appears. Times are CLOCK_MONOTONIC, which every
+namespace shares.
 """
 
 from __future__ import annotations
@@ -26,6 +28,12 @@ def _marker(out: Path, what: str) -> Path:
     return out.with_name(out.name + what)
 
 
+def _progress(out: Path, state: dict[str, Any]) -> None:
+    tmp = _marker(out, ".progress.tmp")
+    tmp.write_text(json.dumps(state))
+    tmp.replace(_marker(out, ".progress"))
+
+
 async def bot(url: str, name: str, out: Path) -> None:
     b = ReplayBot(url, record_stream("clip:punch"), name)
     task = asyncio.create_task(b.run(3600.0))
@@ -33,7 +41,13 @@ async def bot(url: str, name: str, out: Path) -> None:
         await asyncio.sleep(0.02)
     _marker(out, ".joined").write_text(str(b.stats.player_id))
     while not _marker(out, ".stop").exists() and not task.done():
-        await asyncio.sleep(0.05)
+        st = b.stats
+        last = st.snapshot_times[-1] if st.snapshot_times else None
+        _progress(
+            out,
+            {"snapshots": st.snapshots, "last_snapshot": last, "fidelity": len(st.fidelity)},
+        )
+        await asyncio.sleep(0.1)
     b.stop()
     st = await task
     out.write_text(
@@ -50,23 +64,37 @@ async def bot(url: str, name: str, out: Path) -> None:
     )
 
 
+def _reasons(metrics: str) -> dict[str, float]:
+    """Resets by reason, from /metrics' pliant_avatar_resets_by_reason_total."""
+    out: dict[str, float] = {}
+    for line in metrics.splitlines():
+        if line.startswith("pliant_avatar_resets_by_reason_total{"):
+            labels, value = line.rsplit(" ", 1)
+            out[labels.split('reason="', 1)[1].split('"', 1)[0]] = float(value)
+    return out
+
+
 async def poll(url: str, room: str, out: Path) -> None:
     samples: list[dict[str, Any]] = []
     async with httpx.AsyncClient(base_url=url, timeout=5.0) as c:
         while not _marker(out, ".stop").exists():
             try:
                 info = (await c.get(f"/rooms/{room}")).json()
-                m = Scrape.of(time.monotonic(), (await c.get("/metrics")).text, room)
+                text = (await c.get("/metrics")).text
+                m = Scrape.of(time.monotonic(), text, room)
                 samples.append(
                     {
                         "t": time.monotonic(),
                         "players": {p["name"]: p["playout"] for p in info["players"]},
                         "rtf": info["realtime_factor"],
                         "resets": m.resets,
+                        "reasons": _reasons(text),
                     }
                 )
                 if len(samples) == 1:
                     _marker(out, ".joined").write_text("")
+                if len(samples) % 5 == 1:
+                    _progress(out, {"samples": len(samples), "last": samples[-1]})
             except (httpx.HTTPError, KeyError, ValueError):
                 pass
             await asyncio.sleep(0.02)

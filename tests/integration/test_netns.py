@@ -1,8 +1,10 @@
-"""Impaired networks with real sockets: two network namespaces this test creates, joined
-by a veth pair. The server and a control player share one; the impaired player sits in
-the other, behind the veth link, which is impaired (netem: delay with jitter, loss,
-reordering) or cut for 2 s. Skipped, with the reason, only where the OS refuses a
-namespace, a veth pair or netem.
+"""Impaired networks with real sockets: two network namespaces this test creates. The
+server and a control player share one; the impaired player sits in the other, behind a
+link that is impaired (delay with jitter, loss, reordering) or cut for 2 s. The link is
+a veth pair, impaired by netem where the kernel has it; or, for kernels without netem,
+a pair of TUN devices joined by impairer.py, a userspace forwarder that delays, drops
+and reorders the IP packets, so the kernel's TCP retransmits for real. Skipped, with
+the reason, only where the OS refuses a namespace, a veth pair, netem or a TUN device.
 
 The impaired player's avatar degrades (held, decayed, then PD alone) and comes back
 without a reset or a rejoin; the control player, side by side, and the room's real-time
@@ -15,18 +17,20 @@ import os
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(1200)]  # a loaded machine: long waits
 
 DRIVER = Path(__file__).with_name("netns_driver.py")
+IMPAIRER = Path(__file__).with_name("impairer.py")
 SRV_IP, IMP_IP, PORT = "10.77.0.1", "10.77.0.2", 8765
-BEFORE_S, IMPAIRED_S, AFTER_S = 4.0, 2.0, 6.0  # measuring windows [s]
+IMPAIRED_S = 2.0  # [s] the impairment lasts at least this long
+BEFORE_SNAPSHOTS = 120  # snapshots each player receives before the cut (2 s at 60 Hz)
 
 
 def _ip(*args: str, ns: str | None = None) -> subprocess.CompletedProcess[str]:
@@ -68,66 +72,155 @@ def net() -> Iterator[dict[str, str]]:
         _ip("ip", "netns", "del", n["srv"])
 
 
-def _spawn(ns: str, *args: str) -> subprocess.Popen[bytes]:
-    return subprocess.Popen(
-        ["ip", "netns", "exec", ns, sys.executable, *args],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
+def _spawn(ns: str, log: Path, *args: str) -> subprocess.Popen[bytes]:
+    with log.open("wb") as err:  # the child keeps its own copy of the descriptor
+        return subprocess.Popen(
+            ["ip", "netns", "exec", ns, sys.executable, *args],
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+        )
 
 
-def _wait(path: Path, procs: list[subprocess.Popen[bytes]], timeout: float) -> None:
+def _check(procs: list[subprocess.Popen[bytes]], logs: list[Path]) -> None:
+    for p, log in zip(procs, logs, strict=True):
+        if p.poll() is not None and p.returncode != 0:
+            raise AssertionError(f"a helper exited with {p.returncode}: {log.read_text()[-2000:]}")
+
+
+def _until(
+    what: str,
+    done: Callable[[], bool],
+    procs: list[subprocess.Popen[bytes]],
+    logs: list[Path],
+    timeout: float,
+) -> float:
+    """Wait for an event the helpers report (their files) -> when it was seen."""
     deadline = time.monotonic() + timeout
-    while not path.exists():
-        for p in procs:
-            if p.poll() is not None and p.returncode != 0:
-                err = p.stderr.read().decode()[-2000:] if p.stderr else ""
-                raise AssertionError(f"a helper exited with {p.returncode}: {err}")
-        assert time.monotonic() < deadline, f"timed out after {timeout} s waiting for {path}"
+    while not done():
+        _check(procs, logs)
+        assert time.monotonic() < deadline, f"timed out after {timeout} s waiting for {what}"
         time.sleep(0.05)
+    return time.monotonic()
 
 
-def _run(tmp: Path, n: dict[str, str], impair: list[str], heal: list[str]) -> dict[str, Any]:
-    """Play; after BEFORE_S run `impair` (in imp), IMPAIRED_S later `heal`; AFTER_S more."""
+def _progress(out: Path) -> dict[str, Any]:
+    try:
+        state: dict[str, Any] = json.loads(out.with_name(out.name + ".progress").read_text())
+    except (OSError, ValueError):
+        return {}
+    return state
+
+
+def _playout(poll: Path, name: str) -> str | None:
+    last = _progress(poll).get("last") or {}
+    return (last.get("players") or {}).get(name)
+
+
+Step = Callable[[], None]  # impairs or heals the link
+
+
+def _in_imp(n: dict[str, str], cmd: list[str]) -> Step:
+    """`cmd` run in the impaired namespace; a kernel that lacks it (netem) skips."""
+
+    def step() -> None:
+        r = _ip(*cmd, ns=n["imp"])
+        if r.returncode != 0 and "unknown" in r.stderr.lower():
+            pytest.skip(f"the OS refused {' '.join(cmd)}: {r.stderr.strip()}")
+        assert r.returncode == 0, r.stderr
+
+    return step
+
+
+def _run(
+    tmp: Path, n: dict[str, str], impair: Step, heal: Step, starve: bool = False
+) -> dict[str, Any]:
+    """Play; impair the link (in imp) once both play and the control has measured, for
+    IMPAIRED_S at least and until the impaired player is seen starved; heal; wait until
+    it plays again and the others have measured after. Every wait is for an event the
+    helpers report, so a loaded machine makes the run longer, not wrong."""
     cfg = tmp / "server.json"
     cfg.write_text(json.dumps({"rooms": {"net": "empty"}, "room": {"resume_s": 30.0}}))
     srv, imp = n["srv"], n["imp"]
     out = {k: tmp / f"{k}.json" for k in ("poll", "control", "impaired")}
+    logs = [tmp / f"{k}.log" for k in ("server", *out)]
     procs = [
-        _spawn(srv, "-m", "pliant.cli.main", "server", "--host", "0.0.0.0", "--port",
+        _spawn(srv, logs[0], "-m", "pliant.cli.main", "server", "--host", "0.0.0.0", "--port",
                str(PORT), "--config", str(cfg), "--log-level", "warning"),
-        _spawn(srv, str(DRIVER), "poll", f"http://127.0.0.1:{PORT}", "net", str(out["poll"])),
-        _spawn(srv, str(DRIVER), "bot", f"ws://127.0.0.1:{PORT}/ws/net", "control",
+        _spawn(srv, logs[1], str(DRIVER), "poll", f"http://127.0.0.1:{PORT}", "net",
+               str(out["poll"])),
+        _spawn(srv, logs[2], str(DRIVER), "bot", f"ws://127.0.0.1:{PORT}/ws/net", "control",
                str(out["control"])),
-        _spawn(imp, str(DRIVER), "bot", f"ws://{SRV_IP}:{PORT}/ws/net", "impaired",
+        _spawn(imp, logs[3], str(DRIVER), "bot", f"ws://{SRV_IP}:{PORT}/ws/net", "impaired",
                str(out["impaired"])),
     ]  # fmt: skip
+
+    def count(k: str, field: str = "snapshots") -> int:
+        return int(_progress(out[k]).get(field) or 0)
+
+    def wait(what: str, done: Callable[[], bool], timeout: float = 120.0) -> float:
+        try:
+            return _until(what, done, procs, logs, timeout)
+        except AssertionError as e:
+            state = {k: _progress(v) for k, v in out.items()}
+            raise AssertionError(f"{e}; the helpers report {state}") from None
+
     try:
-        for k in out:
-            _wait(out[k].with_name(out[k].name + ".joined"), procs[1:], 300.0)
-        time.sleep(BEFORE_S)  # a window to measure in, not a wait for an event
+        wait("every helper to play", lambda: all(_progress(out[k]) for k in out), 300.0)
+        wait(
+            "both players to play and measure",
+            lambda: all(count(k) >= BEFORE_SNAPSHOTS and count(k, "fidelity") >= 1
+                        for k in ("control", "impaired"))
+            and _playout(out["poll"], "impaired") == "playing",
+        )  # fmt: skip
         t_cut = time.monotonic()
-        r = _ip(*impair, ns=imp)
-        if r.returncode != 0 and "unknown" in r.stderr.lower():
-            pytest.skip(f"the OS refused {' '.join(impair)}: {r.stderr.strip()}")
-        assert r.returncode == 0, r.stderr
-        time.sleep(IMPAIRED_S)
+        fid_cut, snaps_cut = count("control", "fidelity"), count("control")
+        impair()
+        wait(
+            f"{IMPAIRED_S} s of impairment, the control measuring through it"
+            + (", the impaired player starved" if starve else ""),
+            lambda: (
+                time.monotonic() >= t_cut + IMPAIRED_S
+                and count("control", "fidelity") > fid_cut
+                and count("control") >= snaps_cut + BEFORE_SNAPSHOTS // 2
+                and (not starve or _playout(out["poll"], "impaired") == "starved")
+            ),
+        )
         t_heal = time.monotonic()
-        assert _ip(*heal, ns=imp).returncode == 0
-        time.sleep(AFTER_S)
+        heal()
+        back = wait(
+            "the impaired player to play again",
+            lambda: (
+                _playout(out["poll"], "impaired") == "playing"
+                and (_progress(out["impaired"]).get("last_snapshot") or 0.0) > t_heal
+            ),
+        )
+        snaps_back = {k: count(k) for k in ("control", "impaired")}
+        wait(
+            "both players' snapshots after the recovery",
+            lambda: all(count(k) >= snaps_back[k] + BEFORE_SNAPSHOTS // 2 for k in snaps_back),
+        )
         t_end = time.monotonic()
         for k in out:
             out[k].with_name(out[k].name + ".stop").write_text("")
-        for k in out:
-            _wait(out[k], procs[1:], 120.0)
+        wait("the helpers' reports", lambda: all(out[k].exists() for k in out))
     finally:
         for p in procs:
             if p.poll() is None:
                 p.terminate()
             p.wait(timeout=30)
     got: dict[str, Any] = {k: json.loads(v.read_text()) for k, v in out.items()}
-    got.update(t_cut=t_cut, t_heal=t_heal, t_end=t_end)
+    got.update(t_cut=t_cut, t_heal=t_heal, t_back=back, t_end=t_end)
+    got["server_log"] = logs[0].read_text()
     return got
+
+
+# Unverified here (issue 15): every wait is now for an event, but at load 28-33 on this
+# 2-core machine (7 sessions) the bots were CPU-starved: both players "starved", 65
+# too_fast resets, no fidelity window aligned in 2 minutes. Expected to fail until a run
+# at a sane load shows them passing; then drop this mark.
+UNVERIFIED = pytest.mark.xfail(
+    strict=False, reason="unverified (issue 15): starved bots at load 30 never measured"
+)
 
 
 def _mean(pairs: list[list[float]], lo: float, hi: float) -> float:
@@ -135,53 +228,57 @@ def _mean(pairs: list[list[float]], lo: float, hi: float) -> float:
     return float(np.mean(vals)) if vals else float("nan")
 
 
+def _largest_gap(times: list[float], lo: float, hi: float) -> float:
+    t = np.array([lo, *(x for x in times if lo <= x < hi), hi])
+    return float(np.diff(t).max())
+
+
 def _side_by_side(got: dict[str, Any]) -> None:
-    """The control player and the room are as before the impairment; nobody was reset."""
-    cut, heal, end = got["t_cut"], got["t_heal"], got["t_end"]
+    """The control player and the room are as before the impairment; nobody was reset.
+    'Before' is from the control's first snapshot to the cut, 'during' from the cut to
+    the impaired player's recovery."""
+    cut, back, end = got["t_cut"], got["t_back"], got["t_end"]
     c = got["control"]
     assert c["reconnects"] == 0 and c["errors"] == [] and c["nonfinite"] == 0
-    before, during = _mean(c["fidelity"], 0, cut), _mean(c["fidelity"], cut, heal + 1.0)
-    if np.isfinite(before) and np.isfinite(during):  # both windows matched the records
-        assert during <= 1.5 * before + 0.01, (before, during)
-    times = np.array(c["snapshot_times"])
-    window = times[(times >= cut - 0.5) & (times < heal + 1.0)]
-    assert window.size > 10 and np.diff(window).max() < 0.5, "the control's snapshots stalled"
+    before, during = _mean(c["fidelity"], 0, cut), _mean(c["fidelity"], cut, back)
+    assert np.isfinite(before) and np.isfinite(during), "no fidelity sample in a window"
+    assert during <= 1.5 * before + 0.01, (before, during)
+    start = c["snapshot_times"][0]
+    gap_b = _largest_gap(c["snapshot_times"], start, cut)
+    gap_d = _largest_gap(c["snapshot_times"], cut, back)
+    assert gap_d <= max(0.5, 1.5 * gap_b), f"the control's snapshots stalled {gap_d:.2f} s"
     rtf_b = [s["rtf"] for s in got["poll"] if s["t"] < cut and s["rtf"]]
-    rtf_d = [s["rtf"] for s in got["poll"] if cut <= s["t"] < heal + 1.0 and s["rtf"]]
+    rtf_d = [s["rtf"] for s in got["poll"] if cut <= s["t"] < back and s["rtf"]]
+    assert rtf_b and rtf_d, "no real-time factor sample in a window"
     assert np.median(rtf_d) >= 0.8 * np.median(rtf_b), (rtf_b, rtf_d)
-    resets = [s["resets"] for s in got["poll"] if s["t"] >= cut - 0.5]
-    assert max(resets) == min(resets), "an avatar was reset"
+    after_cut = [s for s in got["poll"] if s["t"] >= cut - 0.5]
+    resets = [line for line in got["server_log"].splitlines() if "reset" in line]
+    assert after_cut[0]["resets"] == after_cut[-1]["resets"], (
+        f"an avatar was reset: {after_cut[0]['reasons']} -> {after_cut[-1]['reasons']}; "
+        f"{resets[-5:]}"
+    )
     i = got["impaired"]
     assert i["reconnects"] == 0 and i["nonfinite"] == 0, i["errors"]
-    assert any(t > heal + 1.0 for t in i["snapshot_times"]), "no snapshots after the link healed"
+    assert any(t > back for t in i["snapshot_times"]), "no snapshots after the link healed"
     assert all(len(s["players"]) == 2 for s in got["poll"] if cut <= s["t"] < end)
 
 
-@pytest.mark.skip(
-    reason=(
-        "unfinished (issue 15): fails on this machine (samples missing in the measuring "
-        "window); netem itself is refused here"
-    )
-)
+@UNVERIFIED
 def test_a_two_second_outage_degrades_the_player_who_comes_back(
     net: dict[str, str], tmp_path: Path
 ) -> None:
     link = ["ip", "link", "set", net["vi"]]
-    got = _run(tmp_path, net, [*link, "down"], [*link, "up"])
+    got = _run(
+        tmp_path, net, _in_imp(net, [*link, "down"]), _in_imp(net, [*link, "up"]), starve=True
+    )
     _side_by_side(got)
-    cut, heal = got["t_cut"], got["t_heal"]
-    seen = [s["players"]["impaired"] for s in got["poll"] if cut + 0.5 <= s["t"] < heal]
+    cut, heal, back = got["t_cut"], got["t_heal"], got["t_back"]
+    seen = [s["players"]["impaired"] for s in got["poll"] if cut <= s["t"] < heal]
     assert "starved" in seen, seen  # held, decayed, then PD alone
-    after = [s["players"]["impaired"] for s in got["poll"] if s["t"] >= heal + 2.0]
+    after = [s["players"]["impaired"] for s in got["poll"] if s["t"] >= back]
     assert "playing" in after, after
 
 
-@pytest.mark.skip(
-    reason=(
-        "unfinished (issue 15): fails on this machine (samples missing in the measuring "
-        "window); netem itself is refused here"
-    )
-)
 @pytest.mark.parametrize(
     "netem",
     [
@@ -194,10 +291,107 @@ def test_an_impaired_link_leaves_the_others_alone(
     net: dict[str, str], tmp_path: Path, netem: str
 ) -> None:
     dev = net["vi"]  # the impaired player's side: its records to the server
+    probe = _ip("tc", "qdisc", "add", "dev", dev, "root", "netem", "delay", "0ms", ns=net["imp"])
+    if probe.returncode != 0:  # before the run: the kernel has no netem (the userspace case)
+        pytest.skip(f"the OS refused netem: {probe.stderr.strip()}")
+    _in_imp(net, ["tc", "qdisc", "del", "dev", dev, "root"])()
     got = _run(
         tmp_path,
         net,
-        ["tc", "qdisc", "add", "dev", dev, "root", "netem", *netem.split()],
-        ["tc", "qdisc", "del", "dev", dev, "root"],
+        _in_imp(net, ["tc", "qdisc", "add", "dev", dev, "root", "netem", *netem.split()]),
+        _in_imp(net, ["tc", "qdisc", "del", "dev", dev, "root"]),
     )
     _side_by_side(got)
+
+
+@pytest.fixture
+def tunnet() -> Iterator[dict[str, Any]]:
+    """Namespaces srv and imp joined by TUN devices and impairer.py between them."""
+    if os.geteuid() != 0:
+        pytest.skip("network namespaces need root")
+    tag = str(os.getpid() % 100000)
+    n: dict[str, Any] = {"srv": f"pl-srv-{tag}", "imp": f"pl-imp-{tag}"}
+    made = _ip("ip", "netns", "add", n["srv"])
+    if made.returncode != 0:
+        pytest.skip(f"the OS refused a network namespace: {made.stderr.strip()}")
+    forwarder: subprocess.Popen[str] | None = None
+    try:
+        assert _ip("ip", "netns", "add", n["imp"]).returncode == 0
+        devs = {"srv": f"ts{tag}", "imp": f"ti{tag}"}
+        forwarder = subprocess.Popen(
+            [sys.executable, str(IMPAIRER), n["srv"], n["imp"], devs["srv"], devs["imp"]],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert forwarder.stdout is not None
+        if forwarder.stdout.readline().strip() != "ready":
+            why = forwarder.stderr.read() if forwarder.stderr else ""
+            pytest.skip(f"the OS refused a TUN device: {why.strip()[-500:]}")
+        for side, me, peer in (("srv", SRV_IP, IMP_IP), ("imp", IMP_IP, SRV_IP)):
+            for cmd in (
+                ("ip", "link", "set", "lo", "up"),
+                ("ip", "addr", "add", me, "peer", peer, "dev", devs[side]),
+                ("ip", "link", "set", devs[side], "up"),
+            ):
+                r = _ip(*cmd, ns=n[side])
+                assert r.returncode == 0, r.stderr
+        n["forwarder"] = forwarder
+        yield n
+    finally:
+        if forwarder is not None:
+            if forwarder.stdin is not None:
+                forwarder.stdin.close()
+            try:
+                forwarder.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                forwarder.kill()
+                forwarder.wait()
+            for f in (forwarder.stdout, forwarder.stderr):
+                if f is not None:
+                    f.close()
+        _ip("ip", "netns", "del", n["imp"])
+        _ip("ip", "netns", "del", n["srv"])
+
+
+def _tell(n: dict[str, Any], line: str) -> Step:
+    """A command to impairer.py (it answers "ok")."""
+
+    def step() -> None:
+        forwarder: subprocess.Popen[str] = n["forwarder"]
+        assert forwarder.stdin is not None and forwarder.stdout is not None
+        forwarder.stdin.write(line + "\n")
+        forwarder.stdin.flush()
+        assert forwarder.stdout.readline().strip() == "ok", f"impairer.py refused {line!r}"
+
+    return step
+
+
+@UNVERIFIED
+@pytest.mark.parametrize(
+    "impairment",
+    [
+        "impair 0.1 0.05 0 0",  # netem delay 100ms 50ms
+        "impair 0 0 0.05 0",  # netem loss 5%
+        "impair 0.01 0 0 0.01",  # netem delay 10ms reorder 1%
+    ],
+)
+def test_a_userspace_impaired_link_leaves_the_others_alone(
+    tunnet: dict[str, Any], tmp_path: Path, impairment: str
+) -> None:
+    got = _run(tmp_path, tunnet, _tell(tunnet, impairment), _tell(tunnet, "clear"))
+    _side_by_side(got)
+
+
+@UNVERIFIED
+def test_a_two_second_userspace_outage_degrades_the_player_who_comes_back(
+    tunnet: dict[str, Any], tmp_path: Path
+) -> None:
+    got = _run(tmp_path, tunnet, _tell(tunnet, "down"), _tell(tunnet, "up"), starve=True)
+    _side_by_side(got)
+    cut, heal, back = got["t_cut"], got["t_heal"], got["t_back"]
+    seen = [s["players"]["impaired"] for s in got["poll"] if cut <= s["t"] < heal]
+    assert "starved" in seen, seen
+    after = [s["players"]["impaired"] for s in got["poll"] if s["t"] >= back]
+    assert "playing" in after, after
