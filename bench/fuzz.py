@@ -120,9 +120,15 @@ async def _rss(client: httpx.AsyncClient) -> float | None:
 
 
 async def fuzz(
-    server: str, messages: int, seed: int = 0, attackers: int = 2, before_s: float = BEFORE_S
+    server: str,
+    messages: int,
+    seed: int = 0,
+    attackers: int = 2,
+    before_s: float = BEFORE_S,
+    seconds: float | None = None,
 ) -> dict[str, Any]:
-    """Attack the server at `server` (http://HOST:PORT, room `fuzz` made if missing)."""
+    """Attack the server at `server` (http://HOST:PORT, room `fuzz` made if missing) with
+    `messages` mutated frames, or for `seconds` [s] of attack if that comes first."""
     ws = "ws" + server.removeprefix("http") + f"/ws/{ROOM}"
     stream = await asyncio.to_thread(record_stream, "clip:punch")
     limits = httpx.Limits(max_keepalive_connections=0)
@@ -147,12 +153,16 @@ async def fuzz(
         attack_start = witness.clock()
         tally = Tally()
         t0 = time.monotonic()
-        await asyncio.gather(
-            *(
-                _attacker(ws, f"attacker{i}", stream, messages, tally, seed + i)
-                for i in range(attackers)
-            )
-        )
+        attacks = [
+            asyncio.create_task(_attacker(ws, f"attacker{i}", stream, messages, tally, seed + i))
+            for i in range(attackers)
+        ]
+        _, late = await asyncio.wait(attacks, timeout=seconds)
+        for task in late:  # the time budget is spent: stop where they are
+            task.cancel()
+        for task in attacks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
         attack_s = time.monotonic() - t0
         attack_end = witness.clock()
         witness.stop()
@@ -171,6 +181,8 @@ async def fuzz(
         "refused_joins": tally.refused_joins,
         "answers": dict(tally.answers),
         "attack_s": attack_s,
+        "messages_per_s": tally.total / attack_s if attack_s > 0 else None,
+        "stopped_by": "messages" if tally.total >= messages else "seconds",
         "healthz_after": healthz,
         "witness": {
             "snapshots": st.snapshots,
@@ -187,17 +199,26 @@ async def fuzz(
     }
 
 
-def run(out_dir: Path, messages: int, server: str | None = None, seed: int = 0) -> dict[str, Any]:
-    """Fuzz a server (one started here unless `server` is given); write fuzz.json and
-    fuzz.png into out_dir; -> the report."""
+def run(
+    out_dir: Path,
+    messages: int,
+    server: str | None = None,
+    seed: int = 0,
+    seconds: float | None = None,
+) -> dict[str, Any]:
+    """Fuzz a server (one started here unless `server` is given) with `messages` frames
+    or for `seconds` of attack, whichever ends first; write fuzz.json and fuzz.png into
+    out_dir; -> the report."""
     if messages < 1:
         raise ConfigError(f"--messages {messages}: at least 1")
+    if seconds is not None and not seconds > 0:
+        raise ConfigError(f"--seconds {seconds}: more than 0, or leave it out")
     if server is not None:
-        rep = asyncio.run(fuzz(server, messages, seed))
+        rep = asyncio.run(fuzz(server, messages, seed, seconds=seconds))
         rep["crashes"] = int(rep["healthz_after"] != 200)
     else:
         with ServerProcess(timeout=START_TIMEOUT_S) as srv:
-            rep = asyncio.run(fuzz(srv.url, messages, seed))
+            rep = asyncio.run(fuzz(srv.url, messages, seed, seconds=seconds))
             assert srv.proc is not None
             alive = srv.proc.poll() is None
             rep["crashes"] = int(not alive or rep["healthz_after"] != 200)

@@ -12,6 +12,12 @@ def register(sub: Any) -> None:
     p.add_argument("--messages", type=int, default=100_000)
     p.add_argument("--server", default=None, help="http://HOST:PORT (default: start one)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--seconds",
+        type=float,
+        default=None,
+        help="stop the attack after this many seconds if --messages are not sent by then",
+    )
     p.add_argument("--out", type=Path, default=Path("out/fuzz"))
     p.set_defaults(run=run)
 
@@ -19,11 +25,12 @@ def register(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from pliant.bench.fuzz import run as run_fuzz
 
-    rep = run_fuzz(args.out, args.messages, args.server, args.seed)
+    rep = run_fuzz(args.out, args.messages, args.server, args.seed, args.seconds)
     w = rep["witness"]
     print(
         f"{rep['messages']} messages over {rep['connections']} connections in "
-        f"{rep['attack_s']:.0f} s: crashes {rep['crashes']}, NaN seen by the witness "
+        f"{rep['attack_s']:.0f} s ({rep['messages_per_s']:.0f} a second, stopped by "
+        f"{rep['stopped_by']}): crashes {rep['crashes']}, NaN seen by the witness "
         f"{w['nonfinite_snapshots']}"
     )
     print(

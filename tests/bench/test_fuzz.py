@@ -58,6 +58,7 @@ def test_pliant_fuzz_runs_end_to_end(tmp_path: Path) -> None:
     assert (tmp_path / "fuzz.png").read_bytes()[:4] == b"\x89PNG"
     assert code == 0
     assert rep["messages"] == 40 and sum(rep["by_mutation"].values()) == 40
+    assert rep["stopped_by"] == "messages"
     assert rep["crashes"] == 0 and rep["healthz_after"] == 200
     w = rep["witness"]
     assert w["nonfinite_snapshots"] == 0 and w["snapshots"] > 0 and w["errors"] == []
@@ -67,3 +68,14 @@ def test_pliant_fuzz_runs_end_to_end(tmp_path: Path) -> None:
     # the server refused what it was sent, with typed errors, and kept running
     assert rep["answers"].get("Error", 0) + rep["answers"].get("Bye", 0) > 0
     assert rep["rss_mb_before"] > 10 and rep["rss_mb_after"] > 10
+
+
+@pytest.mark.slow
+def test_pliant_fuzz_stops_at_its_time_budget_and_reports_the_rate(tmp_path: Path) -> None:
+    budget = ["--messages", "1000000000", "--seconds", "3"]
+    code = main(["fuzz", *budget, "--seed", "3", "--out", str(tmp_path)])
+    rep = json.loads((tmp_path / "fuzz.json").read_text())
+    assert code == 0 and rep["crashes"] == 0
+    assert rep["stopped_by"] == "seconds" and 0 < rep["messages"] < 1_000_000_000
+    assert 3.0 <= rep["attack_s"] < 60.0  # stopped at the budget, not by the messages
+    assert rep["messages_per_s"] == pytest.approx(rep["messages"] / rep["attack_s"])
