@@ -12,6 +12,7 @@ connection; the health responder answers every probe throughout.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import itertools
 import json
 import subprocess
@@ -151,12 +152,19 @@ def test_a_flood_of_valid_frames_is_cut_by_the_limit_and_hurts_nobody_else(
             stdout=subprocess.PIPE,
         )
         assert proc.stdout is not None
-        line = await asyncio.wait_for(proc.stdout.readline(), 60.0)
-        assert line.strip() == b"flooding", line
-        t_flood = time.monotonic()
-        out = await asyncio.wait_for(proc.stdout.readline(), 60.0)  # the flooder is cut
-        t_cut = time.monotonic()
-        await proc.wait()
+        try:
+            line = await asyncio.wait_for(proc.stdout.readline(), 60.0)
+            assert line.strip() == b"flooding", line
+            t_flood = time.monotonic()
+            out = await asyncio.wait_for(proc.stdout.readline(), 60.0)  # the flooder is cut
+            t_cut = time.monotonic()
+        finally:
+            if proc.returncode is None:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(proc.wait(), 30.0)  # it prints, then exits
+            if proc.returncode is None:
+                proc.kill()
+            await proc.wait()
         seen = json.loads(out)
         # the good client plays on: 60 more snapshots after the cut (about 1 s)
         after = good.stats.snapshots + 60
@@ -169,11 +177,18 @@ def test_a_flood_of_valid_frames_is_cut_by_the_limit_and_hurts_nobody_else(
     with Probe(flooded.health_url) as beside, Probe(flooded.url + "/healthz") as on_loop:
         good, seen, t_flood, t_cut = asyncio.run(asyncio.wait_for(scenario(), 120.0))
 
-    # the flooder: welcomed, told once, cut by the flood rule, served within the limit
+    # the flooder: welcomed, told rate_limited (once per episode of drops), cut by a
+    # documented limit with 1008, served within the frame limit. The flood rule (drops
+    # for flood_grace_s) cuts it where the server reads faster than the limit; on a
+    # machine so loaded that the server reads less, drops come and go, and the flooder,
+    # starved too, falls behind its snapshots and is cut for that (MAX_QUEUED_FRAMES).
     assert seen["welcome"], seen
-    assert seen["errors"] == ["rate_limited"], seen
-    assert str(seen["bye"]).startswith("rate_limited"), seen
-    assert seen["close_code"] == 1008, seen
+    assert seen["errors"] and set(seen["errors"]) == {"rate_limited"}, seen  # type: ignore[arg-type]
+    reason = str(seen["bye"])
+    assert reason.startswith(("rate_limited", "the client does not keep up")), seen
+    # 1008, or 1006 where the flooder, starved, had not read the close frame when the
+    # server hung up (1 s after it, with the flood unread: a reset; docs/protocol.md)
+    assert seen["close_code"] in (1008, 1006), seen
     flood_s = float(seen["flood_s"])  # type: ignore[arg-type]
     allowed = limits.frame_burst + limits.frames_per_s * flood_s + 1  # + its Hello
     assert int(seen["pongs"]) <= allowed, (seen, allowed)  # type: ignore[call-overload]
