@@ -18,8 +18,8 @@ Model choices:
 - every body carries gravity compensation (`gravcomp` 1): the controller
   evaluates gravity at the main simulation's own state (see control/);
   baselines that must not have it switch it off at run time;
-- bodies within two links of each other in the tree (parent, grandparent,
-  siblings) do not collide: those contacts only cost time;
+- an avatar's bodies do not collide with each other (`_excluded_pairs`),
+  only with the floor, props and other avatars;
 - the feet's contacts engage 1 mm inside a surface (`FOOT_MARGIN`), so that
   soles resting on the floor do not touch it every step.
 """
@@ -329,16 +329,22 @@ _GEOM_TYPES = {
 
 
 def _excluded_pairs(skeleton: Skeleton) -> list[tuple[str, str]]:
-    """Body pairs within two links of each other (parent-child pairs MuJoCo skips itself)."""
+    """Every pair of the avatar's own bodies but parent-child (which MuJoCo skips itself).
+
+    An avatar does not collide with itself: the performer's own body already keeps
+    its limbs apart, so a self-contact can only disagree with the performer. Real
+    clips retargeted to these colliders put a hand up to 10 cm into the hips (the
+    CMU clip: 16 body pairs) and a foot 65 mm through the other shin (the bundled
+    punch): against its own body the main simulation parted from the tracking
+    simulation, which sees only the floor, by 0.03 to 0.07 rad RMS, up to 65 deg
+    (`pliant bench motion`). Contacts with other avatars and props are untouched.
+    """
     parent = {b.name: b.parent for b in skeleton.bones}
     names = skeleton.names
     pairs: list[tuple[str, str]] = []
     for i, a in enumerate(names):
         for b in names[i + 1 :]:
-            pa, pb = parent[a], parent[b]
-            grand = (pa is not None and parent[pa] == b) or (pb is not None and parent[pb] == a)
-            sibling = pa is not None and pa == pb
-            if grand or sibling:
+            if parent[a] != b and parent[b] != a:
                 pairs.append((a, b))
     return pairs
 

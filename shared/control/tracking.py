@@ -12,13 +12,14 @@ follows it with the floor as closely as without (`pliant bench motion`:
 1e-8 rad RMS on the bundled walk, dance and run; 0.02 to 0.08 before, when
 the tracker held the feet where the main floor stopped them).
 
-Its own body does not collide with itself here, though it does in the main
-simulation: real clips put a hand 10 cm inside the hips (the CMU clip), and
-a tracker at x1000 gains pressed against its own body gave the main
-simulation torques it could not reproduce open-loop (563 resets over that
-clip, measured). Without, such a target is one more contact the main
-simulation yields to (0 resets; 0.03 to 0.07 rad RMS apart on the clips
-whose targets touch the own body: the punch, the CMU clip).
+Its own body does not collide with itself, here as in the main simulation
+(`shared/avatar.py`, `_excluded_pairs`): real clips put a hand 10 cm inside
+the hips (the CMU clip), and a tracker at x1000 gains pressed against its
+own body gave the main simulation torques it could not reproduce open-loop
+(563 resets over that clip, measured); with self-contacts in the main
+simulation only, the two parted by 0.03 to 0.07 rad RMS on the clips whose
+targets touch the own body (the punch, the CMU clip). Without them in
+either: 5e-5 to 6e-5 rad.
 """
 
 from __future__ import annotations

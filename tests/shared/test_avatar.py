@@ -14,6 +14,8 @@ from pliant.client.motion.scripted import Keyframe, KeyframeMotion
 from pliant.shared.anthropometry import MASS_PERCENT, segment_masses
 from pliant.shared.avatar import AvatarDescription, AvatarModel, build_avatar
 from pliant.shared.errors import ConfigError, SkeletonError
+from pliant.shared.room.model import AvatarEntry, Placement, compile_room
+from pliant.shared.room.scene import Scene
 from pliant.shared.skeleton import Bone, Skeleton, default_skeleton
 
 
@@ -86,23 +88,36 @@ def test_colliders_stay_inside_a_human_outline(avatar: AvatarModel) -> None:
     assert width < 0.9  # T pose finger tips about 0.8 m from the midline
 
 
-def test_a_hand_can_touch_the_own_chest_but_neighbours_do_not_collide(avatar: AvatarModel) -> None:
-    model, data = avatar.compile()
-    motion = KeyframeMotion(
-        (Keyframe(0.0, {"rightUpperArm": [-60, 0, 70], "rightLowerArm": [150, 0]}),)
-    )
-    data.qpos[:] = pose_to_qpos(avatar, motion.pose_at(0.0))
-    mujoco.mj_forward(model, data)
+def _body_pairs(model: mujoco.MjModel, data: mujoco.MjData) -> set[tuple[str, str]]:
     pairs = set()
     for c in data.contact[: data.ncon]:
         a, b = (
             model.body(model.geom_bodyid[c.geom1]).name,
             model.body(model.geom_bodyid[c.geom2]).name,
         )
-        pairs.add(tuple(sorted((a, b))))
-    assert ("chest", "rightHand") in pairs  # non-adjacent bodies do collide
-    assert ("rightUpperArm", "upperChest") not in pairs  # two links apart: excluded
-    assert ("rightLowerArm", "rightShoulder") not in pairs
+        pairs.add((min(a, b), max(a, b)))
+    return pairs
+
+
+def test_a_hand_in_the_own_chest_is_no_contact_but_in_anothers_it_is(avatar: AvatarModel) -> None:
+    # a real clip's hand inside its own body: the avatar follows its performer through it
+    hand_on_chest = KeyframeMotion(
+        (Keyframe(0.0, {"rightUpperArm": [-60, 0, 70], "rightLowerArm": [150, 0]}),)
+    )
+    q = pose_to_qpos(avatar, hand_on_chest.pose_at(0.0))
+    model, data = avatar.compile()
+    data.qpos[:] = q
+    mujoco.mj_forward(model, data)
+    assert _body_pairs(model, data) == set()  # nothing of its own touches
+    # another avatar facing it, 0.2 m away: the same hand lands in its chest
+    facing = Placement(x=0.2, yaw=np.pi)
+    room = compile_room(Scene(), [AvatarEntry(1, avatar), AvatarEntry(2, avatar, placement=facing)])
+    d = mujoco.MjData(room.model)
+    d.qpos[room.avatars[1].qpos] = q
+    mujoco.mj_forward(room.model, d)
+    pairs = _body_pairs(room.model, d)
+    assert ("p1/rightHand", "p2/chest") in pairs, pairs
+    assert all(a[:3] != b[:3] for a, b in pairs), pairs  # still nothing within one avatar
 
 
 def test_pose_targets_are_clamped_to_joint_ranges(avatar: AvatarModel) -> None:
