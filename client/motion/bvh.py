@@ -383,6 +383,10 @@ def read_bvh(path: str | Path) -> BvhFile:
     return parse_bvh(text, str(p))
 
 
+#: Bones whose BVH rest orientation is taken as Pliant's (no rest correction, see `retarget`).
+CLAVICLES = ("leftShoulder", "rightShoulder")
+
+
 def load_bvh(
     path: str | Path,
     skeleton: Skeleton | None = None,
@@ -403,4 +407,7 @@ def load_bvh(
         raise MotionError("the file has no frames", bvh.source)
     names = bvh.names
     m = dict(mapping) if mapping is not None else default_mapping(names)
-    return retarget(bvh.to_source_motion(), skeleton or default_skeleton(), m)
+    # a clavicle's rest offset is the rig's, not a direction: CMU's points 25.7 deg up
+    # with the collarbone at rest, and aligning Pliant's to it raised the shoulders by
+    # that much and pushed the upper arms past their range to hang down
+    return retarget(bvh.to_source_motion(), skeleton or default_skeleton(), m, aligned=CLAVICLES)

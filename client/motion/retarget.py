@@ -43,6 +43,7 @@ from pliant.client.motion.fk import batch_positions
 from pliant.client.motion.pose import Clip
 from pliant.client.motion.quat_batch import qaxis, qbetween, qconj, qmul, qnormalize, qrot
 from pliant.shared.errors import MotionError
+from pliant.shared.joints import AXES, hinges_of
 from pliant.shared.rotations import mat_to_quat
 from pliant.shared.skeleton import BONE_PARENTS, Skeleton
 
@@ -59,6 +60,14 @@ NEEDED_BONES: tuple[str, ...] = (
     "rightFoot",
 )
 _UP_BONES = ("head", "neck", "upperChest", "chest", "spine")
+#: (limb, its hinged child): the limb's twist is chosen so that the child bends in the
+#: plane its hinge allows (`_hinge_plane_twist`).
+_HINGED = (
+    ("leftUpperArm", "leftLowerArm"),
+    ("rightUpperArm", "rightLowerArm"),
+    ("leftUpperLeg", "leftLowerLeg"),
+    ("rightUpperLeg", "rightLowerLeg"),
+)
 
 
 @dataclass(frozen=True)
@@ -268,6 +277,40 @@ def _subtree(parents: tuple[int, ...], j: int) -> list[int]:
     return out
 
 
+def _hinge_plane_twist(
+    skeleton: Skeleton, limb: str, child: str, parent_w: Array, child_w: Array
+) -> Array:
+    """The twist (4,) about limb's own axis that puts child's bend in its hinge's plane.
+
+    A direction-only rest correction leaves a limb's twist to chance (CMU's
+    arms: 25 to 35 deg), and an elbow or knee, whose first hinge only bends in
+    one plane of the limb, then loses whatever bend falls outside that plane.
+    Per frame the child's direction in the limb's frame has an angle about the
+    limb's axis, measured from the way the child's first hinge bends it (at the
+    middle of its range); the twist is their circular mean, weighted by how far
+    the child is bent (a straight limb says nothing about its plane).
+
+    parent_w, child_w: (F, 4) world rotations of limb and child (Pliant axes).
+    """
+    u = np.asarray(skeleton.bone(limb).tail, dtype=np.float64)
+    u = u / np.linalg.norm(u)
+    tail = np.asarray(skeleton.bone(child).tail, dtype=np.float64)
+    hinge = hinges_of(child)[0]
+    mid = np.radians(0.5 * (hinge.range_deg[0] + hinge.range_deg[1]))
+    bent = qrot(qaxis(hinge.axis, np.array(mid)), tail)
+    f = bent - np.dot(bent, u) * u
+    if np.linalg.norm(f) < 1e-9 or np.linalg.norm(np.cross(np.asarray(AXES[hinge.axis]), u)) < 1e-6:
+        return np.array([1.0, 0.0, 0.0, 0.0])  # a twist hinge: any plane
+    f = f / np.linalg.norm(f)
+    g = np.cross(u, f)
+    d = qrot(qconj(parent_w), qrot(child_w, np.broadcast_to(tail, (child_w.shape[0], 3))))
+    perp = d - np.outer(d @ u, u)
+    w = np.einsum("ij,ij->i", perp, perp)  # (F,) bend squared
+    theta = float(np.arctan2(np.sum(w * (d @ g)), np.sum(w * (d @ f))))
+    half = 0.5 * theta
+    return np.array([np.cos(half), *(np.sin(half) * u)])
+
+
 def _floor_offset(
     motion: SourceMotion,
     positions: Array,
@@ -364,6 +407,15 @@ def retarget(
             local[b.name] = world[b.name]
         else:
             local[b.name] = qmul(qconj(parent_world), world[b.name])
+
+    for limb, child in _HINGED:
+        if limb in src and child in src and limb in world and child in world:
+            twist = _hinge_plane_twist(skeleton, limb, child, world[limb], world[child])
+            world[limb] = qmul(world[limb], np.broadcast_to(twist, world[limb].shape))
+            parent = skeleton.bone(limb).parent
+            base = world[parent] if parent is not None else None
+            local[limb] = world[limb] if base is None else qmul(qconj(base), world[limb])
+            local[child] = qmul(qconj(world[limb]), world[child])
 
     # Root: the source hips' position per frame, scaled and in Pliant axes.
     positions = motion.world_positions(g)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -16,8 +17,10 @@ from pliant.client.motion.fk import (
     world_tip_positions,
 )
 from pliant.client.motion.pose import Clip, Pose
+from pliant.client.motion.qpos_pose import pose_angles
 from pliant.client.motion.quat_batch import qaxis, qmul, qnormalize, qrot
-from pliant.client.motion.retarget import SourceMotion, retarget
+from pliant.client.motion.retarget import SourceMotion, _axes, retarget
+from pliant.shared.avatar import AvatarModel
 from pliant.shared.errors import MotionError
 from pliant.shared.rotations import mat_to_quat, quat_from_axis_angle
 from pliant.shared.skeleton import Bone, Skeleton, default_skeleton
@@ -387,3 +390,39 @@ def test_cmu_knee_and_elbow_angles_are_the_sources(walk: Walk) -> None:
         got = angle(joints[tb] - joints[ta], joints[tc] - joints[tb])
         assert np.max(np.abs(got - want)) < 0.01, b
         assert np.max(want) > 60.0  # the limbs really bend in this clip
+
+
+@needs_cmu
+def test_cmu_elbows_and_wrists_are_where_the_bvh_puts_them(avatar: AvatarModel) -> None:
+    # through the avatar's own hinges and ranges (what the servos get), against the BVH's
+    # forward kinematics: the directions from each shoulder to its elbow and its wrist
+    clip = load_bvh(CMU)
+    motion = read_bvh(CMU).to_source_motion()
+    mapping = default_mapping(motion.names)
+    src = {bone: motion.names.index(joint) for joint, bone in mapping.items()}
+    pos = motion.world_positions(motion.world_rotations())  # (F, J, 3) BVH units and axes
+    model, data = avatar.compile()
+    body = {b: model.body(b).id for b in SK.names}
+    got, want = [], []
+    near = None
+    for f in range(clip.n_frames):
+        near = pose_angles(avatar, clip.pose_at(f * clip.frame_time), near)
+        data.qpos[:] = avatar.clamp(near)
+        mujoco.mj_kinematics(model, data)
+        for side in ("left", "right"):
+            for end in ("LowerArm", "Hand"):
+                a, b = side + "UpperArm", side + end
+                got.append(data.xpos[body[b]] - data.xpos[body[a]])
+                want.append(pos[f, src[b]] - pos[f, src[a]])
+    g = _unit(np.array(got))
+    # the BVH's axes -> Pliant's (the retarget's own, from the rest pose), then the one
+    # turn about the vertical that the retarget gives the whole clip, fitted
+    axes, _ = _axes(motion.rest_positions(), src, "cmu")
+    w = _unit(np.array(want) @ axes.T)
+    yaw = np.arctan2(np.sum(w[:, 0] * g[:, 1] - w[:, 1] * g[:, 0]), np.sum(w[:, :2] * g[:, :2]))
+    c, s = np.cos(yaw), np.sin(yaw)
+    rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # row vectors: w @ rot
+    err = np.degrees(np.arccos(np.clip(np.sum((w @ rot) * g, axis=1), -1.0, 1.0)))
+    assert err.max() < 5.0, f"{err.max():.1f} deg"
+    swing = np.sum(w.reshape(-1, 4, 3) * w[:4], axis=2)  # against the first frame's
+    assert np.degrees(np.arccos(np.clip(swing.min(), -1.0, 1.0))) > 20.0  # the arms do move
