@@ -257,7 +257,12 @@ class MainSimulation:
 
         MuJoCo resets the whole simulation when an acceleration blows up; the
         state before the step is restored instead, the avatar that owns the
-        offending DoF is reset, and the step is taken again.
+        offending DoF (or that ran past MAX_SPEED) is reset, and the step is taken
+        again. A feedforward at the avatar's limits can spin a light link past
+        MAX_SPEED in one step from rest (the limits follow the tracking gains, which
+        a real clip needs, not the link's inertia): the retaken step's velocities
+        of the reset avatar are clipped to MAX_SPEED, so no speed past it outlives
+        a step.
         """
         m = self.room.model
         warn = self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC]
@@ -280,6 +285,9 @@ class MainSimulation:
                 for pid, why in bad.items():
                     self.reset_avatar(pid, reason=why)
                 mujoco.mj_step(m, d)
+                for pid in bad:  # no faster than MAX_SPEED out of the retaken step
+                    v = d.qvel[self.room.avatars[pid].dofs]  # a view
+                    np.clip(v, -MAX_SPEED, MAX_SPEED, out=v)
             self.tick += 1
 
     def _owner_of_dof(self, dof: int) -> list[int]:

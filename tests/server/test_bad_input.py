@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from pliant.server.room import Room
-from pliant.server.simulation import Command
+from pliant.server.simulation import MAX_SPEED, Command
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.errors import ProtocolError
 from pliant.shared.protocol import (
@@ -287,10 +287,10 @@ def test_huge_torques_are_clamped_to_the_avatars_limits(
         if status in (PlayoutStatus.PLAYING, PlayoutStatus.HOLDING):
             assert applied[j] == pytest.approx(limit[j])  # exactly at the limit
             assert applied[j + 1] == pytest.approx(-limit[j + 1])
-        # bounded: the avatar is put back whenever it runs away
-        # (a step at the torque limit can spin a light joint past MAX_SPEED; the next tick
-        # resets it: see server/simulation.py)
-        assert np.all(np.isfinite(qvel)) and np.abs(qvel).max() < 5000.0
+        # bounded: the avatar is put back whenever it runs away (a step at the torque
+        # limit can spin a light joint past MAX_SPEED: that step is retaken from the
+        # reset, see server/simulation.py)
+        assert np.all(np.isfinite(qvel)) and np.abs(qvel).max() <= MAX_SPEED
         lo, hi = avatar.limits
         assert np.all(np.isfinite(qpos)) and lo[j] - 0.2 <= qpos[j] <= hi[j] + 0.2
 
