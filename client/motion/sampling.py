@@ -22,8 +22,8 @@ class TargetStream:
     round, and a hinge held at a limit stays at that limit however far past
     it the performer goes (it never jumps to the opposite one). Velocities
     are central differences over one step of the clamped targets. The root
-    height and the higher leg rest the avatar's colliders on the floor
-    (`FloorFit.fit`): both soles near it on it, nothing inside it. Stepping forward one
+    height rests the avatar's colliders on the floor (`FloorFit`): soles near
+    it on it, nothing inside it. Stepping forward one
     step at a time costs one new sample per step.
     """
 
@@ -38,7 +38,8 @@ class TargetStream:
 
     def _sample(self, t: float, near: Array | None) -> Array:
         q = pose_angles(self.avatar, self.source.pose_at(self.t0 + t), near)
-        return self.floor.fit(q)
+        q[2] += self.floor.shift(self.avatar.clamp(q))
+        return q
 
     def at(self, t: float) -> tuple[Array, Array]:
         """Target and target velocity at time t [s] (relative to the stream's start)."""

@@ -196,7 +196,8 @@ def test_motion_feeds_target_stream(avatar: AvatarModel) -> None:
     for k in range(0, 200, 7):
         q, v = stream.at_step(k)
         assert np.all(np.isfinite(q)) and np.all(np.isfinite(v))
-        want = stream.floor.fit(motion.qpos_at(k * 0.002))  # soles rest on the floor
+        want = motion.qpos_at(k * 0.002)
+        want[2] += stream.floor.shift(want)  # the stream rests the soles on the floor
         np.testing.assert_allclose(q, want, atol=1e-9)
 
 
