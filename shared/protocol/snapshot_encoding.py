@@ -12,7 +12,9 @@ prediction:
 
 Both ends keep the last two quantised frames of each player (`SnapshotHistory`), so they
 predict exactly alike. The residuals are zigzagged and Rice-coded in three groups: root
-position (3), other positions (3 (nb - 1)), quaternions (4 nb).
+position (3), other positions (3 (nb - 1)), quaternions (4 nb); a body whose position (or
+quaternion) residuals are all zero is left out behind a mask when that is shorter
+(`masked`: a resting avatar costs a few bytes).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pliant.shared.errors import ProtocolError
-from pliant.shared.protocol import rice
+from pliant.shared.protocol import masked, rice
 from pliant.shared.protocol.codes import ErrorCode
 from pliant.shared.protocol.upstream_encoding import MAX_FIXED, quantise
 
@@ -127,6 +129,13 @@ def _groups(nb: int) -> list[int]:
     return [3, 3 * (nb - 1), 4 * nb]
 
 
+def _units(nb: int) -> IntArray:
+    """The unit of each value for the mask (`masked`): each body's position, then each
+    body's quaternion (2 nb units)."""
+    body = np.arange(nb, dtype=np.int64)
+    return np.concatenate([np.repeat(body, 3), nb + np.repeat(body, 4)])
+
+
 def _prediction(previous: list[Frame], nb: int) -> tuple[IntArray, IntArray]:
     if len(previous) >= 2:
         a, b = previous[-2], previous[-1]
@@ -152,7 +161,7 @@ def encode_avatar(
     if mode == KEY:
         pp[1:] = p[0]
     residual = np.concatenate([(p - pp).ravel(), (q - pred_q).ravel()])
-    payload = rice.encode(rice.zigzag(residual), _groups(nb))
+    payload = masked.encode(rice.zigzag(residual), _groups(nb), _units(nb), 2 * nb)
     return mode, payload, Frame(p, q)
 
 
@@ -164,7 +173,8 @@ def decode_avatar(
         raise ProtocolError(
             ErrorCode.MALFORMED, f"Snapshot.bodies: mode {mode} delta without a previous frame"
         )
-    residual = rice.unzigzag(rice.decode(payload, _groups(nb), "Snapshot.bodies"))
+    coded = masked.decode(payload, _groups(nb), _units(nb), 2 * nb, "Snapshot.bodies")
+    residual = rice.unzigzag(coded)
     pred_p, pred_q = _prediction(previous[len(previous) - mode :] if mode else [], nb)
     dp = residual[: 3 * nb].reshape(nb, 3)
     dq = residual[3 * nb :].reshape(nb, 4)

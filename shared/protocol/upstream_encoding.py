@@ -12,6 +12,8 @@ Each array (n, k) of a batch (n records of k values) is coded on its own:
 3. Zigzag (0, -1, 1, -2 -> 0, 1, 2, 3) and Rice coding (`rice`), row-major, with one Rice
    parameter per row group: rows 0 .. p-1 each a group of their own, rows p .. n-1 one
    group. Smooth signals give small second differences, so most values cost 2-4 bits.
+   Columns whose residuals are all zero (joints that do not move) are left out behind a
+   mask of the columns when that is shorter (`masked`).
 
 A batch either starts afresh (a key batch: row 0 is absolute) or continues the previous
 batch of the same stream (a delta batch: rows 0 and 1 are predicted from the previous
@@ -28,7 +30,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pliant.shared.errors import ProtocolError
-from pliant.shared.protocol import rice
+from pliant.shared.protocol import masked, rice
 from pliant.shared.protocol.codes import ErrorCode
 
 Array = npt.NDArray[np.float64]
@@ -138,7 +140,8 @@ def pack(
     prev = _history(previous, order, k)
     seq = np.concatenate([prev, q])
     r = _residuals(seq, order)[prev.shape[0] :]
-    block = rice.encode(rice.zigzag(r.ravel()), _groups(n, k, order, prev.shape[0]))
+    groups = _groups(n, k, order, prev.shape[0])
+    block = masked.encode(rice.zigzag(r.ravel()), groups, masked.columns(n, k), k)
     return block, seq[-2:]
 
 
@@ -154,7 +157,8 @@ def unpack(
     """Inverse of `pack`: -> ((n, k) float64 values on the 2^-bits grid, the new tail)."""
     prev = _history(previous, order, k)
     groups = _groups(n, k, order, prev.shape[0])
-    r = rice.unzigzag(rice.decode(data, groups, field)).reshape(n, k)
+    values = masked.decode(data, groups, masked.columns(n, k), k, field)
+    r = rice.unzigzag(values).reshape(n, k)
     seq = _integrate(np.concatenate([_residuals(prev, order), r]), order)
     if seq.size and int(np.abs(seq).max()) >= MAX_FIXED:
         raise ProtocolError(ErrorCode.OUT_OF_RANGE, f"{field}: value outside the fixed-point range")

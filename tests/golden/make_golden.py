@@ -104,6 +104,31 @@ SNAPSHOTS = [
     ),
 ]
 
+# Frames whose arrays are mostly unchanged, so that their blocks take the masked form
+# (docs/protocol.md 4.1): a thin batch of 16 targets of which two move, and a full snapshot
+# of an avatar of 20 bodies most of which sit at the root's position.
+MASKED: dict[str, Message] = {
+    "upstream_masked": Upstream(
+        first_step=500,
+        targets=np.array(
+            [[0.5 + 0.0078125 * i, -0.25 - 0.015625 * i * i] + [0.0] * 14 for i in range(4)]
+        ),
+        k_stiff=np.array([1.0, 1.0, 1.0, 1.0]),
+    ),
+    "snapshot_masked": Snapshot(
+        tick=900,
+        server_time=1.8,
+        bodies=[
+            AvatarBodies(
+                PlayerId(3),
+                positions=np.array([[0.5, -1.25, 0.875]] * 19 + [[0.75, -1.25, 1.5]]),
+                quaternions=np.array([[0.5, 0.5, 0.5, 0.5]] * 10 + [[1.0, 0.0, 0.0, 0.0]] * 10),
+            )
+        ],
+        full=True,
+    ),
+}
+
 SINGLE: dict[str, Message] = {
     "hello": Hello(
         player_name="ada",
@@ -136,7 +161,7 @@ SINGLE: dict[str, Message] = {
 def frames() -> dict[str, tuple[Message, bytes]]:
     """file stem -> (message, its frame). The *_delta frames follow the first frame of
     their stream and decode only with that stream's history."""
-    out = {name: (msg, encode(msg)) for name, msg in SINGLE.items()}
+    out = {name: (msg, encode(msg)) for name, msg in {**SINGLE, **MASKED}.items()}
     up = UpstreamHistory()
     out["upstream"] = (UPSTREAM[0], encode(UPSTREAM[0], upstream=up))
     out["upstream_delta"] = (UPSTREAM[1], encode(UPSTREAM[1], upstream=up))

@@ -161,7 +161,11 @@ export function encodeUpstream(m, history = null) {
   w.n = n;
   w.nq = m.nq;
   w.nv = nv;
-  w.encoding = upstreamEncodingToWire(e);
+  const wireEncoding = upstreamEncodingToWire(e);
+  // omitted when the default
+  if (wireEncoding.join() !== upstreamEncodingToWire(defaultUpstreamEncoding()).join()) {
+    w.encoding = wireEncoding;
+  }
   w.delta = previous !== null;
   /** @type {Map<string, import("./upstream_encoding.js").Rows>} */
   const tails = new Map();
@@ -351,7 +355,8 @@ function decUpstream(f, h) {
   if (n === 0) throw new ProtocolError("bad_shape", "Upstream has no records");
   const nq = checkInt(f.get("nq"), "Upstream.nq", 1, MAX_DOF);
   const nv = checkInt(f.get("nv"), "Upstream.nv", 0, MAX_DOF);
-  const raw = checkList(f.get("encoding"), "Upstream.encoding", 5);
+  const fallback = upstreamEncodingToWire(defaultUpstreamEncoding());
+  const raw = checkList(f.opt("encoding", fallback), "Upstream.encoding", 5);
   if (raw.length !== 5) throw new ProtocolError("malformed", "Upstream.encoding must have 5 integers");
   const e = upstreamEncodingFromWire(raw);
   const delta = checkBool(f.get("delta"), "Upstream.delta");

@@ -8,7 +8,8 @@
 // mode 2:       everything against 2 f[-1] - f[-2].
 // Groups: root position (3), other positions (3 (nb - 1)), quaternions (4 nb).
 
-import { ProtocolError, riceDecode, unzigzag } from "./rice.js";
+import { bodyUnits, maskedDecode } from "./masked.js";
+import { ProtocolError, unzigzag } from "./rice.js";
 import { MAX_FIXED } from "./upstream_encoding.js";
 
 export const KEY = 0;
@@ -146,7 +147,8 @@ export function decodeAvatar(payload, nb, mode, encoding, previous) {
       `Snapshot.bodies: mode ${mode} delta without a previous frame`,
     );
   }
-  const residual = riceDecode(payload, groups(nb), "Snapshot.bodies").map(unzigzag);
+  const coded = maskedDecode(payload, groups(nb), bodyUnits(nb), 2 * nb, "Snapshot.bodies");
+  const residual = coded.map(unzigzag);
   const [p, q] = prediction(mode ? previous.slice(previous.length - mode) : [], nb);
   for (let i = 0; i < 3 * nb; i++) p[i] += residual[i];
   if (mode === KEY) for (let i = 3; i < 3 * nb; i++) p[i] += p[i % 3];

@@ -121,7 +121,7 @@ function playerList(raw, field) {
  */
 export function decSnapshot(f, h) {
   const history = h.snapshots ?? null;
-  const encoding = snapshotEncoding(f.get("encoding"));
+  const encoding = snapshotEncoding(f.opt("encoding", [10, 11])); // omitted when the default
   const full = f.opt("full", false);
   /** @type {Map<number, import("./snapshot_encoding.js").Frame>} */
   const frames = new Map();

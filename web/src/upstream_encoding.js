@@ -3,7 +3,8 @@
 // `pack` (the performer page's batches) and `unpack` write and read the same blocks as the
 // Python functions of those names.
 
-import { ProtocolError, riceDecode, riceEncode, unzigzag, zigzag } from "./rice.js";
+import { columns, maskedDecode, maskedEncode } from "./masked.js";
+import { ProtocolError, unzigzag, zigzag } from "./rice.js";
 
 /** Quantised samples must satisfy |q| < MAX_FIXED (2^24). */
 export const MAX_FIXED = 2 ** 24;
@@ -130,7 +131,7 @@ export function pack(x, n, k, bits, order, field, previous = null) {
   seq.set(prev.data, 0);
   seq.set(q, prev.rows * k);
   const r = residuals({ rows: total, cols: k, data: seq }, order).slice(prev.rows * k);
-  const block = riceEncode(Array.from(r, zigzag), groups(n, k, order, prev.rows));
+  const block = maskedEncode(Array.from(r, zigzag), groups(n, k, order, prev.rows), columns(n, k), k);
   const tailRows = Math.min(2, total);
   return { block, tail: { rows: tailRows, cols: k, data: seq.slice((total - tailRows) * k) } };
 }
@@ -220,7 +221,8 @@ function historyRows(previous, order, k) {
  */
 export function unpack(data, n, k, bits, order, field, previous = null) {
   const prev = historyRows(previous, order, k);
-  const r = riceDecode(data, groups(n, k, order, prev.rows), field).map(unzigzag);
+  const sizes = groups(n, k, order, prev.rows);
+  const r = maskedDecode(data, sizes, columns(n, k), k, field).map(unzigzag);
   const all = new Float64Array((prev.rows + n) * k);
   all.set(residuals(prev, order), 0);
   all.set(r, prev.rows * k);

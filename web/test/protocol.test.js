@@ -15,6 +15,7 @@ import {
   encodeHello,
   encodePing,
 } from "../src/protocol.js";
+import { columns, maskedDecode, maskedEncode } from "../src/masked.js";
 import { riceDecode, riceEncode, unzigzag, zigzag } from "../src/rice.js";
 
 const GOLDEN = fileURLToPath(new URL("../../tests/golden/", import.meta.url));
@@ -104,6 +105,30 @@ test("snapshot then snapshot_delta decode in one history", () => {
   assert.deepEqual(history.players(), [7]);
   const second = decode(frame("snapshot_delta"), { snapshots: history });
   match(second, EXPECTED.snapshot_delta, "snapshot_delta", F32);
+});
+
+test("the masked golden snapshot decodes to expected.json", () => {
+  const msg = decode(frame("snapshot_masked"), new SnapshotHistory());
+  match(msg, EXPECTED.snapshot_masked, "snapshot_masked", F32);
+});
+
+test("masked blocks round-trip, are never longer than plain, and refuse bad masks", () => {
+  let seed = 7;
+  const rand = () => ((seed = (seed * 1103515245 + 12345) % 2 ** 31) / 2 ** 31);
+  for (let trial = 0; trial < 200; trial++) {
+    const rows = 1 + Math.floor(rand() * 10);
+    const k = 1 + Math.floor(rand() * 40);
+    const still = Array.from({ length: k }, () => rand() < 0.7);
+    const values = Array.from({ length: rows * k }, (_, i) => (still[i % k] ? 0 : Math.floor(rand() * 9)));
+    const sizes = [k, (rows - 1) * k];
+    const block = maskedEncode(values, sizes, columns(rows, k), k);
+    assert.ok(block.length <= riceEncode(values, sizes).length);
+    assert.deepEqual(maskedDecode(block, sizes, columns(rows, k), k, "x"), values);
+  }
+  const units = columns(2, 7);
+  assert.throws(() => maskedDecode(new Uint8Array([0xff]), [14], units, 7, "x"), /truncated unit mask/);
+  assert.throws(() => maskedDecode(new Uint8Array([0xff, 0x01, 0x00]), [14], units, 7, "x"), /bad padding/);
+  assert.throws(() => maskedDecode(new Uint8Array([0xff, 0x80]), [14], units, 7, "x"), /truncated Rice/);
 });
 
 test("snapshot_delta without its history is malformed", () => {

@@ -36,6 +36,13 @@ test("encodeUpstream writes the golden key and delta batches byte for byte", () 
   assert.deepEqual(Buffer.from(encodeUpstream(fromExpected(EXPECTED.upstream))), Buffer.from(frame("upstream")));
 });
 
+test("encodeUpstream writes the golden masked batch byte for byte, and it decodes", () => {
+  const data = encodeUpstream(fromExpected(EXPECTED.upstream_masked));
+  assert.deepEqual(Buffer.from(data), Buffer.from(frame("upstream_masked")));
+  const msg = /** @type {any} */ (decode(frame("upstream_masked")));
+  assert.deepEqual(Array.from(msg.targets), EXPECTED.upstream_masked.targets.flat());
+});
+
 test("JS-encoded batches with velocities decode in JS to the quantised arrays", () => {
   const enc = new UpstreamHistory();
   const dec = new UpstreamHistory();

@@ -99,6 +99,33 @@ def test_golden_frame_decodes_to_the_expected_message_and_back(name: str) -> Non
         assert encode(msg) == data
 
 
+def test_golden_masked_frames_carry_masked_blocks() -> None:
+    """The golden vectors exercise the masked form (docs/protocol.md 4.1) on both sides."""
+    up_wire = msgpack.unpackb((GOLDEN / "upstream_masked.msgpack").read_bytes())
+    assert up_wire["targets"][0] == 0xFF
+    snap_wire = msgpack.unpackb((GOLDEN / "snapshot_masked.msgpack").read_bytes())
+    assert snap_wire["bodies"][0][3][0] == 0xFF
+    assert "encoding" not in up_wire and "encoding" not in snap_wire  # the defaults
+
+
+def test_a_resting_avatar_costs_a_few_bytes_per_snapshot() -> None:
+    rng = np.random.default_rng(3)
+    pos = rng.uniform(-1, 1, (22, 3))
+    quat = rng.normal(size=(22, 4))
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    sender, receiver = SnapshotHistory(), SnapshotHistory()
+    sizes = []
+    for tick in range(4):
+        msg = Snapshot(tick, tick / 60, [AvatarBodies(PlayerId(1), pos, quat)], full=tick == 0)
+        data = encode(msg, snapshots=sender)
+        back = decode(data, snapshots=receiver)
+        assert isinstance(back, Snapshot)
+        np.testing.assert_allclose(back.bodies[0].positions, pos, atol=2**-11)
+        sizes.append(len(msgpack.unpackb(data)["bodies"][0][3]))
+    assert sizes[0] > 100  # the key frame
+    assert max(sizes[1:]) <= 1 + 6 + 3  # marker, mask of 44 units, three parameters
+
+
 def test_golden_delta_frames_need_their_history() -> None:
     for name in ("upstream_delta", "snapshot_delta"):
         with raises("malformed"):
