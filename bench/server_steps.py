@@ -15,9 +15,10 @@ import asyncio
 import gc
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
+import mujoco
 import numpy as np
 import numpy.typing as npt
 
@@ -62,6 +63,7 @@ class Timing:
         ncon: (steps,) contacts after each step.
         cross: contacts between avatars that belong to different groups (pairs).
         resets: avatars put back on their target after diverging.
+        solver_iterations: (steps,) constraint-solver iterations of each step.
     """
 
     send_s: Array
@@ -70,6 +72,9 @@ class Timing:
     ncon: npt.NDArray[np.int64]
     cross: int = 0
     resets: int = 0
+    solver_iterations: npt.NDArray[np.int64] = field(
+        default_factory=lambda: np.zeros(0, dtype=np.int64)
+    )
 
     @property
     def tick_s(self) -> Array:
@@ -94,6 +99,7 @@ def run_ticks(
     clock = time.perf_counter
     send_s, step_s = np.empty(steps), np.empty(steps)
     ncon = np.empty(steps, dtype=np.int64)
+    iters = np.empty(steps, dtype=np.int64)
     cross = 0
     owner = None
     if groups is not None:
@@ -112,11 +118,12 @@ def run_ticks(
         send_s[k], step_s[k] = t1 - t0, t2 - t1
         d = sim.data
         ncon[k] = d.ncon
+        iters[k] = int(d.solver_niter[0])
         if owner is not None and d.ncon:
             g1 = owner[d.contact.geom1[: d.ncon]]
             g2 = owner[d.contact.geom2[: d.ncon]]
             cross += int(np.count_nonzero((g1 >= 0) & (g2 >= 0) & (g1 != g2)))
-    return Timing(send_s, step_s, cpu, ncon, cross, sum(sim.resets.values()))
+    return Timing(send_s, step_s, cpu, ncon, cross, sum(sim.resets.values()), iters)
 
 
 def physics_priority() -> PhysicsPriority:
@@ -149,6 +156,29 @@ def lateness(ticks: Sequence[Tick]) -> Array:
     return np.array([t.lateness for t in ticks])
 
 
+#: MuJoCo's own timers (mjData.timer) that split a step, by the names the report uses:
+#: collision is broadphase + narrowphase, constraint assembly `make` (and `project`),
+#: `solver` the constraint solve (mjTIMER_CONSTRAINT), the rest the smooth dynamics.
+STEP_PARTS = {
+    "step": mujoco.mjtTimer.mjTIMER_STEP,
+    "kinematics": mujoco.mjtTimer.mjTIMER_POS_KINEMATICS,
+    "inertia": mujoco.mjtTimer.mjTIMER_POS_INERTIA,
+    "collision_broad": mujoco.mjtTimer.mjTIMER_COL_BROAD,
+    "collision_narrow": mujoco.mjtTimer.mjTIMER_COL_NARROW,
+    "constraint_make": mujoco.mjtTimer.mjTIMER_POS_MAKE,
+    "constraint_project": mujoco.mjtTimer.mjTIMER_POS_PROJECT,
+    "velocity": mujoco.mjtTimer.mjTIMER_VELOCITY,
+    "actuation": mujoco.mjtTimer.mjTIMER_ACTUATION,
+    "solver": mujoco.mjtTimer.mjTIMER_CONSTRAINT,
+    "advance": mujoco.mjtTimer.mjTIMER_ADVANCE,
+}
+
+
+def step_parts_s(d: mujoco.MjData) -> dict[str, float]:
+    """MuJoCo's accumulated timer durations [s] of each part of the step so far."""
+    return {name: float(d.timer[int(t)].duration) for name, t in STEP_PARTS.items()}
+
+
 def measure(
     w: Workload,
     scenario: str,
@@ -171,7 +201,9 @@ def measure(
     groups = {s.entry.player_id: (s.entry.player_id - 1) // 2 for s in slots}
     sim = build_room(slots, w.scripts, w.h, configure)
     run_ticks(sim, slots, w.scripts, warmup)
+    before = step_parts_s(sim.data)
     t = run_ticks(sim, slots, w.scripts, steps, groups=groups, start=warmup)
+    after = step_parts_s(sim.data)
     step_s, tick_s = float(np.mean(t.step_s)), float(np.mean(t.tick_s))
     out: dict[str, Any] = {
         "scenario": scenario,
@@ -190,6 +222,8 @@ def measure(
         "contacts_max": int(np.max(t.ncon)),
         "resets": t.resets,
         "snapshot_us": 1e6 * snapshot_s(sim),
+        "step_parts_us": {k: 1e6 * (after[k] - before[k]) / steps for k in after},
+        "solver_iterations_mean": float(np.mean(t.solver_iterations)),
     }
     if scenario == "pairs":
         out["cross_pair_contacts"] = t.cross
