@@ -137,6 +137,14 @@ class SolverSettings:
 #: The settings every room compiles with.
 SOLVER = SolverSettings()
 
+#: Contact margin of every avatar collider that has none of its own [m]: a contact
+#: engages this far before the surfaces meet, so the solver starts braking a fast hand
+#: a step earlier. Without it a 5 m/s hand travels a whole 2 ms step (10 mm) into its
+#: target before any force acts (`pliant bench contact`: up to 9.2 mm deep). Touching
+#: avatars rest about this far apart. A pair takes the larger margin of its two geoms,
+#: so props and walls meet avatars with it too; the feet keep their own (negative) one.
+AVATAR_CONTACT_MARGIN = 0.01
+
 
 @functools.lru_cache(maxsize=16)
 def scene_xml(scene: Scene, timestep: float = TIMESTEP, solver: SolverSettings = SOLVER) -> str:
@@ -261,6 +269,8 @@ def compile_room(
         gs = slice(int(geoms[0]), int(geoms[-1]) + 1)
         geom_player[gs] = e.player_id
         model.geom_rgba[gs] = PALETTE[n % len(PALETTE)]
+        own = model.geom_margin[gs]
+        model.geom_margin[gs] = np.where(own == 0.0, AVATAR_CONTACT_MARGIN, own)
         kp, kv = method_gains(e.avatar, e.method)
         a0 = int(model.actuator(e.prefix + e.avatar.dofs[0].name).id)
         act = slice(a0, a0 + e.avatar.nv)

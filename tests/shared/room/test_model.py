@@ -15,6 +15,7 @@ from pliant.shared.avatar import AvatarModel
 from pliant.shared.config import Method
 from pliant.shared.errors import ConfigError
 from pliant.shared.room.model import (
+    AVATAR_CONTACT_MARGIN,
     AvatarEntry,
     Placement,
     compile_room,
@@ -145,3 +146,46 @@ def test_a_swapped_out_room_is_freed_once_its_holder_drops_it(avatar: AvatarMode
         del old
     gc.collect()
     assert [r() for r in gone] == [None, None, None]
+
+
+def _ball_penetration(avatar: AvatarModel, margin: float | None) -> float:
+    """A 1 kg ball thrown at 5 m/s at a standing avatar's chest: deepest penetration [m]."""
+    ball = Prop("ball", "sphere", (0.06,), (0.7, 0.0, 1.25), mass=1.0, vel=(-5.0, 0.0, 0.0))
+    sim = MainSimulation(Scene("ball", (ball,)))
+    sim.add_avatar(AvatarEntry(1, avatar, Method.PD_STRONG))
+    m = sim.model
+    if margin is not None:  # the room as it would be with another avatar margin
+        mine = sim.room.avatars[1].geoms
+        m.geom_margin[mine] = np.where(m.geom_margin[mine] > 0, margin, m.geom_margin[mine])
+    ball_geom = m.geom("prop/ball").id
+    hold = Command.check(avatar, avatar.rest_qpos())
+    deepest, touched = 0.0, False
+    for _ in range(150):
+        sim.set_command(1, hold)
+        sim.step()
+        d = sim.data
+        for c in d.contact[: d.ncon]:
+            if ball_geom in (c.geom1, c.geom2) and m.geom(c.geom1).name != "floor":
+                touched = True
+                deepest = max(deepest, -float(c.dist))
+    assert touched, "the ball missed the avatar"
+    return deepest
+
+
+def test_a_fast_ball_is_stopped_within_3_mm_of_an_avatars_surface(avatar: AvatarModel) -> None:
+    assert AVATAR_CONTACT_MARGIN > 0
+    assert _ball_penetration(avatar, None) <= 0.003
+    # without the margin the same throw sinks in further (what the margin is for)
+    assert _ball_penetration(avatar, 0.0) > 0.003
+
+
+def test_avatar_colliders_get_the_contact_margin_and_the_feet_keep_theirs(
+    avatar: AvatarModel,
+) -> None:
+    room = compile_room(CUBE, [AvatarEntry(1, avatar, Method.PLIANT)])
+    m = room.model
+    alone, _ = avatar.compile()
+    for g in np.flatnonzero(room.geom_player == 1):
+        own = alone.geom_margin[alone.geom(m.geom(g).name.removeprefix("p1/")).id]
+        assert m.geom_margin[g] == (own if own != 0 else AVATAR_CONTACT_MARGIN)
+    assert m.geom_margin[m.geom("prop/cube").id] == 0.0
