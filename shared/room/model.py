@@ -138,15 +138,16 @@ class SolverSettings:
 SOLVER = SolverSettings()
 
 #: Contact margin of every avatar collider that has none of its own [m]: a contact
-#: engages this far before the surfaces meet, so the solver starts braking a fast hand
-#: a step earlier. Without it a 5 m/s hand travels a whole 2 ms step (10 mm) into its
-#: target before any force acts (`pliant bench contact`: up to 9.2 mm deep). MuJoCo adds
-#: the margins of a pair's two geoms: two avatars rest twice this far apart (20 mm), an
-#: avatar and a prop, wall or the floor this far; props among themselves keep none (a
-#: margin on props lifted the bottles off their table) and the feet keep their own
-#: negative one (-1 mm against the floor, 9 mm against another avatar). The cost: a
-#: touching crowd of 32 has about 50 % more contacts and a 5 % slower step.
-AVATAR_CONTACT_MARGIN = 0.01
+#: engages before the surfaces meet, so the solver starts braking a fast hand a step
+#: earlier. Without it a 5 m/s hand travels a whole 2 ms step (10 mm) into its target
+#: before any force acts (`pliant bench contact`: up to 9.2 mm deep). MuJoCo adds the
+#: margins of a pair's two geoms: two avatars meet 12 mm apart, an avatar and a prop, a
+#: wall or the floor 6 mm; props among themselves keep none (a margin on props lifted the
+#: bottles off their table) and the feet keep their own negative one. The bound is the
+#: avatar's own body: its self-pairs get the 12 mm too, and the default stance holds the
+#: upper arms 12.5 mm from the chest (10 mm per geom pushed them off it, which the
+#: tracking simulation, blind to its own body, does not do: recoveries doubled).
+AVATAR_CONTACT_MARGIN = 0.006
 
 
 @functools.lru_cache(maxsize=16)

@@ -10,8 +10,10 @@ import mujoco
 import numpy as np
 import pytest
 
+from pliant.client.driver import MethodDriver
+from pliant.client.situations import SITUATIONS
 from pliant.server.simulation import Command, MainSimulation
-from pliant.shared.avatar import AvatarModel
+from pliant.shared.avatar import TIMESTEP, AvatarModel
 from pliant.shared.config import Method
 from pliant.shared.errors import ConfigError
 from pliant.shared.room.model import (
@@ -189,3 +191,20 @@ def test_avatar_colliders_get_the_contact_margin_and_the_feet_keep_theirs(
         own = alone.geom_margin[alone.geom(m.geom(g).name.removeprefix("p1/")).id]
         assert m.geom_margin[g] == (own if own != 0 else AVATAR_CONTACT_MARGIN)
     assert m.geom_margin[m.geom("prop/cube").id] == 0.0
+
+
+def test_the_margin_leaves_a_standing_avatar_clear_of_its_own_body(avatar: AvatarModel) -> None:
+    """Self-pairs get twice the margin; the tracking simulation, blind to its own body,
+    would not feel a self-contact that the margin switched on in the default stance."""
+    room = compile_room(Scene(), [AvatarEntry(1, avatar, Method.PLIANT)])
+    m, d = room.model, mujoco.MjData(room.model)
+    stance = SITUATIONS["hug"](avatar).other_motion
+    driver = MethodDriver(avatar, Method.PLIANT, stance, TIMESTEP)
+    d.qpos[room.avatars[1].qpos] = driver.initial_qpos
+    mujoco.mj_forward(m, d)
+    own = [
+        (m.geom(c.geom1).name, m.geom(c.geom2).name, c.dist)
+        for c in d.contact[: d.ncon]
+        if room.geom_player[c.geom1] == room.geom_player[c.geom2] == 1
+    ]
+    assert own == []
