@@ -62,6 +62,19 @@ def test_timings_and_lateness_are_finite_and_positive(report: tuple[dict[str, An
         assert r["resets"] == 0
 
 
+def test_mujocos_timers_split_each_step(report: tuple[dict[str, Any], Path]) -> None:
+    """step_parts_us: where a step goes (MuJoCo's own timers), within the timed step."""
+    rep, _ = report
+    for r in rep["runs"]:
+        parts = r["step_parts_us"]
+        assert parts["step"] > 0
+        assert parts["step"] <= r["us_per_step"]  # mj_step is part of MainSimulation.step
+        inner = sum(v for k, v in parts.items() if k != "step")
+        assert all(v >= 0 for v in parts.values())
+        assert inner <= parts["step"] * 1.05  # the parts do not overlap
+        assert r["solver_iterations_mean"] >= 0
+
+
 def test_joins_report_the_worst_lateness_in_steps(report: tuple[dict[str, Any], Path]) -> None:
     rep, _ = report
     j = rep["joins"]
