@@ -137,6 +137,18 @@ class SolverSettings:
 #: The settings every room compiles with.
 SOLVER = SolverSettings()
 
+#: Contact margin of every avatar collider that has none of its own [m]: a contact
+#: engages before the surfaces meet, so the solver starts braking a fast hand a step
+#: earlier. Without it a 5 m/s hand travels a whole 2 ms step (10 mm) into its target
+#: before any force acts (`pliant bench contact`: up to 9.2 mm deep). MuJoCo adds the
+#: margins of a pair's two geoms: two avatars meet 12 mm apart, an avatar and a prop, a
+#: wall or the floor 6 mm; props among themselves keep none (a margin on props lifted the
+#: bottles off their table) and the feet keep their own negative one. The bound is the
+#: avatar's own body: its self-pairs get the 12 mm too, and the default stance holds the
+#: upper arms 12.5 mm from the chest (10 mm per geom pushed them off it, which the
+#: tracking simulation, blind to its own body, does not do: recoveries doubled).
+AVATAR_CONTACT_MARGIN = 0.006
+
 
 @functools.lru_cache(maxsize=16)
 def scene_xml(scene: Scene, timestep: float = TIMESTEP, solver: SolverSettings = SOLVER) -> str:
@@ -261,6 +273,8 @@ def compile_room(
         gs = slice(int(geoms[0]), int(geoms[-1]) + 1)
         geom_player[gs] = e.player_id
         model.geom_rgba[gs] = PALETTE[n % len(PALETTE)]
+        own = model.geom_margin[gs]
+        model.geom_margin[gs] = np.where(own == 0.0, AVATAR_CONTACT_MARGIN, own)
         kp, kv = method_gains(e.avatar, e.method)
         a0 = int(model.actuator(e.prefix + e.avatar.dofs[0].name).id)
         act = slice(a0, a0 + e.avatar.nv)
