@@ -12,10 +12,13 @@
 #    tagged with those names.
 # 4. Builds through compose, `up --wait` with every container on the host network
 #    (compose.host.yaml), then docker/compose_check.py: /healthz, /metrics, the bots
-#    joined and move (REST API); `docker compose down` must take under 3 s.
+#    joined and move (REST API), and Prometheus (the `monitoring` profile) scrapes the
+#    server; `docker compose down` must take under 3 s (each container's stop time, from
+#    Docker's events, is printed).
 # 5. Cleans up: the daemon it started stopped, no mount or network interface left.
 #
 # Settings: PLIANT_BOTS (bot containers, 2), PLIANT_BOT_PLAYERS (players each, 2),
+# PLIANT_COMPOSE_MONITORING (0: without Prometheus; 1),
 # PLIANT_COMPOSE_STATE (the daemon's data root and the stand-ins' cache).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -23,6 +26,7 @@ ROOT=$PWD
 STATE=${PLIANT_COMPOSE_STATE:-/var/tmp/pliant-compose-test}
 export PLIANT_BOTS=${PLIANT_BOTS:-2}
 export PLIANT_BOT_PLAYERS=${PLIANT_BOT_PLAYERS:-2}
+MONITORING=${PLIANT_COMPOSE_MONITORING:-1}
 export PLIANT_ADMIN_KEY=compose-test-admin-key
 export COMPOSE_PROJECT_NAME=pliant-compose-test
 T0=$(date +%s)
@@ -37,8 +41,10 @@ if [ ${#need[@]} -gt 0 ]; then
   say "installing ${need[*]}"
   [ "$(id -u)" = 0 ] || { echo "compose-test: needs root to install ${need[*]}" >&2; exit 1; }
   export DEBIAN_FRONTEND=noninteractive
-  apt-get update -qq
-  apt-get install -y -qq --no-install-recommends "${need[@]}" >/dev/null
+  # another apt on this machine (a shared one) holds dpkg's lock for a while: wait for it
+  apt=(apt-get -o DPkg::Lock::Timeout=600)
+  "${apt[@]}" update -qq
+  "${apt[@]}" install -y -qq --no-install-recommends "${need[@]}" >/dev/null
 fi
 COMPOSE_VENV=$ROOT/build/compose-venv
 if [ ! -x "$COMPOSE_VENV/bin/python" ]; then
@@ -59,7 +65,7 @@ UP=
 cleanup() {
   local rc=$?
   set +e
-  if [ -n "$UP" ]; then compose down --remove-orphans -t 5 >/dev/null 2>&1; fi
+  if [ -n "$UP" ]; then compose --profile monitoring down --remove-orphans -t 5 >/dev/null 2>&1; fi
   if [ -n "$DOCKERD_PID" ]; then
     kill "$DOCKERD_PID" 2>/dev/null
     for _ in $(seq 300); do kill -0 "$DOCKERD_PID" 2>/dev/null || break; sleep 0.1; done
@@ -132,15 +138,27 @@ standin_debian() {  # a Debian rootfs with Python, imported as $STANDIN (cached 
     --change "ENV SSL_CERT_FILE=$crt" --change 'CMD ["bash"]' \
     "$tar" "$STANDIN" >/dev/null
 }
-standin() {  # standin TAG: python:* is the Debian rootfs itself, node:* adds Debian's Node
+apt_in_standin() {  # apt_in_standin PACKAGES...: the RUN line installing Debian packages
+  echo "RUN apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+--no-install-recommends $* >/dev/null && rm -rf /var/lib/apt/lists/*"
+}
+standin() {  # standin TAG: python:* is the Debian rootfs itself, node:* adds Debian's Node,
+  # prom/prometheus:* Debian's Prometheus laid out as the real image (entry point, /prometheus)
   docker image inspect "$STANDIN" >/dev/null 2>&1 || standin_debian
   case $1 in
     python:*) docker tag "$STANDIN" "$1" ;;
     node:*)  # apt resolves npm's dependencies (debootstrap's --include cannot)
       say "adding Debian's nodejs and npm to the stand-in"
+      printf '%s\n' "FROM $STANDIN" "$(apt_in_standin nodejs npm)" \
+        | docker build -q --network host -t "$1" - >/dev/null ;;
+    prom/prometheus:*)  # policy-rc.d: the package's scripts start no service in the build
+      say "adding Debian's prometheus to the stand-in"
       printf '%s\n' "FROM $STANDIN" \
-        "RUN apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
---no-install-recommends nodejs npm >/dev/null && rm -rf /var/lib/apt/lists/*" \
+        "RUN printf '#!/bin/sh\\nexit 101\\n' >/usr/sbin/policy-rc.d && chmod +x /usr/sbin/policy-rc.d" \
+        "$(apt_in_standin prometheus)" \
+        "RUN mkdir /prometheus && chown nobody:nogroup /prometheus" \
+        "USER nobody" "WORKDIR /prometheus" 'ENTRYPOINT ["/usr/bin/prometheus"]' \
+        'CMD ["--config.file=/etc/prometheus/prometheus.yml", "--storage.tsdb.path=/prometheus"]' \
         | docker build -q --network host -t "$1" - >/dev/null ;;
   esac
 }
@@ -156,9 +174,16 @@ base() {  # base TAG: the real image if pulled, else a stand-in
 }
 base python:3.11-slim
 base node:20-slim
+# Grafana (the profile's other service) has no Debian package: it is not run here; its
+# dashboard is checked against the server's metrics in `make test` (tests/deploy).
+PROMETHEUS_IMAGE=$(grep -oE 'image: prom/prometheus:[^ ]+' docker/compose.yaml | cut -d' ' -f2)
+[ "$MONITORING" = 0 ] || base "$PROMETHEUS_IMAGE"
 
 # --- 4. build, up, check, down -----------------------------------------------------------------
-PORT=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+free_port() {
+  python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'
+}
+PORT=$(free_port)
 export PLIANT_PORT=$PORT
 say "building the image through compose"
 compose build --quiet
@@ -171,11 +196,26 @@ compose up -d --wait --wait-timeout 300 server
 compose up -d bot
 python3 docker/compose_check.py --url "http://127.0.0.1:$PORT" \
   --players $((PLIANT_BOTS * PLIANT_BOT_PLAYERS))
+if [ "$MONITORING" != 0 ]; then
+  # the host-network config with this run's server port, on a free port of its own
+  export PLIANT_PROMETHEUS_PORT
+  PLIANT_PROMETHEUS_PORT=$(free_port)
+  export PLIANT_PROMETHEUS_CONFIG=$STATE/prometheus.yml
+  sed "s/127.0.0.1:8000/127.0.0.1:$PORT/" deploy/monitoring/prometheus.host.yml >"$PLIANT_PROMETHEUS_CONFIG"
+  say "the monitoring profile: Prometheus ($PROMETHEUS_IMAGE) on port $PLIANT_PROMETHEUS_PORT"
+  compose --profile monitoring up -d --no-deps prometheus
+  python3 docker/compose_check.py --url "http://127.0.0.1:$PORT" \
+    --prometheus "http://127.0.0.1:$PLIANT_PROMETHEUS_PORT" --timeout 120
+fi
 say "docker compose down"
-t=$(date +%s.%N)
-compose down --remove-orphans
+since=$(date +%s.%N)
+compose --profile monitoring down --remove-orphans
 UP=
-down_s=$(python3 -c "import sys; print(round($(date +%s.%N) - $t, 2))")
+until=$(date +%s.%N)
+down_s=$(python3 -c "print(round($until - $since, 2))")
 say "down took $down_s s"
+# Each container's stop (SIGTERM sent -> exited, and -> removed), from Docker's events.
+docker events --since "$since" --until "$until" --filter type=container \
+  --format '{{json .}}' | python3 docker/compose_check.py --stop-times
 python3 -c "import sys; sys.exit(0 if $down_s < 3.0 else 1)" \
   || { echo "compose-test: docker compose down took $down_s s (3 s at most)" >&2; exit 1; }

@@ -13,13 +13,19 @@ services:
     command:
       ["pliant", "bot", "--server", "ws://127.0.0.1:${PLIANT_PORT:-8000}", "--room", "demo",
        "--count", "${PLIANT_BOT_PLAYERS:-2}", "--motion", "punch"]
+  # PLIANT_PROMETHEUS_PORT (9090) and PLIANT_PROMETHEUS_CONFIG (prometheus.host.yml, whose
+  # target is the server on 127.0.0.1:8000): `make compose-test` sets both, for a server
+  # on another port, and Prometheus on a free one.
   prometheus:
     network_mode: host
     ports: !reset []
+    command:
+      ["--config.file=/etc/prometheus/prometheus.yml", "--storage.tsdb.path=/prometheus",
+       "--web.listen-address=127.0.0.1:${PLIANT_PROMETHEUS_PORT:-9090}"]
     volumes: !override
-      - ../deploy/monitoring/prometheus.host.yml:/etc/prometheus/prometheus.yml:ro
+      - ${PLIANT_PROMETHEUS_CONFIG:-../deploy/monitoring/prometheus.host.yml}:/etc/prometheus/prometheus.yml:ro
   grafana:
     network_mode: host
     ports: !reset []
     environment:
-      PROMETHEUS_URL: http://127.0.0.1:9090
+      PROMETHEUS_URL: http://127.0.0.1:${PLIANT_PROMETHEUS_PORT:-9090}

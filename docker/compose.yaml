@@ -47,7 +47,8 @@ services:
   prometheus:
     profiles: [monitoring]
     image: prom/prometheus:v2.53.0
-    command: ["--config.file=/etc/prometheus/prometheus.yml", "--web.listen-address=:9090"]
+    command: ["--config.file=/etc/prometheus/prometheus.yml", "--storage.tsdb.path=/prometheus",
+              "--web.listen-address=:9090"]
     volumes:
       - ../deploy/monitoring/prometheus.yml:/etc/prometheus/prometheus.yml:ro
     ports:
