@@ -70,17 +70,27 @@ def run(args: argparse.Namespace) -> int:
             # Bye first, then stop at once: the server's answer to the Bye (it closes the
             # connection) cannot come in between, so the bot does not join again; a bot
             # stopped first would close its connection before the Bye went out.
+            link = b.link
             with contextlib.suppress(Exception):  # a connection closing meanwhile
-                await b.link.send(Bye("terminated"))
+                await link.send(Bye("terminated"))
             b.stop()
+            # The closing handshake: once the server's close frame is back, it has read
+            # the Bye (the frames arrive in order), and this bot has nothing to wait for.
+            with contextlib.suppress(Exception):
+                await link.close()
+
+        async def leave_all(leaving: list[Any]) -> None:
+            await asyncio.gather(*(leave(b) for b in leaving), return_exceptions=True)
+            playing.cancel()  # every Bye was read: end now, not when the bots' loops see it
 
         def terminate() -> None:  # SIGTERM (docker stop): every bot leaves with Bye
+            leaving = [b for b in bots if b.link is not None and not b.link.closed.is_set()]
             for b in bots:
-                if b.link is not None and not b.link.closed.is_set():
-                    byes.append(loop.create_task(leave(b)))
-                else:
+                if b not in leaving:
                     b.stop()
-            # a bot in the middle of a join (or a backoff) does not see the stop: end it
+            byes.append(loop.create_task(leave_all(leaving)))
+            # a bot in the middle of a join (or a backoff) does not see the stop, nor does
+            # one whose Bye cannot go out: end them
             loop.call_later(STOP_GRACE_S, playing.cancel)
 
         def on_sigterm(signum: int, frame: Any) -> None:
@@ -88,7 +98,10 @@ def run(args: argparse.Namespace) -> int:
             # event loop (decoding a backlog of snapshots on a busy machine); if the loop
             # cannot let the bots leave in time, the process ends without them.
             loop.call_soon_threadsafe(terminate)
-            threading.Timer(STOP_GRACE_S + 1.0, os._exit, (0,)).start()
+            # daemon: a process whose bots left in time exits at once, not when this fires
+            fallback = threading.Timer(STOP_GRACE_S + 1.0, os._exit, (0,))
+            fallback.daemon = True
+            fallback.start()
 
         signal.signal(signal.SIGTERM, on_sigterm)
         try:

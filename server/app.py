@@ -444,13 +444,16 @@ def _say_bye(loop: asyncio.AbstractEventLoop, hub: Hub, reason: str) -> None:
 def uvicorn_config(app: FastAPI, host: str, port: int, **options: Any) -> uvicorn.Config:
     """uvicorn's configuration for the service: the sans-I/O websockets implementation,
     a frame size cap a little above the protocol's and the shutdown grace period of the
-    server's configuration. `options` go to uvicorn.Config."""
+    server's configuration: the Byes take its first half (`PliantUvicorn.shutdown`),
+    uvicorn's wait for the connections to close the second, so that the whole stays
+    within it (and within a container's stop timeout above it). `options` go to
+    uvicorn.Config."""
     server: Server = app.state.server
     settings: dict[str, Any] = {
         "ws": "websockets-sansio",
         "ws_max_size": WS_MAX_SIZE,
         "log_level": "warning",
-        "timeout_graceful_shutdown": server.config.shutdown_grace_s,
+        "timeout_graceful_shutdown": server.config.shutdown_grace_s / 2,
     }
     settings.update(options)
     return uvicorn.Config(app, host=host, port=port, **settings)

@@ -70,8 +70,9 @@ class ServerConfig:
         connection_burst: how many one address may open at once beyond that rate.
         max_handshakes: connections at most that have not been answered yet (no
             Welcome or Refuse); more are refused with `busy`.
-        shutdown_grace_s: on SIGTERM, how long the server waits [s] for its
-            connections to close after saying Bye, before it exits anyway.
+        shutdown_grace_s: on SIGTERM, how long the server waits [s] at most for its
+            connections to take their Bye (the first half) and to close (the second),
+            before it exits anyway; with nobody connected it waits for neither.
     """
 
     host: str = "127.0.0.1"
