@@ -6,10 +6,10 @@
 # 2. Uses the Docker daemon that answers, or starts one of its own without a bridge or
 #    iptables rules (dockerd --bridge=none --iptables=false, its own socket and data root)
 #    and stops it at the end.
-# 3. Base images: the real python:3.11-slim and node:20-slim where a registry answers
-#    (tried with docker pull); else stand-ins built from Debian's packages
-#    (debootstrap --variant=minbase, docker import) carrying the host's CA certificates,
-#    tagged with those names.
+# 3. Base images: the real python:3.11-slim, node:20-slim and prom/prometheus where a
+#    registry answers (tried with docker pull); else stand-ins built from Debian's
+#    packages (debootstrap --variant=minbase, docker import) carrying the host's CA
+#    certificates, tagged with those names. Grafana is not in Debian: not run here.
 # 4. Builds through compose, `up --wait` with every container on the host network
 #    (compose.host.yaml), then docker/compose_check.py: /healthz, /metrics, the bots
 #    joined and move (REST API), and Prometheus (the `monitoring` profile) scrapes the
