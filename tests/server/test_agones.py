@@ -268,12 +268,19 @@ def sdk_server_binary() -> str | None:
     return path if path and Path(path).is_file() else None
 
 
+#: The local sdk-server takes the Lists and Counters from the GameServer's status (in a
+#: cluster Agones' controller copies them there from the spec, as the Fleet declares).
 GAMESERVER = {
     "apiVersion": "agones.dev/v1",
     "kind": "GameServer",
     "metadata": {"name": "pliant-local"},
     "spec": {
         "lists": {ROOMS_LIST: {"capacity": 16}},
+        "counters": {PLAYERS_COUNTER: {"count": 0, "capacity": 64}},
+    },
+    "status": {
+        "state": "Scheduled",
+        "lists": {ROOMS_LIST: {"capacity": 16, "values": []}},
         "counters": {PLAYERS_COUNTER: {"count": 0, "capacity": 64}},
     },
 }
