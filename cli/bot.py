@@ -48,9 +48,10 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.count <= 64:
         raise ConfigError(f"--count {args.count} is out of range [1, 64]")
     url = f"{args.server.rstrip('/')}/ws/{args.room}"
-    from pliant.client.vrm_upload import vrm_avatar
+    from pliant.client.vrm_upload import UploadAuth, vrm_avatar
 
-    descs = [vrm_avatar(f, args.server) for f in args.avatar]
+    auth = UploadAuth(admin_key=os.environ.get("PLIANT_ADMIN_KEY"))  # for a keyed server
+    descs = [vrm_avatar(f, args.server, auth=auth) for f in args.avatar]
     bots = make_bots(
         url,
         args.motion,

@@ -69,9 +69,10 @@ def run(args: argparse.Namespace) -> int:
     description = None
     if args.avatar is not None:
         from pliant.cli.avatar import mass_arg
-        from pliant.client.vrm_upload import vrm_avatar
+        from pliant.client.vrm_upload import UploadAuth, vrm_avatar
 
-        description = vrm_avatar(args.avatar, args.server, mass_arg(args.mass))
+        auth = UploadAuth(os.environ.get("PLIANT_ADMIN_KEY"), args.room, args.name, args.token)
+        description = vrm_avatar(args.avatar, args.server, mass_arg(args.mass), auth)
     avatar = build_avatar(description)
     source = make_source(args.input, avatar, speed=args.speed, loop=not args.no_loop)
     stiffness: Any

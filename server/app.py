@@ -38,7 +38,8 @@ from pliant.server.recording_api import add_recording_routes
 from pliant.server.reports import FailureLog, ResetReport
 from pliant.server.room import Room
 from pliant.server.session import TRANSPORT_KEY, AvatarCache, Session
-from pliant.server.vrm_store import VrmStore, vrm_router
+from pliant.server.vrm_routes import vrm_router, worn_vrms
+from pliant.server.vrm_store import VrmStore
 from pliant.shared.errors import ConfigError, PliantError
 from pliant.shared.protocol import MAX_MESSAGE_BYTES, Limits, Snapshot, broadcast
 from pliant.shared.room.model import Placement
@@ -124,7 +125,7 @@ class Server:
         self.gate = ConnectionGate(
             config.connections_per_s, config.connection_burst, config.max_handshakes
         )
-        self.vrms = VrmStore()
+        self.vrms = VrmStore(in_use=lambda: worn_vrms(self.hubs))
         self._creating: set[str] = set()
 
     async def create_room(self, spec: RoomSpec) -> Hub:
@@ -268,9 +269,7 @@ def create_app(
     )
     app.state.server = server
     app.add_middleware(TransportOf)
-    app.include_router(
-        vrm_router(server.vrms, lambda n: h.room.players if (h := server.hubs.get(n)) else None)
-    )
+    app.include_router(vrm_router(server.vrms, server.hubs, cfg.admin_key, clock))
 
     def need_admin(key: str | None) -> None:
         if not admin_ok(cfg.admin_key, key):
