@@ -4,14 +4,21 @@ A real `pliant server` process serves the built page (`/static/bench.html`, web/
 which runs the page's own modules in Debian's Chromium:
 
 - wasm_tracker_rtf: simulated over wall time of the page's tracking simulation (tracking
-  step and inverse dynamics) for one avatar at 2 ms, after a warm-up (target >= 3);
+  step and inverse dynamics) for one avatar at 2 ms, after a warm-up, in the page's
+  tracking worker (web/src/performer_worker.js), where the page runs it (target >= 3);
+  `wasm_tracker_rtf_main_thread` the same on the page's main thread;
 - torque_max_abs_diff [N m]: the page's torques against the Python PliantTracker's on the
   same targets, over the first `torque_steps` steps (<= 1e-6);
 - fidelity_rad_rms: the room's main simulation (server/simulation.py), driven by the
   page's records, against the page's tracking simulation, over `seconds` with a bot standing
   1.5 m beside it, out of reach (hinge DoFs, <= 2e-3);
-- frame_script_ms_p95: script time of one performer frame (IK, tracker steps, Upstream
-  encoding, 32 avatars drawn) (<= 6, a 90 Hz headset frame's JS share);
+- frame_script_ms_p95: main-thread script time of one performer frame with 32 avatars
+  drawn, the IK, tracker steps and Upstream encoding in the worker as the page has them
+  (<= 6, a 90 Hz headset frame's JS share); `frame_script_ms_p95_main_thread` with them on
+  the main thread (the page before the worker), the two interleaved in one run; and
+  `frame_render_ms_p95` / `render_share`: of the worker frames' script time, what three.js's
+  render call took (swiftshader, software GL, in headless Chromium: its draw calls run on
+  the CPU inside that call);
 - upstream_kB_s: what the performer's Upstream frames cost, per second of wall time.
 
 The motion is the Python client's `threepoint:wave` (head and hands through IK).
@@ -112,9 +119,23 @@ def run(
         page.goto(f"{srv.url}/static/bench.html")
         page.wait_for_function("() => window.pliantBench", timeout=120_000)
         report["mujoco_wasm"] = page.evaluate("() => window.pliantBench.init()")
-        report["wasm_tracker_rtf"] = page.evaluate(
-            "([m, kp, kv]) => window.pliantBench.rtf(m, kp, kv, 2000)", [avatar.mjcf, kp, kv]
-        )
+        rtfs: dict[str, list[float]] = {"main": [], "worker": []}
+        for _ in range(2):  # interleaved: the machine's load changes under the run
+            rtfs["main"].append(
+                page.evaluate(
+                    "([m, kp, kv]) => window.pliantBench.rtf(m, kp, kv, 2000)",
+                    [avatar.mjcf, kp, kv],
+                )
+            )
+            rtfs["worker"].append(
+                page.evaluate(
+                    "([m, kp, kv]) => window.pliantBench.workerRtf(m, kp, kv, 2000)",
+                    [avatar.mjcf, kp, kv],
+                )
+            )
+        report["wasm_tracker_rtf"] = float(np.median(rtfs["worker"]))
+        report["wasm_tracker_rtf_main_thread"] = float(np.median(rtfs["main"]))
+        report["wasm_tracker_rtf_runs"] = rtfs
         t0 = time.perf_counter()
         got = page.evaluate(
             "([m, kp, kv, q0, t, v, n]) => window.pliantBench.records(m, kp, kv, q0, t, v, n, 1)",
@@ -131,10 +152,22 @@ def run(
         report["records_wall_s"] = time.perf_counter() - t0
         records = {k: np.array(got[k]).reshape(n, avatar.nv) for k in ("q", "torques")}
         shot = out_dir / "frames.png"
-        timing = page.evaluate(
-            "([m, kp, kv, names, g, a, f]) => window.pliantBench.frames(m, kp, kv, names, g, a, f)",
-            [avatar.mjcf, kp, kv, list(avatar.joint_names), geometry, avatars, frames],
-        )
+        timing: dict[str, dict[str, list[float]]] = {
+            w: {"scriptMs": [], "renderMs": []} for w in ("main", "worker")
+        }
+        upstream = []
+        spec = [avatar.mjcf, kp, kv, list(avatar.joint_names), geometry, avatars]
+        for _ in range(2):  # interleaved, half the frames each time
+            for where in ("main", "worker"):
+                got_frames = page.evaluate(
+                    "([m, kp, kv, names, g, a, f, w]) =>"
+                    " window.pliantBench.frames(m, kp, kv, names, g, a, f, w)",
+                    [*spec, frames // 2, where],
+                )
+                for k in ("scriptMs", "renderMs"):
+                    timing[where][k] += got_frames[k][10:]  # the first frames build meshes
+                if where == "worker":
+                    upstream.append(float(got_frames["upstreamBytesPerS"]))
         page.screenshot(path=str(shot))
         browser.close()
     py = PliantTracker(avatar, use_target_velocity=True)
@@ -144,10 +177,15 @@ def run(
     report["torque_max_abs_diff"] = float(np.abs(records["torques"][:m] - want).max())
     report["torque_steps"] = m
     report["fidelity_rad_rms"] = main_follows(avatar, records, targets, velocities)
-    script = np.array(timing["scriptMs"][10:])  # the first frames build the meshes
-    report["frame_script_ms_p50"] = float(np.percentile(script, 50))
-    report["frame_script_ms_p95"] = float(np.percentile(script, 95))
-    report["upstream_kB_s"] = float(timing["upstreamBytesPerS"]) / 1000.0
+    for where, suffix in (("worker", ""), ("main", "_main_thread")):
+        script = np.array(timing[where]["scriptMs"])
+        report[f"frame_script_ms_p50{suffix}"] = float(np.percentile(script, 50))
+        report[f"frame_script_ms_p95{suffix}"] = float(np.percentile(script, 95))
+    render = np.array(timing["worker"]["renderMs"])
+    report["frame_render_ms_p50"] = float(np.percentile(render, 50))
+    report["frame_render_ms_p95"] = float(np.percentile(render, 95))
+    report["render_share"] = float(render.sum() / np.array(timing["worker"]["scriptMs"]).sum())
+    report["upstream_kB_s"] = float(np.median(upstream)) / 1000.0
     report["targets"] = {k: {"op": op, "value": v} for k, (op, v) in TARGETS.items()}
     report["met"] = {
         k: (report[k] >= v if op == ">=" else report[k] <= v) for k, (op, v) in TARGETS.items()

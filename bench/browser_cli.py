@@ -23,7 +23,16 @@ def _run(args: argparse.Namespace) -> int:
     from pliant.bench.browser import run
 
     report = run(args.out, args.seconds, args.avatars, args.frames)
-    keys = [*report["targets"], "frame_script_ms_p50", "upstream_kB_s", "met"]
+    keys = [
+        *report["targets"],
+        "wasm_tracker_rtf_main_thread",
+        "frame_script_ms_p50",
+        "frame_script_ms_p95_main_thread",
+        "frame_render_ms_p95",
+        "render_share",
+        "upstream_kB_s",
+        "met",
+    ]
     print(json.dumps({k: report[k] for k in keys}, indent=2))
     print(f"wrote {args.out / 'browser.json'} and {args.out / 'browser.png'}")
     return 0

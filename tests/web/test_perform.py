@@ -88,12 +88,6 @@ def settled(page: Any, name: str, near: list[float] | None, far_m: float) -> lis
     return body(page, name)
 
 
-@pytest.mark.skip(
-    reason=(
-        "unfinished (issue 10): never seen passing here; the page joins and streams, "
-        "but the test times out waiting for the bot on the page"
-    )
-)
 @pytest.mark.timeout(1800)  # a chain of events, each awaited, on a machine that may be loaded
 def test_a_headset_performs_in_a_real_room(stage: ServerProcess, tmp_path: Path) -> None:
     from playwright.sync_api import sync_playwright
@@ -169,7 +163,7 @@ def test_a_headset_performs_in_a_real_room(stage: ServerProcess, tmp_path: Path)
 
             # a dropped socket resumes the same avatar
             pid = page.evaluate("() => window.pliant.state.playerId")
-            page.evaluate("() => window.pliant.connection.ws.close()")
+            page.evaluate("() => window.pliant.drop()")
             page.wait_for_function(
                 "() => window.pliant.state.resumes >= 1 && window.pliant.state.welcomed",
                 timeout=WAIT_MS,
@@ -187,12 +181,6 @@ def test_a_headset_performs_in_a_real_room(stage: ServerProcess, tmp_path: Path)
     assert not errors, errors
 
 
-@pytest.mark.skip(
-    reason=(
-        "unfinished (issue 10): never seen passing here; the page joins and streams, "
-        "but the test times out waiting for the bot on the page"
-    )
-)
 @pytest.mark.timeout(900)
 def test_without_webassembly_the_page_joins_thin_and_says_so(stage: ServerProcess) -> None:
     from playwright.sync_api import sync_playwright

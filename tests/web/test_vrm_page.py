@@ -27,6 +27,7 @@ AVATARS = Path(__file__).resolve().parents[2] / ".." / "shared" / "avatars"
 FILES = (AVATARS / "godette" / "Godette_vrm_v4.vrm", AVATARS / "debug_robot" / "debug_robot.vrm")
 #: where to keep the screenshot too (the README's picture), if set
 SAVE = os.environ.get("PLIANT_VRM_SCREENSHOT")
+WAIT_MS = 600_000  # events on a loaded 2-core machine: generous, never a fixed sleep
 
 BONES = """() => [...window.pliant.view.vrms.players.entries()].map(([pid, e]) => ({
   pid, loaded: !!e.vrm, error: e.error, vrm0: e.vrm0,
@@ -55,11 +56,44 @@ def hugging() -> Iterator[ServerProcess]:
         t.join(timeout=30)
 
 
-@pytest.mark.skip(
-    reason=(
-        "unfinished (issue 11): never seen passing here; times out waiting for the hug on the page"
-    )
-)
+#: For each VRM on the page: the largest angle [rad] between a normalized humanoid bone's
+#: world rotation (taken relative to the model's rest frame, the normalized root's) and the
+#: world rotation of the simulated body it was posed from (the snapshot's, the Python
+#: side's frame): what web/src/vrm.js's frame change must keep equal, bone by bone.
+POSE_ERROR = """() => [...window.pliant.view.vrms.players.entries()].map(([pid, e]) => {
+  if (!e.vrm || !e.posed) return { pid, bones: 0, worst: null };
+  const Quaternion = e.holder.quaternion.constructor; // three.js's, from the page
+  const root = new Quaternion();
+  e.vrm.humanoid.normalizedHumanBonesRoot.getWorldQuaternion(root);
+  const rootInv = root.clone().invert();
+  const q = e.posed.quaternions;
+  let worst = 0, bones = 0;
+  for (const [name, i] of e.posed.index) {
+    const node = e.vrm.humanoid.getNormalizedBoneNode(name);
+    if (!node) continue;
+    const got = new Quaternion();
+    node.getWorldQuaternion(got);
+    got.multiply(rootInv);
+    const want = new Quaternion(q[4 * i + 1], q[4 * i + 2], q[4 * i + 3], q[4 * i]).normalize();
+    worst = Math.max(worst, got.angleTo(want));
+    bones++;
+  }
+  return { pid, bones, worst };
+})"""
+
+FRAMES = "() => window.pliant.state.frames"
+
+
+def differing_share(a: Path, b: Path) -> float:
+    """The share of pixels that differ by more than 24 (of 255) in some channel."""
+    from PIL import Image, ImageChops
+
+    one = Image.open(a).convert("RGB")
+    two = Image.open(b).convert("RGB")
+    diff = ImageChops.difference(one, two).getdata()
+    return sum(1 for px in diff if max(px) > 24) / (one.width * one.height)
+
+
 def test_two_vrm_avatars_are_drawn_skinned_and_posed(
     hugging: ServerProcess, tmp_path: Path
 ) -> None:
@@ -77,7 +111,7 @@ def test_two_vrm_avatars_are_drawn_skinned_and_posed(
         page.wait_for_function(
             "() => window.pliant && window.pliant.state.snapshots > 30"
             " && (window.pliant.view.vrms.loaded == 2 || window.pliant.view.vrms.errors.length)",
-            timeout=120_000,
+            timeout=WAIT_MS,
         )
         assert page.evaluate("() => window.pliant.view.vrms.errors") == []
         first = page.evaluate(BONES)
@@ -86,25 +120,36 @@ def test_two_vrm_avatars_are_drawn_skinned_and_posed(
         page.wait_for_function(
             "() => [...window.pliant.view.vrms.players.values()].some((e) => e.vrm &&"
             " Math.abs(e.vrm.humanoid.getNormalizedBoneNode('leftUpperArm').quaternion.y) > 0.45)",
-            timeout=600_000,  # the loop's hug comes after its hit, slap and stroke
+            timeout=WAIT_MS,  # the loop's hug comes after its hit, slap and stroke
         )
+        pose = page.evaluate(POSE_ERROR)
         page.evaluate(
             "() => { const v = window.pliant.view; v.camera.position.set(1.6, -1.9, 1.5);"
             " v.controls.target.set(0.2, 0, 0.9); v.controls.update(); }"
         )
-        page.wait_for_timeout(300)  # a few frames at the new camera (a picture, not a check)
+        frames = page.evaluate(FRAMES)
+        page.wait_for_function(f"() => window.pliant.state.frames > {frames + 3}")
         later = page.evaluate(BONES)
         counts = page.evaluate("() => window.pliant.view.counts()")
         shot = tmp_path / "vrm_hug.png"
         page.screenshot(path=str(shot))
         if SAVE:
             shutil.copy(shot, SAVE)
+        # the same room drawn as capsule mannequins: the skinned picture is another one
+        page.evaluate("() => { window.pliant.view.vrms.enabled = false; }")
+        frames = page.evaluate(FRAMES)
+        page.wait_for_function(f"() => window.pliant.state.frames > {frames + 3}")
+        capsules = tmp_path / "capsules.png"
+        page.screenshot(path=str(capsules))
         browser.close()
     assert not errors, errors
     assert sorted(e["vrm0"] for e in first) == [False, True]  # Godette 0.x, robot 1.0
     assert all(e["loaded"] and e["error"] is None for e in later)
-    assert min(e["arm"] for e in later) < 0.9  # a simulated rotation (> 50 deg) reached it
+    # every mapped humanoid bone turned as its simulated body, in both VRM versions' frames
+    assert len(pose) == 2 and all(p["bones"] >= 15 for p in pose), pose
+    assert max(p["worst"] for p in pose) < 1e-3, pose
     assert counts["players"] == sorted(e["pid"] for e in later)
     for e in later:  # the model stands where its simulated hips are (the floor is z = 0)
         assert -3.0 < e["holder"][0] < 3.0 and abs(e["holder"][2]) < 0.5
     assert shot.stat().st_size > 10_000
+    assert differing_share(shot, capsules) > 0.01  # skins, not capsules

@@ -4,10 +4,15 @@
 //   rtf(mjcf, kp, kv, steps)                  the tracker's real-time factor (after warm-up)
 //   records(mjcf, kp, kv, q0, targets, velocities, n, kStiff)
 //                                             n tracker steps: torques and states (flat)
-//   frames(mjcf, kp, kv, names, geometry, avatars, count)
+//   workerRtf(mjcf, kp, kv, steps)            the same, in the page's tracking worker
+//   frames(mjcf, kp, kv, names, geometry, avatars, count, where)
 //                                             `count` performer frames with `avatars`
-//                                             avatars in view: script ms per frame, and
-//                                             the Upstream bytes per second
+//                                             avatars in view: script ms per frame (and
+//                                             of it, ms in three.js's render call), and
+//                                             the Upstream bytes per second; `where` the
+//                                             IK and tracker run: "main" (this thread,
+//                                             the page before the worker) or "worker"
+//                                             (performer_worker.js, as the page does now)
 
 import loadMujoco from "@mujoco/mujoco";
 
@@ -18,6 +23,29 @@ import { BrowserTracker, portableMjcf } from "./tracker.js";
 
 /** @type {any} */
 let mujoco = null;
+/** @type {Worker | null} */
+let worker = null;
+
+/** The page's tracking worker, MuJoCo loaded in it; -> a function awaiting a reply type. */
+async function tracking() {
+  if (!worker) {
+    worker = new Worker("/static/performer_worker.js", { type: "module" });
+  }
+  const w = worker;
+  const next = (/** @type {string} */ type) =>
+    new Promise((resolve) => {
+      const on = (/** @type {MessageEvent} */ e) => {
+        if (e.data.t !== type) return;
+        w.removeEventListener("message", on);
+        resolve(e.data);
+      };
+      w.addEventListener("message", on);
+    });
+  const loaded = next("loaded");
+  w.postMessage({ t: "load", wasm: true });
+  await loaded;
+  return next;
+}
 
 const bench = {
   async init() {
@@ -62,11 +90,13 @@ const bench = {
    * @param {string} mjcf @param {number[]} kp @param {number[]} kv @param {string[]} names
    * @param {any} geometry one avatar's geometry spec (the room's /geometry "avatars" entry)
    * @param {number} avatars in view @param {number} count frames
-   * @returns {Promise<{scriptMs: number[], upstreamBytesPerS: number, seconds: number, mode: string}>}
+   * @param {"main" | "worker"} where the IK and tracker run
+   * @returns {Promise<{scriptMs: number[], renderMs: number[], upstreamBytesPerS: number, seconds: number, mode: string}>}
    */
-  async frames(mjcf, kp, kv, names, geometry, avatars, count) {
+  async frames(mjcf, kp, kv, names, geometry, avatars, count, where = "main") {
     const xml = portableMjcf(mjcf);
     const container = /** @type {HTMLElement} */ (document.getElementById("view"));
+    container.replaceChildren();
     const view = new RoomView(container);
     /** @type {Record<string, any>} */
     const specs = {};
@@ -74,15 +104,31 @@ const bench = {
     view.setGeometry({ avatars: specs, floor: { size: [12, 12] } });
     const ik = new ThreePointIK(mujoco, xml, names);
     let bytes = 0;
-    const performer = new Performer({
-      mode: "full",
-      tracker: new BrowserTracker(mujoco, xml, kp, kv),
-      nq: names.length,
-      timestep: 0.002,
-      send: (f) => (bytes += f.length),
-      now: () => performance.now() / 1000,
-      start: ik.q,
-    });
+    /** @type {Performer | null} */
+    let performer = null;
+    /** @type {string} */
+    let mode = "full";
+    if (where === "main") {
+      performer = new Performer({
+        mode: "full",
+        tracker: new BrowserTracker(mujoco, xml, kp, kv),
+        nq: names.length,
+        timestep: 0.002,
+        send: (f) => (bytes += f.length),
+        now: () => performance.now() / 1000,
+        start: ik.q,
+      });
+    } else {
+      const next = await tracking();
+      const w = /** @type {Worker} */ (worker);
+      w.onmessage = (e) => {
+        if (e.data.t === "frame") bytes += e.data.bytes;
+      };
+      const started = next("started");
+      const welcome = { avatar_mjcf: mjcf, joint_names: names, gains: { kp, kv }, timestep: 0.002 };
+      w.postMessage({ t: "start", welcome, full: true });
+      mode = (/** @type {any} */ (await started)).mode;
+    }
     // the poses of `avatars` standing avatars on a grid, as snapshots would give them
     ik.forward(ik.standing);
     const nb = ik.model.nbody - 1;
@@ -102,22 +148,33 @@ const bench = {
     }
     const s = ik.standingSample;
     const scriptMs = [];
+    const renderMs = [];
     const t0 = performance.now();
     for (let f = 0; f < count; f++) {
       await new Promise((r) => requestAnimationFrame(r));
       const start = performance.now();
       const phase = f / 30;
       const sample = { ...s, rightPos: [s.rightPos[0] + 0.2 + 0.1 * Math.sin(phase), s.rightPos[1], s.rightPos[2] + 0.3] };
-      const q = ik.solve(sample);
-      performer.setTarget(q, new Float64Array(q.length));
-      performer.pump();
+      if (performer) {
+        const q = ik.solve(sample);
+        performer.setTarget(q, new Float64Array(q.length));
+        performer.pump();
+      } else {
+        /** @type {Worker} */ (worker).postMessage({ t: "sample", sample, kStiff: 1 });
+      }
       for (const pose of poses.values()) pose.positions[2] = base[2] + 0.001 * Math.sin(phase); // moving
       view.draw(poses, new Map());
+      const r0 = performance.now();
       view.render(performance.now() / 1000);
-      scriptMs.push(performance.now() - start);
+      const end = performance.now();
+      renderMs.push(end - r0);
+      scriptMs.push(end - start);
     }
     const seconds = (performance.now() - t0) / 1000;
-    return { scriptMs, upstreamBytesPerS: bytes / seconds, seconds, mode: performer.mode };
+    if (!performer) /** @type {Worker} */ (worker).postMessage({ t: "leave" });
+    view.renderer.setAnimationLoop(null);
+    view.renderer.dispose();
+    return { scriptMs, renderMs, upstreamBytesPerS: bytes / seconds, seconds, mode };
   },
 };
 

@@ -1,26 +1,24 @@
 // The performer page: /perform?room=<room> (optional &name=, &method=, &token=, &ws=).
 // A person enters a name and a method, joins, and then either enters VR (WebXR
 // immersive-vr, local-floor: head and both controllers drive the avatar through ik.js) or
-// uses the desktop fallback (desktop_input.js). The tracking simulation runs here in
-// MuJoCo's WebAssembly build (tracker.js) and the page joins in `full` mode; where
-// WebAssembly is missing, fails to load, or the measured tracker cannot hold real time,
-// it joins in `thin` mode and says so. The view is first person from the avatar's head as
+// uses the desktop fallback (desktop_input.js). The IK and the tracking simulation
+// (MuJoCo's WebAssembly build, tracker.js) run in a Web Worker (performer_worker.js), which
+// streams the Upstream frames this thread sends; this thread reads the devices and draws.
+// The page joins in `full` mode; where WebAssembly is missing, fails to load, or the
+// measured tracker cannot hold real time, it joins in `thin` mode and says so. The view is first person from the avatar's head as
 // the room simulates it (so a push is felt), or, with "comfort", from the input head.
 // window.pliant.state is for headless-browser tests (fields below).
 
-import loadMujoco from "@mujoco/mujoco";
 import * as THREE from "three";
 
-import { Connection, clientNow } from "./connection.js";
+import { clientNow } from "./connection.js";
 import DEFAULT_AVATAR from "./default_avatar.json" with { type: "json" };
 import { DesktopInput } from "./desktop_input.js";
 import { GeometrySource } from "./geometry.js";
-import { ThreePointIK } from "./ik.js";
+import { EYE_OFFSET } from "./ik.js";
 import { ServerClock, SnapshotBuffer } from "./interp.js";
-import { Performer, RTF_MIN } from "./performer.js";
-import { describe, CODE_TEXTS } from "./refusals.js";
+import { breaksStream, describe } from "./refusals.js";
 import { RoomView } from "./scene.js";
-import { BrowserTracker, portableMjcf } from "./tracker.js";
 import { kStiffFromTrigger, pulse, readFrame, startSession, vrSupported } from "./xr_input.js";
 import { applyCalibration, calibrate, yawOf } from "./xr_mapping.js";
 
@@ -51,6 +49,8 @@ const state = {
   kStiff: 1, // of the last Upstream batch
   batches: 0,
   upstreamBytes: 0,
+  received: 0, // server messages the worker decoded
+  ikMs: 0, // the worker's last IK solve [ms]
   snapshots: 0,
   roomPlayers: /** @type {number[]} */ ([]), // the avatars in the newest snapshot
   haptics: /** @type {{hand: string, strength: number, requested: boolean}[]} */ ([]),
@@ -90,99 +90,116 @@ const geometry = new GeometrySource(`/rooms/${encodeURIComponent(room)}/geometry
   onError: (err) => console.warn("pliant: geometry:", err.message),
 });
 
-/** @type {any} */
-let mujoco = null;
-/** @type {ThreePointIK | null} */
-let ik = null;
-/** @type {Performer | null} */
-let performer = null;
-/** @type {import("./protocol.js").Welcome | null} */
-let welcome = null;
+// the worker (performer_worker.js): the socket, MuJoCo, the IK and the records
+const worker = new Worker("/static/performer_worker.js", { type: "module" });
+let streaming = false;
+let headBody = -1;
+/** @type {import("./ik.js").ThreePointSample | null} */
+let standing = null;
+/** @type {((ok: boolean) => void) | null} */
+let onLoaded = null;
 /** @type {any} */
 let xrSession = null;
 /** @type {import("./xr_mapping.js").Calibration | null} */
 let calibration = null;
 /** @type {DesktopInput | null} */
 let desktop = null;
-let forceThin = false;
-let lastQ = /** @type {Float64Array | null} */ (null);
+let kStiff = 1;
 let lastT = 0;
-let nextStep = 0;
 
-async function loadWasm() {
-  if (typeof WebAssembly !== "object") {
-    state.modeReason = "WebAssembly is not available in this browser";
-    return null;
-  }
-  try {
-    return await loadMujoco({ locateFile: (/** @type {string} */ f) => `/static/${f}` });
-  } catch (err) {
-    state.modeReason = `MuJoCo's WebAssembly did not load (${err instanceof Error ? err.message : err})`;
-    return null;
-  }
+/** MuJoCo loaded in the worker; false (and state.modeReason) where it cannot be. */
+function loadWasm() {
+  return new Promise((resolve) => {
+    onLoaded = resolve;
+    worker.postMessage({ t: "load", wasm: typeof WebAssembly === "object" });
+  });
 }
 
-const connection = new Connection(wsUrl, {
-  hello: () => ({
-    player_name: formValue("name"),
-    avatar: DEFAULT_AVATAR,
-    mode: mujoco && !forceThin ? "full" : "thin",
-    method: /** @type {any} */ (formValue("method")),
-    token: params.get("token"),
-    resume_id: state.resumeId,
-  }),
-  handlers: {
-    onState: (s, detail) => {
-      state.connection = s;
-      if (s === "connecting") {
-        state.connects++;
-        buffer.clear();
-        clock.reset();
-      }
-      if (s === "closed") {
-        if (performer) nextStep = performer.step;
-        performer = null;
-        if (detail && !state.messageCode) say(`Connection lost (${detail}); reconnecting...`);
-      }
-    },
-    onMessage,
-    onError: (err) => console.warn("pliant:", err.message),
-  },
-});
+worker.onmessage = (e) => {
+  const msg = e.data;
+  switch (msg.t) {
+    case "loaded":
+      if (!msg.ok) state.modeReason = msg.reason;
+      onLoaded?.(Boolean(msg.ok));
+      break;
+    case "net":
+      onState(msg.state, msg.detail);
+      break;
+    case "msg":
+      onMessage(msg.msg, msg.at - performance.timeOrigin / 1000);
+      break;
+    case "started":
+      onStarted(msg);
+      break;
+    case "status":
+      state.batches = msg.batches;
+      state.upstreamBytes = msg.bytes;
+      if (msg.kStiff !== null) state.kStiff = msg.kStiff;
+      state.rtf = msg.rtf;
+      state.received = msg.received;
+      state.ikMs = msg.ikMs;
+      break;
+    default:
+      break;
+  }
+};
+worker.onerror = (e) => {
+  console.error("pliant: the performer's worker failed:", e.message);
+  say(`The page's worker failed: ${e.message}`);
+};
+
+/** @param {string} s @param {string | undefined} detail */
+function onState(s, detail) {
+  state.connection = s;
+  if (s === "connecting") {
+    state.connects++;
+    buffer.clear();
+    clock.reset();
+  }
+  if (s === "closed") {
+    streaming = false;
+    if (detail && !state.messageCode) say(`Connection lost (${detail}); reconnecting...`);
+  }
+}
 
 /** @param {string} name */
 function formValue(name) {
   return /** @type {HTMLInputElement} */ (form.elements.namedItem(name)).value;
 }
 
-/** @param {import("./protocol.js").Message} msg */
-function onMessage(msg) {
+/**
+ * @param {import("./protocol.js").Message} msg
+ * @param {number} at [s] its arrival on this page's clock
+ */
+function onMessage(msg, at) {
   switch (msg.t) {
     case "Welcome":
-      onWelcome(msg);
+      if (state.resumeId && state.resumeId === msg.resume_id) state.resumes++;
+      state.welcomed = true;
+      state.playerId = msg.player_id;
+      state.resumeId = msg.resume_id;
+      state.messageCode = null;
       break;
     case "Snapshot":
       state.snapshots++;
-      if (clock.observe(msg.server_time, clientNow())) buffer.clear();
+      if (clock.observe(msg.server_time, at)) buffer.clear();
       buffer.push(msg);
       state.roomPlayers = [...(buffer.entries.at(-1)?.avatars.keys() ?? [])].sort((a, b) => a - b);
       geometry.check(msg);
       for (const b of msg.bodies) if (b.player_id === state.playerId) state.myBodies = Array.from(b.positions);
       feel(msg.contacts);
       break;
-    case "Refuse": {
-      const known = CODE_TEXTS[msg.code];
-      if (msg.code === "bad_resume") {
-        state.resumeId = null; // the avatar is gone: join afresh
-        nextStep = 0;
-      } else if (!known || !known.retry) {
-        connection.stop();
-      }
+    case "Refuse":
+      if (msg.code === "bad_resume") state.resumeId = null;
       say(describe(msg.code, msg.message), msg.code);
       break;
-    }
     case "Error":
-      say(describe(msg.code, msg.message), msg.code);
+      if (breaksStream(msg) && msg.code !== "rate_limited") {
+        // dropped records (the worker starts the stream afresh): not the page's bug
+        say(`The server dropped some of this page's records (${msg.message}); the stream starts afresh.`, msg.code);
+      } else {
+        say(describe(msg.code, msg.message), msg.code);
+      }
       break;
     case "Bye":
       say(`The server said goodbye: ${msg.reason}`);
@@ -192,49 +209,23 @@ function onMessage(msg) {
   }
 }
 
-/** @param {import("./protocol.js").Welcome} w */
-function onWelcome(w) {
-  if (state.resumeId && state.resumeId === w.resume_id) state.resumes++;
-  welcome = w;
-  state.welcomed = true;
-  state.playerId = w.player_id;
-  state.resumeId = w.resume_id;
-  state.messageCode = null;
-  const mjcf = portableMjcf(w.avatar_mjcf);
-  const full = mujoco !== null && !forceThin;
-  if (mujoco && !ik) {
-    ik = new ThreePointIK(mujoco, mjcf, w.joint_names);
-    state.bodyNames = ik.bodyNames();
-    desktop = new DesktopInput($("view"), ik.standingSample);
+/** The worker streams: say in which mode. */
+function onStarted(/** @type {any} */ msg) {
+  streaming = true;
+  if (msg.measuredRtf !== null) state.measuredRtf = msg.measuredRtf;
+  if (msg.reason) state.modeReason = msg.reason;
+  if (msg.bodyNames.length) state.bodyNames = msg.bodyNames;
+  if (msg.standingSample && !standing) {
+    standing = msg.standingSample;
+    headBody = msg.headBody;
+    desktop = new DesktopInput($("view"), msg.standingSample);
   }
-  const start = ik ? ik.q : new Float64Array(w.joint_names.length);
-  const tracker = full ? new BrowserTracker(mujoco, mjcf, w.gains.kp, w.gains.kv) : null;
-  if (tracker && state.measuredRtf === null) {
-    tracker.reset(start);
-    state.measuredRtf = tracker.measureRtf(250);
-    if (state.measuredRtf < RTF_MIN) {
-      tracker.delete();
-      goThin(`the tracking simulation ran at ${state.measuredRtf.toFixed(2)}x real time on this device (${RTF_MIN}x needed)`);
-      return;
-    }
-  }
-  performer = new Performer({
-    mode: full ? "full" : "thin",
-    tracker,
-    nq: w.joint_names.length,
-    timestep: w.timestep,
-    send: (f) => connection.send(f),
-    now: clientNow,
-    start,
-    firstStep: nextStep,
-  });
-  lastQ = Float64Array.from(start);
   lastT = clientNow();
-  state.mode = performer.mode;
+  state.mode = msg.mode;
   say(
-    full
-      ? `In room "${room}" as player ${w.player_id}; the tracking simulation runs in this page (full mode).`
-      : `In room "${room}" as player ${w.player_id}, in thin mode: ${state.modeReason || "the server tracks for you"}.`,
+    msg.mode === "full"
+      ? `In room "${room}" as player ${state.playerId}; the tracking simulation runs in this page (full mode).`
+      : `In room "${room}" as player ${state.playerId}, in thin mode: ${state.modeReason || "the server tracks for you"}.`,
   );
 }
 
@@ -258,38 +249,38 @@ function feel(/** @type {import("./protocol.js").ContactEvent[]} */ contacts) {
  * @param {any} frame an XRFrame, or null
  */
 function currentSample(frame) {
-  if (!ik) return null;
+  if (!standing) return null;
   if (frame && xrSession) {
     const r = readFrame(frame, view.renderer.xr.getReferenceSpace());
     if (!r) return null;
     if (!calibration) {
-      calibration = calibrate(r.headPos, r.headQuat, ik.standingSample.headPos);
+      calibration = calibrate(r.headPos, r.headQuat, standing.headPos);
       state.calibrated = true;
     }
-    if (performer) performer.setKStiff(kStiffFromTrigger(r.trigger));
+    kStiff = kStiffFromTrigger(r.trigger);
     const c = calibration;
     const head = applyCalibration(c, r.headPos, r.headQuat);
-    const st = ik.standingSample;
+    const st = standing;
     const left = r.left ? applyCalibration(c, r.left.pos, r.left.quat) : { pos: st.leftPos, quat: st.leftQuat };
     const right = r.right ? applyCalibration(c, r.right.pos, r.right.quat) : { pos: st.rightPos, quat: st.rightQuat };
     return { headPos: head.pos, headQuat: head.quat, leftPos: left.pos, leftQuat: left.quat, rightPos: right.pos, rightQuat: right.quat };
   }
   if (!desktop) return null;
   const s = desktop.sample(Math.min(0.1, clientNow() - lastT));
-  if (performer) performer.setKStiff(desktop.kStiff);
+  kStiff = desktop.kStiff;
   return s;
 }
 
 /** Place the camera (XR: its rig) at my avatar's head as the room simulates it. */
 function placeView(/** @type {any} */ room, /** @type {import("./ik.js").ThreePointSample | null} */ input, dt) {
   const mine = state.playerId === null ? undefined : room?.avatars.get(state.playerId);
-  if (!mine || !ik || !input) return;
-  const h = ik.bodies.head - 1; // snapshot bodies skip the world body
+  if (!mine || headBody < 1 || !input) return;
+  const h = headBody - 1; // snapshot bodies skip the world body
   const p = mine.positions;
   const q = mine.quaternions;
   const head = new THREE.Vector3(p[3 * h], p[3 * h + 1], p[3 * h + 2]);
   const rot = new THREE.Quaternion(q[4 * h + 1], q[4 * h + 2], q[4 * h + 3], q[4 * h]);
-  const eye = new THREE.Vector3(0.08, 0, 0.1).applyQuaternion(rot).add(head);
+  const eye = new THREE.Vector3(...EYE_OFFSET).applyQuaternion(rot).add(head);
   if (xrSession) {
     // the rig turns XR's local-floor axes into the room's and puts the input eyes on the
     // simulated ones: rig = T(eye - R xrEye) R, R = Rz(yaw) C
@@ -310,20 +301,14 @@ function placeView(/** @type {any} */ room, /** @type {import("./ik.js").ThreePo
   }
 }
 
-/** One frame: input -> IK -> the performer's records; the room drawn. */
+/** One frame: the devices to the worker (IK, tracking, records there); the room drawn. */
 function frame(/** @type {number} */ _t, /** @type {any} */ xrFrame) {
   const t0 = performance.now();
   const now = clientNow();
   const dt = Math.max(1e-3, now - lastT);
   const sample = currentSample(xrFrame ?? null);
-  if (sample && ik && performer) {
-    const q = ik.solve(sample);
-    const v = lastQ ? q.map((x, i) => (x - /** @type {Float64Array} */ (lastQ)[i]) / dt) : new Float64Array(q.length);
-    performer.setTarget(q, v);
-    lastQ = q;
-  }
+  if (sample && streaming) worker.postMessage({ t: "sample", sample, kStiff });
   lastT = now;
-  pump();
   const serverNow = clock.serverNow(now);
   const roomNow = serverNow === null ? null : buffer.sample(serverNow - 0.1);
   if (roomNow) view.draw(roomNow.avatars, roomNow.props);
@@ -334,39 +319,21 @@ function frame(/** @type {number} */ _t, /** @type {any} */ xrFrame) {
   if (state.frameScriptMs.length > 300) state.frameScriptMs.shift();
 }
 
-/** Send the records that are due (each frame, and between frames: a slow renderer must not
- * starve the room of this avatar's records). */
-function pump() {
-  if (!performer) return;
-  performer.pump();
-  state.batches = performer.batches;
-  state.upstreamBytes = performer.bytes;
-  state.kStiff = performer.lastUpstream?.k_stiff ?? state.kStiff;
-  state.rtf = Number.isFinite(performer.rtf) ? performer.rtf : null;
-  if (performer.cannotHoldRealTime()) {
-    goThin(`the tracking simulation fell to ${performer.rtf.toFixed(2)}x real time on this device`);
-  }
-}
-setInterval(pump, 10);
-
-/** @param {string} why */
-function goThin(why) {
-  forceThin = true;
-  state.modeReason = why;
-  say(`Rejoining in thin mode: ${why}.`);
-  connection.reconnect(); // and resumes the avatar
-}
-
 form.addEventListener("submit", async (e) => {
   e.preventDefault();
   if (state.connection !== "idle") return;
   state.connection = "loading";
   say("Loading the physics...");
-  mujoco = await loadWasm();
-  state.wasm = mujoco !== null;
-  if (!mujoco) say(`Joining in thin mode: ${state.modeReason}.`);
+  state.wasm = await loadWasm();
+  if (!state.wasm) say(`Joining in thin mode: ${state.modeReason}.`);
   geometry.refresh();
-  connection.start();
+  const hello = {
+    player_name: formValue("name"),
+    avatar: DEFAULT_AVATAR,
+    method: formValue("method"),
+    token: params.get("token"),
+  };
+  worker.postMessage({ t: "join", url: wsUrl, hello });
 });
 
 vrButton.addEventListener("click", async () => {
@@ -398,5 +365,6 @@ vrSupported().then((ok) => {
 });
 
 view.renderer.setAnimationLoop(frame);
-addEventListener("pagehide", () => connection.stop());
-/** @type {any} */ (window).pliant = { state, connection, view };
+addEventListener("pagehide", () => worker.postMessage({ t: "leave" }));
+/** For tests: the state; drop() drops the socket without a Bye (a network glitch). */
+/** @type {any} */ (window).pliant = { state, view, drop: () => worker.postMessage({ t: "drop" }) };

@@ -33,3 +33,14 @@ export function describe(code, message) {
   const text = known ? known.text : `The server said "${code}".`;
   return message ? `${text} (${code}: ${message})` : `${text} (${code})`;
 }
+
+/**
+ * Whether an Error says the server dropped some of this page's frames (flooded, or too busy
+ * to read them in time), so that the Upstream deltas no longer continue its stream and the
+ * next batch must be a key batch: "rate_limited" (the Python client's rule), and the gap
+ * the server reports once after it.
+ * @param {{code: string, message: string}} e
+ */
+export function breaksStream(e) {
+  return e.code === "rate_limited" || e.message.includes("send a key batch");
+}

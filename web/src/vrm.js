@@ -70,6 +70,8 @@ export function toModel(w, x, y, z, vrm0, out) {
  * @property {boolean} vrm0
  * @property {THREE.Vector3} hips0 the hips' rest position in the holder
  * @property {string | null} error
+ * @property {{quaternions: Float64Array, index: Map<string, number>} | null} posed the
+ *   simulated bodies' world rotations it was last posed from, by bone name (for tests)
  */
 
 export class VrmAvatars {
@@ -92,6 +94,8 @@ export class VrmAvatars {
     this.lastDraw = performance.now();
     this.q = new THREE.Quaternion();
     this.v = new THREE.Vector3();
+    /** false: every avatar is drawn as its capsule mannequin (a comparison, for tests) */
+    this.enabled = true;
   }
 
   /** Ask the server which players have VRM files (every LIST_EVERY_MS at most). */
@@ -133,6 +137,7 @@ export class VrmAvatars {
       vrm0: false,
       hips0: new THREE.Vector3(),
       error: null,
+      posed: null,
     };
     this.players.set(pid, entry);
     let file = this.files.get(sha);
@@ -193,7 +198,8 @@ export class VrmAvatars {
   pose(pid, pose, bodies) {
     const entry = this.players.get(pid);
     const vrm = entry?.vrm;
-    if (!entry || !vrm) return false;
+    if (entry) entry.holder.visible = this.enabled;
+    if (!entry || !vrm || !this.enabled) return false;
     const q = pose.quaternions;
     const p = pose.positions;
     /** @type {Map<string, number>} */
@@ -216,6 +222,7 @@ export class VrmAvatars {
       if (parent) local.premultiply(world(/** @type {number} */ (index.get(parent))).invert());
       node.quaternion.copy(toModel(local.w, local.x, local.y, local.z, entry.vrm0, this.q));
     }
+    entry.posed = { quaternions: q, index };
     // the holder puts the model's resting hips where the simulated hips are
     this.v.copy(entry.hips0).applyQuaternion(entry.holder.quaternion);
     entry.holder.position.set(p[3 * hips] - this.v.x, p[3 * hips + 1] - this.v.y, p[3 * hips + 2] - this.v.z);

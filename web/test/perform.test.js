@@ -9,7 +9,7 @@ import { fileURLToPath } from "node:url";
 
 import { Performer } from "../src/performer.js";
 import { UpstreamHistory, decode } from "../src/protocol.js";
-import { CODE_TEXTS, describe } from "../src/refusals.js";
+import { CODE_TEXTS, breaksStream, describe } from "../src/refusals.js";
 import { kStiffFromTrigger } from "../src/xr_input.js";
 import { applyCalibration, calibrate, quatMul, xrToAvatarPos, xrToAvatarQuat, yawOf } from "../src/xr_mapping.js";
 
@@ -86,6 +86,25 @@ test("the performer sends one batch per 10 due steps, quantised, continuing its 
   p.pump();
   const last = /** @type {any} */ (decode(sent[sent.length - 1], { upstream: history }));
   assert.ok(last.first_step >= 2490 && p.skipped > 2000, `${last.first_step}`);
+});
+
+test("after the server dropped frames, the next batch is a key batch a fresh decoder reads", () => {
+  let now = 0;
+  /** @type {Uint8Array[]} */
+  const sent = [];
+  const p = new Performer({ mode: "thin", tracker: null, nq: 3, timestep: 0.002, send: (f) => sent.push(f), now: () => now, start: new Float64Array([0.1, 0.2, 0.3]) });
+  now += 0.04;
+  assert.equal(p.pump(), 2);
+  const delta = sent[1];
+  assert.throws(() => decode(delta, { upstream: new UpstreamHistory() })); // needs the first
+  const gap = { code: "malformed", message: "Upstream: a delta batch that does not continue the stream: frames were dropped (rate_limited); send a key batch" };
+  assert.ok(breaksStream({ code: "rate_limited", message: "frames dropped" }) && breaksStream(gap));
+  assert.ok(!breaksStream({ code: "malformed", message: "a bad frame" }));
+  p.history.reset(); // what the worker does on such an Error
+  now += 0.02;
+  assert.equal(p.pump(), 1);
+  const fresh = /** @type {any} */ (decode(sent[2], { upstream: new UpstreamHistory() }));
+  assert.equal(fresh.first_step, 20);
 });
 
 test("every Refuse and Error code of the protocol has words, and unknown ones still say something", () => {
