@@ -4,7 +4,7 @@
 //   rtf(mjcf, kp, kv, steps)                  the tracker's real-time factor (after warm-up)
 //   records(mjcf, kp, kv, q0, targets, velocities, n, kStiff)
 //                                             n tracker steps: torques and states (flat)
-//   workerRtf(mjcf, kp, kv, steps)            the same, in the page's tracking worker
+//   workerRtf(mjcf, kp, kv, steps)            the same, in the page's worker (performer_worker.js)
 //   frames(mjcf, kp, kv, names, geometry, avatars, count, where)
 //                                             `count` performer frames with `avatars`
 //                                             avatars in view: script ms per frame (and
@@ -25,6 +25,8 @@ import { BrowserTracker, portableMjcf } from "./tracker.js";
 let mujoco = null;
 /** @type {Worker | null} */
 let worker = null;
+/** @type {Promise<unknown> | null} */
+let workerLoaded = null;
 
 /** The page's tracking worker, MuJoCo loaded in it; -> a function awaiting a reply type. */
 async function tracking() {
@@ -41,9 +43,11 @@ async function tracking() {
       };
       w.addEventListener("message", on);
     });
-  const loaded = next("loaded");
-  w.postMessage({ t: "load", wasm: true });
-  await loaded;
+  if (!workerLoaded) {
+    workerLoaded = next("loaded");
+    w.postMessage({ t: "load", wasm: true });
+  }
+  await workerLoaded;
   return next;
 }
 
@@ -61,6 +65,16 @@ const bench = {
     const rtf = t.measureRtf(steps);
     t.delete();
     return rtf;
+  },
+
+  /**
+   * @param {string} mjcf @param {number[]} kp @param {number[]} kv @param {number} steps
+   */
+  async workerRtf(mjcf, kp, kv, steps) {
+    const next = await tracking();
+    const got = next("rtf");
+    /** @type {Worker} */ (worker).postMessage({ t: "rtf", mjcf, kp, kv, steps });
+    return (/** @type {any} */ (await got)).rtf;
   },
 
   /**
