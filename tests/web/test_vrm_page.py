@@ -61,13 +61,13 @@ def hugging() -> Iterator[ServerProcess]:
 #: world rotation of the simulated body it was posed from (the snapshot's, the Python
 #: side's frame): what web/src/vrm.js's frame change must keep equal, bone by bone.
 POSE_ERROR = """() => [...window.pliant.view.vrms.players.entries()].map(([pid, e]) => {
-  if (!e.vrm || !e.posed) return { pid, bones: 0, worst: null };
+  if (!e.vrm || !e.posed) return { pid, bones: 0, worst: null, unframed: null };
   const Quaternion = e.holder.quaternion.constructor; // three.js's, from the page
   const root = new Quaternion();
   e.vrm.humanoid.normalizedHumanBonesRoot.getWorldQuaternion(root);
   const rootInv = root.clone().invert();
   const q = e.posed.quaternions;
-  let worst = 0, bones = 0;
+  let worst = 0, bones = 0, unframed = 0;
   for (const [name, i] of e.posed.index) {
     const node = e.vrm.humanoid.getNormalizedBoneNode(name);
     if (!node) continue;
@@ -76,9 +76,12 @@ POSE_ERROR = """() => [...window.pliant.view.vrms.players.entries()].map(([pid, 
     got.multiply(rootInv);
     const want = new Quaternion(q[4 * i + 1], q[4 * i + 2], q[4 * i + 3], q[4 * i]).normalize();
     worst = Math.max(worst, got.angleTo(want));
+    // the control: the same check without the frame change fails by the holder's turn
+    node.getWorldQuaternion(got);
+    unframed = Math.max(unframed, got.angleTo(want));
     bones++;
   }
-  return { pid, bones, worst };
+  return { pid, bones, worst, unframed };
 })"""
 
 FRAMES = "() => window.pliant.state.frames"
@@ -86,12 +89,12 @@ FRAMES = "() => window.pliant.state.frames"
 
 def differing_share(a: Path, b: Path) -> float:
     """The share of pixels that differ by more than 24 (of 255) in some channel."""
-    from PIL import Image, ImageChops
+    import numpy as np
+    from PIL import Image
 
-    one = Image.open(a).convert("RGB")
-    two = Image.open(b).convert("RGB")
-    diff = ImageChops.difference(one, two).getdata()
-    return sum(1 for px in diff if max(px) > 24) / (one.width * one.height)
+    one = np.asarray(Image.open(a).convert("RGB"), dtype=np.int16)
+    two = np.asarray(Image.open(b).convert("RGB"), dtype=np.int16)
+    return float((np.abs(one - two).max(axis=2) > 24).mean())
 
 
 def test_two_vrm_avatars_are_drawn_skinned_and_posed(
@@ -115,12 +118,13 @@ def test_two_vrm_avatars_are_drawn_skinned_and_posed(
         )
         assert page.evaluate("() => window.pliant.view.vrms.errors") == []
         first = page.evaluate(BONES)
-        # the arms move: wait for the hug's wrap (the actor's upper arm swung forward about
-        # the vertical, which is the model's y), its stance (arms down) being about x
+        # the arms move: wait for an upper arm swung forward about the vertical (the model's
+        # y; the stance's arms down are about its z), as the loop's hit, slap and hug do
         page.wait_for_function(
             "() => [...window.pliant.view.vrms.players.values()].some((e) => e.vrm &&"
-            " Math.abs(e.vrm.humanoid.getNormalizedBoneNode('leftUpperArm').quaternion.y) > 0.45)",
-            timeout=WAIT_MS,  # the loop's hug comes after its hit, slap and stroke
+            " ['leftUpperArm', 'rightUpperArm'].some((b) =>"
+            " Math.abs(e.vrm.humanoid.getNormalizedBoneNode(b).quaternion.y) > 0.45))",
+            timeout=WAIT_MS,  # the bots play the loop slowly on a loaded machine
         )
         pose = page.evaluate(POSE_ERROR)
         page.evaluate(
@@ -148,6 +152,7 @@ def test_two_vrm_avatars_are_drawn_skinned_and_posed(
     # every mapped humanoid bone turned as its simulated body, in both VRM versions' frames
     assert len(pose) == 2 and all(p["bones"] >= 15 for p in pose), pose
     assert max(p["worst"] for p in pose) < 1e-3, pose
+    assert min(p["unframed"] for p in pose) > 0.5, pose  # the check tells frames apart
     assert counts["players"] == sorted(e["pid"] for e in later)
     for e in later:  # the model stands where its simulated hips are (the floor is z = 0)
         assert -3.0 < e["holder"][0] < 3.0 and abs(e["holder"][2]) < 0.5
