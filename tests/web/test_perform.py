@@ -90,10 +90,10 @@ def settled(page: Any, name: str, near: list[float] | None, far_m: float) -> lis
 
 @pytest.mark.skip(
     reason=(
-        "unfinished (issue 10): not yet seen passing. At load 30-40 on 2 cores the page "
-        "joins thin (tracker 0.1-0.4x real time), enters VR and streams, but the server's "
-        "room then falls to 0.3x real time and sends few snapshots, and the waits for the "
-        "bot and the hand time out; the socket now lives in a worker (no keep-alive drops)"
+        "unfinished (issue 10): not yet seen passing. At load 3 it got to the hand check "
+        "in 22 s (full mode, the bot beside it) and the hand moved 0.338 m (+0.285 forward, "
+        "IK errors of 4-9 cm at both ends), outside 0.30 +- 0.03; at load 30-40 the room "
+        "falls to 0.3x real time once the page streams and the waits time out"
     )
 )
 @pytest.mark.timeout(1800)  # a chain of events, each awaited, on a machine that may be loaded
