@@ -34,7 +34,7 @@ from pliant.server.recording_api import add_recording_routes
 from pliant.server.rooms_api import admin_check, rooms_router
 from pliant.server.serve import WS_MAX_SIZE, PliantUvicorn, uvicorn_config, uvicorn_server
 from pliant.server.service import RoomExists, RoomSpec, Server
-from pliant.server.vrm_store import vrm_router
+from pliant.server.vrm_routes import vrm_router
 from pliant.server.ws_api import TransportOf, ws_router
 from pliant.shared.errors import ConfigError, PliantError
 from pliant.shared.protocol import Limits
@@ -105,10 +105,8 @@ def create_app(
     app.include_router(ops_router(server))
     app.include_router(rooms_router(server, need_admin))
     recordings = add_recording_routes(app, server, need_admin)
-    # PUT /vrm, GET/HEAD /vrm/{sha256}, GET /rooms/{name}/vrm: server/vrm_store.py
-    app.include_router(
-        vrm_router(server.vrms, lambda n: h.room.players if (h := server.hubs.get(n)) else None)
-    )
+    # PUT /vrm, GET/HEAD /vrm/{sha256}, GET /rooms/{name}/vrm: server/vrm_routes.py
+    app.include_router(vrm_router(server.vrms, server.hubs, cfg.admin_key, clock))
     app.include_router(ws_router(server))
     app.include_router(pages_router())
     return app

@@ -17,6 +17,7 @@ from pliant.server.gate import ConnectionGate
 from pliant.server.hub import Hub, say_bye
 from pliant.server.room import Room
 from pliant.server.session import AvatarCache, Session
+from pliant.server.vrm_routes import worn_vrms
 from pliant.server.vrm_store import VrmStore
 from pliant.shared.errors import ConfigError, PliantError
 from pliant.shared.protocol import Limits, Snapshot, broadcast
@@ -52,7 +53,7 @@ class Server:
         self.gate = ConnectionGate(
             config.connections_per_s, config.connection_burst, config.max_handshakes
         )
-        self.vrms = VrmStore()
+        self.vrms = VrmStore(in_use=lambda: worn_vrms(self.hubs))
         self._creating: set[str] = set()
 
     async def create_room(self, spec: RoomSpec) -> Hub:
