@@ -79,7 +79,11 @@ class MethodDriver:
     """Samples the motion and, for PLIANT with `tracks`, runs the tracking simulation.
 
     `tracks=False` is a thin client (the server runs the tracking simulation) or a method
-    without feedforward: then `torque` is None."""
+    without feedforward: then `torque` is None. `use_target_velocity` defaults to what
+    the client ships (`PlayerOptions`): the tracker's servo damps the error velocity
+    (beyond the paper, which damps the velocity itself: `PliantTracker`'s default).
+    Without it a clip's tracking torque fights the motion (the bundled punch: 430 N m
+    at an ankle, 36 resets in 3 s of the main simulation; with it 12 N m, none)."""
 
     def __init__(
         self,
@@ -88,7 +92,7 @@ class MethodDriver:
         source: MotionSource,
         timestep: float,
         *,
-        use_target_velocity: bool = False,
+        use_target_velocity: bool = True,
         tracks: bool = True,
         encoding: UpstreamEncoding | None = None,
     ) -> None:

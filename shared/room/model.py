@@ -141,13 +141,14 @@ SOLVER = SolverSettings()
 #: engages before the surfaces meet, so the solver starts braking a fast hand a step
 #: earlier. Without it a 5 m/s hand travels a whole 2 ms step (10 mm) into its target
 #: before any force acts (`pliant bench contact`: up to 9.2 mm deep). MuJoCo adds the
-#: margins of a pair's two geoms: two avatars meet 12 mm apart, an avatar and a prop, a
-#: wall or the floor 6 mm; props among themselves keep none (a margin on props lifted the
-#: bottles off their table) and the feet keep their own negative one. The bound is the
-#: avatar's own body: its self-pairs get the 12 mm too, and the default stance holds the
-#: upper arms 12.5 mm from the chest (10 mm per geom pushed them off it, which the
-#: tracking simulation, blind to its own body, does not do: recoveries doubled).
-AVATAR_CONTACT_MARGIN = 0.006
+#: margins of a pair's two geoms: two avatars meet 18 mm apart, an avatar and a prop, a
+#: wall or the floor 9 mm; props among themselves keep none (a margin on props lifted the
+#: bottles off their table) and the feet keep their own negative one. An avatar's own
+#: bodies do not collide (`shared/avatar.py`), so the margin cannot push its arms off
+#: its chest (it did at 10 mm while they collided: recoveries doubled). 6 mm left 4.3 mm
+#: of penetration in the thrown 9 kg and 1.5 kg objects with the target velocity on
+#: (what the client ships); 9 mm leaves at most 2.1 mm.
+AVATAR_CONTACT_MARGIN = 0.009
 
 
 @functools.lru_cache(maxsize=16)
