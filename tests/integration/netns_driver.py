@@ -1,6 +1,6 @@
 """Run inside a network namespace by tests/integration/test_netns.py (`ip netns exec`):
 
-    python netns_driver.py bot URL NAME OUT.json   # a replaying bot
+    python netns_driver.py bot URL NAME OUT.json STREAM.npz  # a bot replaying STREAM
     python netns_driver.py poll URL ROOM OUT.json  # /rooms/ROOM and /metrics, 50 Hz
 
 Each writes OUT.json.joined once it plays (the bot: welcomed), OUT.json.progress (what
@@ -21,7 +21,7 @@ from typing import Any
 import httpx
 
 from pliant.bench.scrape import Scrape
-from pliant.client.replay import ReplayBot, record_stream
+from pliant.client.replay import ReplayBot, UpstreamStream
 
 
 def _marker(out: Path, what: str) -> Path:
@@ -34,8 +34,26 @@ def _progress(out: Path, state: dict[str, Any]) -> None:
     tmp.replace(_marker(out, ".progress"))
 
 
-async def bot(url: str, name: str, out: Path) -> None:
-    b = ReplayBot(url, record_stream("clip:punch"), name)
+STALL_S = 0.05  # [s] a wake-up this late means the process was not running
+
+
+async def _watch(stalls: list[list[float]]) -> None:
+    """Record when this process's event loop did not run (a loaded machine descheduled
+    it): [from, to] of each wake-up STALL_S late or more, on the monotonic clock."""
+    period = 0.01
+    before = time.monotonic()
+    while True:
+        await asyncio.sleep(period)
+        now = time.monotonic()
+        if now - before - period >= STALL_S:
+            stalls.append([before + period, now])
+        before = now
+
+
+async def bot(url: str, name: str, out: Path, stream: Path) -> None:
+    b = ReplayBot(url, UpstreamStream.load(stream), name)
+    stalls: list[list[float]] = []
+    watch = asyncio.create_task(_watch(stalls))
     task = asyncio.create_task(b.run(3600.0))
     while b.stats.joined_at is None and not task.done():
         await asyncio.sleep(0.02)
@@ -45,20 +63,29 @@ async def bot(url: str, name: str, out: Path) -> None:
         last = st.snapshot_times[-1] if st.snapshot_times else None
         _progress(
             out,
-            {"snapshots": st.snapshots, "last_snapshot": last, "fidelity": len(st.fidelity)},
+            {
+                "snapshots": st.snapshots,
+                "last_snapshot": last,
+                "fidelity": len(st.fidelity),
+                "joined_at": st.joined_at,
+            },
         )
         await asyncio.sleep(0.1)
     b.stop()
     st = await task
+    watch.cancel()
     out.write_text(
         json.dumps(
             {
                 "player_id": st.player_id,
+                "joined_at": st.joined_at,
+                "stream_s": b.stream.length * b.stream.timestep,
                 "reconnects": st.reconnects,
                 "errors": st.errors,
                 "snapshot_times": st.snapshot_times,
                 "fidelity": st.fidelity,
                 "nonfinite": st.nonfinite,
+                "stalls": stalls,
             }
         )
     )
@@ -104,6 +131,6 @@ async def poll(url: str, room: str, out: Path) -> None:
 if __name__ == "__main__":
     mode, url, who, path = sys.argv[1:5]
     if mode == "bot":
-        asyncio.run(bot(url, who, Path(path)))
+        asyncio.run(bot(url, who, Path(path), Path(sys.argv[5])))
     else:
         asyncio.run(poll(url, who, Path(path)))

@@ -18,11 +18,14 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+
+from pliant.client.replay import UpstreamStream, record_stream
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(1200)]  # a loaded machine: long waits
 
@@ -31,6 +34,13 @@ IMPAIRER = Path(__file__).with_name("impairer.py")
 SRV_IP, IMP_IP, PORT = "10.77.0.1", "10.77.0.2", 8765
 IMPAIRED_S = 2.0  # [s] the impairment lasts at least this long
 BEFORE_SNAPSHOTS = 120  # snapshots each player receives before the cut (2 s at 60 Hz)
+# The bots replay one loop of the performer's pipeline (2.1 s), recorded once, over and
+# over. Their fidelity error follows the motion: near 0.01 rad in calm phases, 0.1-0.2
+# just after the recording wraps (the room's avatar, in the end state, follows records
+# made from the start state) and in the punch. So 'during' is compared with the same
+# phases one loop earlier, not with whatever came before: the cut waits until the
+# control has played two loops, and both windows are at most one loop long.
+LOOPS_BEFORE = 2  # loops the control plays before the cut (the first has no wrap)
 
 
 def _ip(*args: str, ns: str | None = None) -> subprocess.CompletedProcess[str]:
@@ -70,6 +80,14 @@ def net() -> Iterator[dict[str, str]]:
     finally:
         _ip("ip", "netns", "del", n["imp"])
         _ip("ip", "netns", "del", n["srv"])
+
+
+@pytest.fixture(scope="module")
+def stream(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The recording both bots replay: one loop of the performer's pipeline, made once."""
+    path = tmp_path_factory.mktemp("stream") / "punch.npz"
+    record_stream("clip:punch").save(path)
+    return path
 
 
 def _spawn(ns: str, log: Path, *args: str) -> subprocess.Popen[bytes]:
@@ -132,7 +150,7 @@ def _in_imp(n: dict[str, str], cmd: list[str]) -> Step:
 
 
 def _run(
-    tmp: Path, n: dict[str, str], impair: Step, heal: Step, starve: bool = False
+    tmp: Path, n: dict[str, str], stream: Path, impair: Step, heal: Step, starve: bool = False
 ) -> dict[str, Any]:
     """Play; impair the link (in imp) once both play and the control has measured, for
     IMPAIRED_S at least and until the impaired player is seen starved; heal; wait until
@@ -149,10 +167,16 @@ def _run(
         _spawn(srv, logs[1], str(DRIVER), "poll", f"http://127.0.0.1:{PORT}", "net",
                str(out["poll"])),
         _spawn(srv, logs[2], str(DRIVER), "bot", f"ws://127.0.0.1:{PORT}/ws/net", "control",
-               str(out["control"])),
+               str(out["control"]), str(stream)),
         _spawn(imp, logs[3], str(DRIVER), "bot", f"ws://{SRV_IP}:{PORT}/ws/net", "impaired",
-               str(out["impaired"])),
+               str(out["impaired"]), str(stream)),
     ]  # fmt: skip
+
+    played = UpstreamStream.load(stream)
+    loop = played.length * played.timestep  # [s] the bots' steps are paced in real time
+
+    def joined(k: str) -> float:
+        return float(_progress(out[k]).get("joined_at") or np.inf)
 
     def count(k: str, field: str = "snapshots") -> int:
         return int(_progress(out[k]).get(field) or 0)
@@ -170,7 +194,8 @@ def _run(
             "both players to play and measure",
             lambda: all(count(k) >= BEFORE_SNAPSHOTS and count(k, "fidelity") >= 1
                         for k in ("control", "impaired"))
-            and _playout(out["poll"], "impaired") == "playing",
+            and _playout(out["poll"], "impaired") == "playing"
+            and time.monotonic() >= joined("control") + LOOPS_BEFORE * loop,
         )  # fmt: skip
         t_cut = time.monotonic()
         fid_cut, snaps_cut = count("control", "fidelity"), count("control")
@@ -214,12 +239,14 @@ def _run(
     return got
 
 
-# Unverified here (issue 15): every wait is now for an event, but at load 28-33 on this
-# 2-core machine (7 sessions) the bots were CPU-starved: both players "starved", 65
-# too_fast resets, no fidelity window aligned in 2 minutes. Expected to fail until a run
-# at a sane load shows them passing; then drop this mark.
-UNVERIFIED = pytest.mark.xfail(
-    strict=False, reason="unverified (issue 15): starved bots at load 30 never measured"
+# Measured at load 4-6 on 2 cores (other sessions' benchmarks beside): the unimpaired
+# control bot, descheduled, sends its records late and then in a burst; the server rate-
+# limits the burst ("rate_limited: frames dropped") or the control's avatar, fed again
+# after holding, is reset too_fast. 1 run in 5 of each of these cases failed so (the
+# other 4 passed); the failures are the product's (issue 15), not the link's.
+STARVED_CONTROL = pytest.mark.xfail(
+    strict=False,
+    reason="issue 15: a CPU-starved bot is rate-limited or reset too_fast (1 run in 5)",
 )
 
 
@@ -228,25 +255,37 @@ def _mean(pairs: list[list[float]], lo: float, hi: float) -> float:
     return float(np.mean(vals)) if vals else float("nan")
 
 
-def _largest_gap(times: list[float], lo: float, hi: float) -> float:
-    t = np.array([lo, *(x for x in times if lo <= x < hi), hi])
-    return float(np.diff(t).max())
+def _largest_gap(times: list[float], lo: float, hi: float, stalls: list[list[float]]) -> float:
+    """The longest time without a snapshot in [lo, hi) [s], less the time the bot's own
+    process was not running in it (then the server was not the one that stalled)."""
+    t = [lo, *(x for x in times if lo <= x < hi), hi]
+    return max(
+        b - a - sum(max(0.0, min(b, s1) - max(a, s0)) for s0, s1 in stalls) for a, b in pairwise(t)
+    )
 
 
 def _side_by_side(got: dict[str, Any]) -> None:
     """The control player and the room are as before the impairment; nobody was reset.
-    'Before' is from the control's first snapshot to the cut, 'during' from the cut to
-    the impaired player's recovery."""
+    'During' is from the cut to the impaired player's recovery (one loop at most),
+    'before' the same phases of the motion one loop earlier."""
     cut, back, end = got["t_cut"], got["t_back"], got["t_end"]
     c = got["control"]
     assert c["reconnects"] == 0 and c["errors"] == [] and c["nonfinite"] == 0
-    before, during = _mean(c["fidelity"], 0, cut), _mean(c["fidelity"], cut, back)
+    loop = c["stream_s"]  # the same phases of the motion, one loop apart
+    hi = min(back, cut + loop)
+    assert cut - loop >= c["joined_at"] + loop, "the cut came before the control's 2nd loop"
+    before, during = _mean(c["fidelity"], cut - loop, hi - loop), _mean(c["fidelity"], cut, hi)
     assert np.isfinite(before) and np.isfinite(during), "no fidelity sample in a window"
-    assert during <= 1.5 * before + 0.01, (before, during)
+    # 1 to 5 aligned windows a loop, each 0.03-0.25 rad by phase and by load: the slack
+    # is for that noise (a disturbed avatar is off by tenths of a radian)
+    assert during <= 1.5 * before + 0.05, (before, during)
     start = c["snapshot_times"][0]
-    gap_b = _largest_gap(c["snapshot_times"], start, cut)
-    gap_d = _largest_gap(c["snapshot_times"], cut, back)
-    assert gap_d <= max(0.5, 1.5 * gap_b), f"the control's snapshots stalled {gap_d:.2f} s"
+    gap_b = _largest_gap(c["snapshot_times"], start, cut, c["stalls"])
+    gap_d = _largest_gap(c["snapshot_times"], cut, back, c["stalls"])
+    # a control held up behind the impaired link would wait about as long as the link;
+    # at load 4 on 2 cores the server alone was seen to pause 0.58 s (measured)
+    bound = max(IMPAIRED_S / 2, 1.5 * gap_b)
+    assert gap_d <= bound, f"the control's snapshots stalled {gap_d:.2f} s (> {bound:.2f} s)"
     rtf_b = [s["rtf"] for s in got["poll"] if s["t"] < cut and s["rtf"]]
     rtf_d = [s["rtf"] for s in got["poll"] if cut <= s["t"] < back and s["rtf"]]
     assert rtf_b and rtf_d, "no real-time factor sample in a window"
@@ -263,13 +302,17 @@ def _side_by_side(got: dict[str, Any]) -> None:
     assert all(len(s["players"]) == 2 for s in got["poll"] if cut <= s["t"] < end)
 
 
-@UNVERIFIED
 def test_a_two_second_outage_degrades_the_player_who_comes_back(
-    net: dict[str, str], tmp_path: Path
+    net: dict[str, str], stream: Path, tmp_path: Path
 ) -> None:
     link = ["ip", "link", "set", net["vi"]]
     got = _run(
-        tmp_path, net, _in_imp(net, [*link, "down"]), _in_imp(net, [*link, "up"]), starve=True
+        tmp_path,
+        net,
+        stream,
+        _in_imp(net, [*link, "down"]),
+        _in_imp(net, [*link, "up"]),
+        starve=True,
     )
     _side_by_side(got)
     cut, heal, back = got["t_cut"], got["t_heal"], got["t_back"]
@@ -288,7 +331,7 @@ def test_a_two_second_outage_degrades_the_player_who_comes_back(
     ],
 )
 def test_an_impaired_link_leaves_the_others_alone(
-    net: dict[str, str], tmp_path: Path, netem: str
+    net: dict[str, str], stream: Path, tmp_path: Path, netem: str
 ) -> None:
     dev = net["vi"]  # the impaired player's side: its records to the server
     probe = _ip("tc", "qdisc", "add", "dev", dev, "root", "netem", "delay", "0ms", ns=net["imp"])
@@ -298,6 +341,7 @@ def test_an_impaired_link_leaves_the_others_alone(
     got = _run(
         tmp_path,
         net,
+        stream,
         _in_imp(net, ["tc", "qdisc", "add", "dev", dev, "root", "netem", *netem.split()]),
         _in_imp(net, ["tc", "qdisc", "del", "dev", dev, "root"]),
     )
@@ -368,27 +412,26 @@ def _tell(n: dict[str, Any], line: str) -> Step:
     return step
 
 
-@UNVERIFIED
 @pytest.mark.parametrize(
     "impairment",
     [
-        "impair 0.1 0.05 0 0",  # netem delay 100ms 50ms
-        "impair 0 0 0.05 0",  # netem loss 5%
+        pytest.param("impair 0.1 0.05 0 0", marks=STARVED_CONTROL),  # delay 100ms 50ms
+        pytest.param("impair 0 0 0.05 0", marks=STARVED_CONTROL),  # netem loss 5%
         "impair 0.01 0 0 0.01",  # netem delay 10ms reorder 1%
     ],
 )
 def test_a_userspace_impaired_link_leaves_the_others_alone(
-    tunnet: dict[str, Any], tmp_path: Path, impairment: str
+    tunnet: dict[str, Any], stream: Path, tmp_path: Path, impairment: str
 ) -> None:
-    got = _run(tmp_path, tunnet, _tell(tunnet, impairment), _tell(tunnet, "clear"))
+    got = _run(tmp_path, tunnet, stream, _tell(tunnet, impairment), _tell(tunnet, "clear"))
     _side_by_side(got)
 
 
-@UNVERIFIED
+@STARVED_CONTROL
 def test_a_two_second_userspace_outage_degrades_the_player_who_comes_back(
-    tunnet: dict[str, Any], tmp_path: Path
+    tunnet: dict[str, Any], stream: Path, tmp_path: Path
 ) -> None:
-    got = _run(tmp_path, tunnet, _tell(tunnet, "down"), _tell(tunnet, "up"), starve=True)
+    got = _run(tmp_path, tunnet, stream, _tell(tunnet, "down"), _tell(tunnet, "up"), starve=True)
     _side_by_side(got)
     cut, heal, back = got["t_cut"], got["t_heal"], got["t_back"]
     seen = [s["players"]["impaired"] for s in got["poll"] if cut <= s["t"] < heal]
