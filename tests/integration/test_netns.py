@@ -239,14 +239,20 @@ def _run(
     return got
 
 
-# Measured at load 4-6 on 2 cores (other sessions' benchmarks beside): the unimpaired
-# control bot, descheduled, sends its records late and then in a burst; the server rate-
-# limits the burst ("rate_limited: frames dropped") or the control's avatar, fed again
-# after holding, is reset too_fast. 1 run in 5 of each of these cases failed so (the
-# other 4 passed); the failures are the product's (issue 15), not the link's.
+# Measured at load 3-6 on 2 cores (other sessions' benchmarks beside), 6 runs a case:
+# an avatar whose records come late and then at once is reset too_fast when they
+# resume (after holding/decaying), or its burst is rate-limited ("rate_limited: frames
+# dropped"). Under 100 +- 50 ms of jitter the impaired avatar was reset so in 2 runs
+# of 6 (and the CPU-starved control in 1); under loss and the userspace outage the
+# unimpaired control, descheduled, was rate-limited or reset in 1 run of 6. These are
+# the product's failures (issue 15), not the harness's; the other runs passed.
+LATE_RECORDS_RESET = pytest.mark.xfail(
+    strict=False,
+    reason="issue 15: an avatar whose late records resume is reset too_fast (3 runs in 6)",
+)
 STARVED_CONTROL = pytest.mark.xfail(
     strict=False,
-    reason="issue 15: a CPU-starved bot is rate-limited or reset too_fast (1 run in 5)",
+    reason="issue 15: a CPU-starved control is rate-limited or reset too_fast (1 run in 6)",
 )
 
 
@@ -415,7 +421,7 @@ def _tell(n: dict[str, Any], line: str) -> Step:
 @pytest.mark.parametrize(
     "impairment",
     [
-        pytest.param("impair 0.1 0.05 0 0", marks=STARVED_CONTROL),  # delay 100ms 50ms
+        pytest.param("impair 0.1 0.05 0 0", marks=LATE_RECORDS_RESET),  # delay 100ms 50ms
         pytest.param("impair 0 0 0.05 0", marks=STARVED_CONTROL),  # netem loss 5%
         "impair 0.01 0 0 0.01",  # netem delay 10ms reorder 1%
     ],
