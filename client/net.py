@@ -97,6 +97,10 @@ class Link:
                     self.inbox.put_nowait(msg)
                 if self.conn.state is State.CLOSED:
                     break
+                # A frame already received is handed over without a wait, so a backlog
+                # (a busy machine) would be decoded in one go, holding the loop: whatever
+                # waits on it (a bot's Bye on SIGTERM) goes in between two frames.
+                await asyncio.sleep(0)
         except websockets.ConnectionClosed:
             pass
         finally:

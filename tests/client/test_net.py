@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import itertools
 import socket
 from types import SimpleNamespace
 
@@ -13,6 +14,7 @@ import pytest
 from pliant.client.net import ConnectionRefused, Link, ServerGone
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.protocol import Hello, Ping, Refuse, Upstream
+from pliant.shared.protocol.messages import PlayerId
 
 HELLO = Hello("tester", avatar_hash="0" * 64)
 
@@ -91,3 +93,49 @@ def test_sending_on_a_closed_link_is_server_gone(
                 await link.send(Upstream(0, [[0.0]], [1.0]))
 
     asyncio.run(main())
+
+
+def test_a_backlog_of_frames_lets_the_rest_of_the_loop_run_between_them(
+    avatar: AvatarModel,
+) -> None:
+    """A busy client finds many frames waiting at once; decoding them all in one go held
+    its loop (a bot's Bye on SIGTERM came after the process had been ended). Another task
+    of the loop runs between every two of them."""
+    from websockets.asyncio.server import serve
+
+    from pliant.shared.protocol import Pong, ServerConnection, Welcome
+
+    welcome = Welcome(
+        player_id=PlayerId(1), resume_id="r", avatar_mjcf=avatar.mjcf,
+        avatar_hash=avatar.hash, timestep=0.002, gains={"kp": avatar.kp, "kv": avatar.kv},
+        joint_names=avatar.joint_names, server_step=0, server_time=0.0, snapshot_rate=60.0,
+        torque_limits=avatar.torque_limit,
+    )  # fmt: skip
+    burst = 64
+
+    async def handle(ws) -> None:  # type: ignore[no-untyped-def]
+        conn = ServerConnection()
+        conn.receive_data(await ws.recv())
+        conn.events_received()
+        conn.send(welcome)
+        for i in range(burst):
+            conn.send(Pong(float(i), 0.0))
+        for out in conn.data_to_send():
+            await ws.send(out)
+        await ws.wait_closed()
+
+    async def main() -> list[int]:
+        async with serve(handle, "127.0.0.1", 0) as server:
+            port = next(iter(server.sockets)).getsockname()[1]
+            link = Link(f"ws://127.0.0.1:{port}/ws/test")
+            await link.connect(HELLO)
+            seen: list[int] = []  # the inbox's size at each turn of the other task
+            while link.inbox.qsize() < burst:
+                seen.append(link.inbox.qsize())
+                await asyncio.sleep(0)
+            await link.close()
+            return seen
+
+    seen = asyncio.run(main())
+    steps = [b - a for a, b in itertools.pairwise(seen)] + [burst - seen[-1]]
+    assert max(steps) <= 2, f"frames handed over {max(steps)} at a time: {seen}"
