@@ -96,7 +96,11 @@ def run(args: argparse.Namespace) -> int:
         def on_sigterm(signum: int, frame: Any) -> None:
             # Python runs this between two bytecodes even while a long step holds the
             # event loop (decoding a backlog of snapshots on a busy machine); if the loop
-            # cannot let the bots leave in time, the process ends without them.
+            # cannot let the bots leave in time, the process ends without them. The bots
+            # queue no more records from now on (behind those the Bye would wait), and
+            # their links yield between frames, so `terminate` runs soon.
+            for b in bots:
+                b.halted = True
             loop.call_soon_threadsafe(terminate)
             # daemon: a process whose bots left in time exits at once, not when this fires
             fallback = threading.Timer(STOP_GRACE_S + 1.0, os._exit, (0,))

@@ -133,3 +133,72 @@ def test_a_finished_player_says_bye(avatar: AvatarModel, fake_server: SimpleName
             assert isinstance(sent[-1], Bye) and sent[-1].reason == "done"
 
     asyncio.run(main())
+
+
+def test_the_tracking_model_is_built_before_the_socket_opens(
+    avatar: AvatarModel, fake_server: SimpleNamespace
+) -> None:
+    """Built once welcomed, a bot's tracking model (a compile, seconds on a busy machine)
+    held the loop while another bot of the process had opened its socket, and the server
+    closed that one for want of a Hello."""
+    built_at_hello: list[bool] = []
+
+    async def main() -> None:
+        def answer(hello: Hello) -> object:
+            built_at_hello.append(player.driver is not None and player.driver.tracker is not None)
+            return fake_server.welcome(avatar)
+
+        async with fake_server.serve(answer) as srv:
+            clock = iter(np.arange(0.0, 1e3, 0.001))
+            player = Player(
+                srv.url,
+                role_motion("stance", "other", avatar),
+                PlayerOptions(batch=10),
+                clock=lambda: float(next(clock)),
+            )
+            await player.run(0.02)
+            await srv.closed.wait()
+
+    asyncio.run(main())
+    assert built_at_hello == [True]
+
+
+def test_a_halted_player_queues_no_more_records_but_stays_connected(
+    avatar: AvatarModel, fake_server: SimpleNamespace
+) -> None:
+    """`halted` (set by `pliant bot`'s SIGTERM handler): nothing more goes out ahead of the
+    Bye, and the link stays open for it."""
+
+    turns: list[float] = []  # the player's waits: one per turn of its step loop
+
+    async def sleep(s: float) -> None:
+        turns.append(s)
+        await asyncio.sleep(0)
+
+    async def main() -> None:
+        async with fake_server.serve(lambda hello: fake_server.welcome(avatar)) as srv:
+            clock = iter(np.arange(0.0, 1e3, 0.001))  # runs ahead: the player never waits
+            player = Player(
+                srv.url,
+                role_motion("stance", "other", avatar),
+                PlayerOptions(batch=10),
+                clock=lambda: float(next(clock)),
+                sleep=sleep,
+            )
+            playing = asyncio.create_task(player.run())
+            while player.stats.batches < 3:
+                await asyncio.sleep(0)
+            player.halted = True
+            sent, seen = player.stats.batches, len(turns)
+            while len(turns) < seen + 40:  # 20 turns of its loop at least
+                await asyncio.sleep(0)
+            assert player.stats.batches <= sent + 1  # one may have been on its way
+            assert player.link is not None and not player.link.closed.is_set()
+            await player.link.send(Bye("terminated"))
+            player.stop()
+            await playing
+            await srv.closed.wait()
+            msgs = srv.connections[0]
+            assert isinstance(msgs[-1], Bye) and msgs[-1].reason == "terminated"
+
+    asyncio.run(main())
