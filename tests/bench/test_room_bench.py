@@ -23,7 +23,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
 def test_the_room_benchmark_reports_what_crossed_the_wire_and_the_server(
     tmp_path: Path,
 ) -> None:
-    report = room.run(tmp_path, bots_n=2, scenario_name="hug", seconds=3.0)
+    report = room.run(tmp_path, bots_n=2, scenario_name="hug", seconds=6.0)
     assert json.loads((tmp_path / "room.json").read_text()) == report
     assert (tmp_path / "room.png").stat().st_size > 0
     assert report["bots"] == 2 and set(report["within_budget"]) == set(room.BUDGETS)

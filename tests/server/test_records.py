@@ -81,7 +81,8 @@ def test_an_honest_client_that_stalls_is_held_then_decays_without_a_reset(
     strict=True,
     reason="issue 15, not fixed: a stall past the hold and the decay (240-320 ms: PD alone "
     "meanwhile) leaves the avatar off the client's tracking state; about 150 ticks after "
-    "it, where the replayed loop wraps, the feedforward spins the neck past MAX_SPEED "
+    "it, in the punch's fast end (2.1 s into the clip; the same with a stream of 3 loops, "
+    "so not the replay's wrap), the feedforward spins the light neck past MAX_SPEED "
     "(too_fast). 2 of 84 single stalls of 240-600 ms at offsets spread over the loop",
 )
 @pytest.mark.parametrize("stall", [(824, 120), (771, 160)])
