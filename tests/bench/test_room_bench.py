@@ -15,15 +15,17 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
 
 
 @pytest.mark.xfail(
-    reason="not yet seen passing since the latency alignment was mended (window by window, "
-    "causal; tested in test_room_align.py): the one run here, at load 30 to 46 on 2 cores, "
-    "did not end its 3 s of bots within 1800 s",
+    reason="not yet seen passing twice: at load 4 to 7 on 2 cores (bots building their "
+    "tracking models before they connect) its runs end in 35-50 s, with latency samples, but "
+    "fidelity came out None, 0.139 and 0.151 rad at 3 s (and 8.5e-5 once at 6 s): the "
+    "no-contact phases after the warm-up are few and some windows are misaligned; at load "
+    "40 the bots were refused 'no Hello within 10 s'",
     strict=False,
 )
 def test_the_room_benchmark_reports_what_crossed_the_wire_and_the_server(
     tmp_path: Path,
 ) -> None:
-    report = room.run(tmp_path, bots_n=2, scenario_name="hug", seconds=6.0)
+    report = room.run(tmp_path, bots_n=2, scenario_name="hug", seconds=3.0)
     assert json.loads((tmp_path / "room.json").read_text()) == report
     assert (tmp_path / "room.png").stat().st_size > 0
     assert report["bots"] == 2 and set(report["within_budget"]) == set(room.BUDGETS)
