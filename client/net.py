@@ -20,6 +20,9 @@ from pliant.shared.protocol import (
     Welcome,
 )
 
+#: Frames read in a row, at most, before the link lets the rest of the loop run.
+YIELD_EVERY = 8
+
 
 class ConnectionRefused(PliantError):
     def __init__(self, code: str, message: str):
@@ -87,6 +90,7 @@ class Link:
                 raise ServerGone("the server closed the connection") from None
 
     async def _read(self) -> None:
+        frames = 0
         try:
             async for frame in self.ws:
                 if isinstance(frame, str):
@@ -99,8 +103,12 @@ class Link:
                     break
                 # A frame already received is handed over without a wait, so a backlog
                 # (a busy machine) would be decoded in one go, holding the loop: whatever
-                # waits on it (a bot's Bye on SIGTERM) goes in between two frames.
-                await asyncio.sleep(0)
+                # waits on it (a bot's Bye on SIGTERM) goes in every YIELD_EVERY frames
+                # (not every frame: a player behind real time, always ready to step,
+                # would then let one snapshot in per batch and read ever further behind).
+                frames += 1
+                if frames % YIELD_EVERY == 0:
+                    await asyncio.sleep(0)
         except websockets.ConnectionClosed:
             pass
         finally:

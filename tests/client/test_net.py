@@ -11,7 +11,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from pliant.client.net import ConnectionRefused, Link, ServerGone
+from pliant.client.net import YIELD_EVERY, ConnectionRefused, Link, ServerGone
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.protocol import Hello, Ping, Refuse, Upstream
 from pliant.shared.protocol.messages import PlayerId
@@ -100,7 +100,7 @@ def test_a_backlog_of_frames_lets_the_rest_of_the_loop_run_between_them(
 ) -> None:
     """A busy client finds many frames waiting at once; decoding them all in one go held
     its loop (a bot's Bye on SIGTERM came after the process had been ended). Another task
-    of the loop runs between every two of them."""
+    of the loop runs at least every YIELD_EVERY of them."""
     from websockets.asyncio.server import serve
 
     from pliant.shared.protocol import Pong, ServerConnection, Welcome
@@ -138,4 +138,4 @@ def test_a_backlog_of_frames_lets_the_rest_of_the_loop_run_between_them(
 
     seen = asyncio.run(main())
     steps = [b - a for a, b in itertools.pairwise(seen)] + [burst - seen[-1]]
-    assert max(steps) <= 2, f"frames handed over {max(steps)} at a time: {seen}"
+    assert max(steps) <= YIELD_EVERY + 1, f"frames handed over {max(steps)} at a time: {seen}"
