@@ -60,9 +60,13 @@ def make_bots(
 async def run_bots(
     bots: Sequence[Player], seconds: float, stagger_s: float = 0.0
 ) -> list[PlayerStats]:
-    """Run every bot for `seconds` of motion. They join one after another, each once the
-    one before has been welcomed (or has failed) and `stagger_s` [s] later, so that roles
-    get their spawns in order however slow the joins are."""
+    """Run every bot for `seconds` of motion. Their tracking models are built first (a
+    compile each: built after a join, one held the loop while the next bot's socket waited
+    for its Hello), then they join one after another, each once the one before has been
+    welcomed (or has failed) and `stagger_s` [s] later, so that roles get their spawns in
+    order however slow the joins are."""
+    for bot in bots:  # every tracking model built before the first socket opens
+        bot.prepare()
     tasks: list[asyncio.Task[PlayerStats]] = []
     for bot in bots:
         if tasks:

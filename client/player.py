@@ -123,6 +123,13 @@ class Player:
     def stop(self) -> None:
         self._stop.set()
 
+    def prepare(self) -> None:
+        """Build the client step (its tracking model: a compile) if it is not built yet;
+        `run` does, before it connects. Call it for every bot of a process before any
+        joins, so that no bot's compile holds the loop while others play."""
+        if self.driver is None:
+            self.driver = self._make_driver()
+
     async def _join(self) -> Link:
         link = Link(self.url, self.clock)
         resume = self.welcome.resume_id if self.welcome is not None else None
@@ -141,6 +148,8 @@ class Player:
                 f"the server built avatar {welcome.avatar_hash[:12]}, this client "
                 f"{self.avatar.hash[:12]}: client and server versions differ"
             )
+        if welcome.timestep != self.timestep and self.step == 0:
+            self.driver = None  # built at our default step: the room's differs
         self.timestep = welcome.timestep  # the server's step is the tracking step
         self.welcome = welcome
         self.joined.set()
@@ -150,6 +159,10 @@ class Player:
         """Play until stopped or `seconds` of motion have been sent; reconnect on failure."""
         attempt = 0
         start_step = 0
+        # The tracking model first (a compile: seconds on a busy machine), the socket
+        # after: built once welcomed, it held this loop while other bots of the process
+        # had opened their sockets, and the server closed them ("no Hello within 10 s").
+        self.prepare()
         while not self._stop.is_set():
             try:
                 self.link = await self._join()
@@ -223,7 +236,7 @@ class Player:
         """The next n steps of the client step (`MethodDriver.next`) as one Upstream: what
         `run` sends. The first call starts the motion and the tracking simulation (at the
         room's timestep once a Welcome has come)."""
-        if self.driver is None:
+        if self.driver is None:  # not built yet, or at another step than the room's
             self.driver = self._make_driver()
         drv = self.driver
         k = self.stiffness()

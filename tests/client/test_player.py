@@ -135,6 +135,34 @@ def test_a_finished_player_says_bye(avatar: AvatarModel, fake_server: SimpleName
     asyncio.run(main())
 
 
+def test_the_tracking_model_is_built_before_the_socket_opens(
+    avatar: AvatarModel, fake_server: SimpleNamespace
+) -> None:
+    """Built once welcomed, a bot's tracking model (a compile, seconds on a busy machine)
+    held the loop while another bot of the process had opened its socket, and the server
+    closed that one for want of a Hello."""
+    built_at_hello: list[bool] = []
+
+    async def main() -> None:
+        def answer(hello: Hello) -> object:
+            built_at_hello.append(player.driver is not None and player.driver.tracker is not None)
+            return fake_server.welcome(avatar)
+
+        async with fake_server.serve(answer) as srv:
+            clock = iter(np.arange(0.0, 1e3, 0.001))
+            player = Player(
+                srv.url,
+                role_motion("stance", "other", avatar),
+                PlayerOptions(batch=10),
+                clock=lambda: float(next(clock)),
+            )
+            await player.run(0.02)
+            await srv.closed.wait()
+
+    asyncio.run(main())
+    assert built_at_hello == [True]
+
+
 def test_a_halted_player_queues_no_more_records_but_stays_connected(
     avatar: AvatarModel, fake_server: SimpleNamespace
 ) -> None:
