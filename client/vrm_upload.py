@@ -10,7 +10,10 @@ admin key, or the room, player name and join token the player joins with.
 
 from __future__ import annotations
 
+import http.client
 import json
+import select
+import socket
 import urllib.error
 import urllib.parse
 import urllib.request
@@ -23,14 +26,17 @@ from pliant.shared.vrm import read_vrm_bytes, vrm_description
 from pliant.shared.vrm.gltf import read_file
 
 TIMEOUT_S = 30.0
+#: How long a PUT waits for the server's "100 Continue" before it sends the body anyway
+#: (RFC 9110 15.2.1: a server or proxy may not answer the expectation) [s]
+CONTINUE_WAIT_S = 3.0
 
 
 def http_base(server: str) -> str:
     """http(s)://host:port of a ws(s)://host:port server address."""
     base = server.rstrip("/")
-    for ws, http in (("wss://", "https://"), ("ws://", "http://")):
+    for ws, scheme in (("wss://", "https://"), ("ws://", "http://")):
         if base.startswith(ws):
-            return http + base[len(ws) :]
+            return scheme + base[len(ws) :]
     if base.startswith(("http://", "https://")):
         return base
     raise ConfigError(f"server {server!r}: expected ws://HOST:PORT")
@@ -68,23 +74,61 @@ def upload(base: str, data: bytes, name: str, sha: str, auth: UploadAuth | None 
             raise ConfigError(f"{url}: HTTP {e.code}") from None
     except urllib.error.URLError as e:
         raise ConfigError(f"{url}: {e.reason}") from None
-    req = urllib.request.Request(
-        f"{base}/vrm?name={urllib.parse.quote(name)}{auth.query()}",
-        data=data,
-        method="PUT",
-        headers={"Content-Type": "model/gltf-binary", **auth.headers()},
-    )
+    url = f"{base}/vrm?name={urllib.parse.quote(name)}{auth.query()}"
+    headers = {"Content-Type": "model/gltf-binary", **auth.headers()}
     try:
-        with urllib.request.urlopen(req, timeout=TIMEOUT_S) as resp:
-            got = json.loads(resp.read())["sha256"]
-    except urllib.error.HTTPError as e:
-        detail = e.read().decode(errors="replace")[:500]
-        raise ConfigError(f"the server refused {name}: HTTP {e.code} {detail}") from None
-    except urllib.error.URLError as e:
-        raise ConfigError(f"{base}/vrm: {e.reason}") from None
+        status, body = _put(url, data, headers)
+    except OSError as e:
+        raise ConfigError(f"{base}/vrm: {e}") from None
+    if status >= 300:
+        detail = body.decode(errors="replace")[:500]
+        raise ConfigError(f"the server refused {name}: HTTP {status} {detail}")
+    try:
+        got = json.loads(body)["sha256"]
+    except (ValueError, KeyError, TypeError):
+        raise ConfigError(
+            f"{base}/vrm answered {status} without a sha256: {body[:200]!r}"
+        ) from None
     if got != sha:
         raise ConfigError(f"the server kept {name} as {got}, not {sha}")
     return True
+
+
+def _put(url: str, data: bytes, headers: dict[str, str]) -> tuple[int, bytes]:
+    """PUT data with `Expect: 100-continue` -> (status, body).
+
+    A server that refuses the upload (no credential, too large, rate-limited) answers
+    before it reads the body and closes; a client that had started sending the body
+    then meets a broken pipe instead of the answer. With the expectation the body goes
+    out only after "100 Continue" (or after CONTINUE_WAIT_S without an answer), and a
+    refusal is read whole."""
+    parts = urllib.parse.urlsplit(url)
+    kind = http.client.HTTPSConnection if parts.scheme == "https" else http.client.HTTPConnection
+    conn = kind(parts.hostname or "127.0.0.1", parts.port, timeout=TIMEOUT_S)
+    try:
+        conn.putrequest("PUT", f"{parts.path}?{parts.query}" if parts.query else parts.path)
+        for k, v in {**headers, "Content-Length": str(len(data)), "Expect": "100-continue"}.items():
+            conn.putheader(k, v)
+        conn.endheaders()
+        sock = conn.sock
+        assert sock is not None  # endheaders connected it
+        answered, _, _ = select.select([sock], [], [], CONTINUE_WAIT_S)
+        if answered:
+            head = sock.recv(4096, socket.MSG_PEEK)
+            if head.split(b" ", 2)[1:2] == [b"100"]:  # "HTTP/1.1 100 Continue" and its headers
+                end = head.find(b"\r\n\r\n")
+                if end < 0:
+                    raise ConfigError(f"{url}: a 100 Continue longer than 4 kB")
+                sock.recv(end + 4)  # nothing follows it until the body is sent
+            else:  # the final answer, before the body: a refusal
+                early = http.client.HTTPResponse(sock, method="PUT")
+                early.begin()
+                return early.status, early.read()
+        sock.sendall(data)
+        resp = conn.getresponse()
+        return resp.status, resp.read()
+    finally:
+        conn.close()
 
 
 def vrm_avatar(

@@ -133,3 +133,13 @@ def test_the_client_uploads_with_its_join_token(
         upload(keyed.url, data, "g.vrm", sha)
     desc = vrm_avatar(GODETTE, ws, auth=UploadAuth(room="locked", player_name="cy", token=token))
     assert desc.vrm == sha and sha in keyed.server.vrms
+
+
+def test_a_refused_upload_is_told_why_however_large_the_file(keyed: BackgroundServer) -> None:
+    """The server refuses before it reads the body; the client sends the body only after
+    "100 Continue", so it reads the refusal instead of meeting a broken pipe."""
+    import hashlib
+
+    data = bytes(24 << 20)  # far more than the sockets buffer: the old client hit EPIPE
+    with pytest.raises(ConfigError, match="HTTP 401"):
+        upload(keyed.url, data, "big.vrm", hashlib.sha256(data).hexdigest())
