@@ -283,9 +283,24 @@ def hello(avatar: AvatarModel) -> Callable[..., Hello]:
     return make
 
 
+def break_physics(room: Room, message: str = "the simulation broke") -> None:
+    """Make the room's next step raise RuntimeError(message), and wait until its physics
+    thread has stopped."""
+
+    def broken_step(n: int = 1) -> None:
+        raise RuntimeError(message)
+
+    room.call(lambda sim: setattr(sim, "step", broken_step)).result(timeout=5)
+
+    async def dead() -> None:
+        await until(lambda: not room.running, what="the physics thread to stop")
+
+    run(dead())
+
+
 @pytest.fixture(scope="session")
 def wire() -> SimpleNamespace:
-    """The helpers: run, until, on_tick, Peer, upstream_frame, metric."""
+    """The helpers: run, until, on_tick, Peer, upstream_frame, metric, break_physics."""
     return SimpleNamespace(
         run=run,
         until=until,
@@ -294,4 +309,5 @@ def wire() -> SimpleNamespace:
         upstream_frame=upstream_frame,
         rice_block=rice_block,
         metric=metric,
+        break_physics=break_physics,
     )

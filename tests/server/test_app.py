@@ -144,16 +144,7 @@ def test_an_open_server_without_an_admin_key_and_its_start_up_rooms() -> None:
 
 def test_healthz_names_a_room_whose_physics_thread_died(http, new_room, wire) -> None:
     room = new_room("sick")
-
-    def broken_step(n: int = 1) -> None:
-        raise RuntimeError("the simulation broke")
-
-    room.call(lambda sim: setattr(sim, "step", broken_step)).result(timeout=5)
-
-    async def dead() -> None:
-        await wire.until(lambda: not room.running, what="the physics thread to stop")
-
-    wire.run(dead())
+    wire.break_physics(room)
     r = http.get("/healthz")
     assert r.status_code == 503
     assert "sick" in r.json()["detail"] and "the simulation broke" in r.json()["detail"]

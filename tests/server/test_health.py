@@ -24,17 +24,7 @@ def test_the_responder_answers_on_its_own_port_and_names_a_stopped_room(wire) ->
         assert httpx.head(bg.health_url, timeout=10.0).status_code == 200
         other = httpx.get(bg.health_url.replace("/healthz", "/metrics"), timeout=10.0)
         assert other.status_code == 404
-        room = bg.server.hubs["b"].room
-
-        def broken_step(n: int = 1) -> None:
-            raise RuntimeError("the simulation broke")
-
-        room.call(lambda sim: setattr(sim, "step", broken_step)).result(timeout=5)
-
-        async def dead() -> None:
-            await wire.until(lambda: not room.running, what="the physics thread to stop")
-
-        wire.run(dead())
+        wire.break_physics(bg.server.hubs["b"].room)
         r = httpx.get(bg.health_url, timeout=10.0)
         assert r.status_code == 503
         assert "'b'" in r.json()["detail"] and "the simulation broke" in r.json()["detail"]
