@@ -44,14 +44,12 @@ from pliant.shared.protocol.messages import (
 )
 from pliant.shared.protocol.snapshot_fields import decode_snapshot, encode_snapshot
 from pliant.shared.protocol.upstream_fields import StreamGap, decode_upstream, encode_upstream
-from pliant.shared.protocol.wire_fields import Commit, Fields, Wire
+from pliant.shared.protocol.wire_fields import Commit, Decoded, Fields, Wire
 
 __all__ = ["MAX_MESSAGE_BYTES", "StreamGap", "decode", "encode"]
 
 MAX_MESSAGE_BYTES = 256 * 1024
 """The largest frame either side sends or accepts."""
-
-Decoded = tuple[Message, Commit]
 
 
 class _RepeatedKey(Exception):

@@ -9,11 +9,11 @@ from pliant.shared.errors import ProtocolError
 from pliant.shared.protocol.codes import ErrorCode
 from pliant.shared.protocol.messages import (
     Hello,
-    Message,
     Welcome,
 )
 from pliant.shared.protocol.wire_fields import (
     Commit,
+    Decoded,
     Fields,
     Wire,
     as_bytes,
@@ -21,8 +21,6 @@ from pliant.shared.protocol.wire_fields import (
     put_optional,
     to_bin,
 )
-
-Decoded = tuple[Message, Commit]
 
 
 def encode_hello(m: Any, w: Wire, _: Any) -> Commit:

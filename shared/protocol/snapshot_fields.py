@@ -20,13 +20,13 @@ from pliant.shared.protocol.messages import (
     MAX_PROPS,
     AvatarBodies,
     ContactEvent,
-    Message,
     PlayerId,
     PropPose,
     Snapshot,
 )
 from pliant.shared.protocol.wire_fields import (
     Commit,
+    Decoded,
     Fields,
     Wire,
     as_bytes,
@@ -34,7 +34,6 @@ from pliant.shared.protocol.wire_fields import (
     to_bin,
 )
 
-Decoded = tuple[Message, Commit]
 DEFAULT_WIRE = snap.SnapshotEncoding().as_wire()
 """`encoding` is omitted when it is the default."""
 

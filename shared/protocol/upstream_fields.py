@@ -11,19 +11,18 @@ from pliant.shared.protocol.checks import check_bool, check_int, check_tuple
 from pliant.shared.protocol.codes import ErrorCode
 from pliant.shared.protocol.messages import (
     MAX_STEP,
-    Message,
     Upstream,
     check_upstream_counts,
 )
 from pliant.shared.protocol.wire_fields import (
     Array,
     Commit,
+    Decoded,
     Fields,
     Wire,
     as_bytes,
 )
 
-Decoded = tuple[Message, Commit]
 DEFAULT_WIRE = up.UpstreamEncoding().as_wire()
 """`encoding` is omitted when it is the default."""
 

@@ -11,12 +11,15 @@ import numpy.typing as npt
 
 from pliant.shared.errors import ProtocolError
 from pliant.shared.protocol.codes import ErrorCode
+from pliant.shared.protocol.messages import Message
 
 Array = npt.NDArray[np.float64]
 Wire = dict[str, Any]
 Commit = Callable[[], None] | None
 """What a stream-coded message does to its stream's history once the whole frame is
 encoded or decoded (None for the others)."""
+Decoded = tuple[Message, Commit]
+"""What a field decoder returns: the message, and what it commits to its stream."""
 
 
 def to_bin(values: Array | list[int], dtype: str) -> bytes:
