@@ -7,7 +7,12 @@ it records:
 - max_penetration_mm: deepest interpenetration between the acting avatar and
   its target (the other avatar or the props);
 - deflection_mm: largest distance between an acting body that touched the
-  target and where the input put that body;
+  target and where the same method puts that body without anything to touch
+  (the actor alone on the floor, same input, same method): what the contact
+  did to the avatar, its yield;
+- input_distance_mm: largest distance between such a body and where the input
+  put it (the earlier measure: the method's tracking lag adds to the yield,
+  0.2 m at 5 m/s for PD-STRONG's 44 ms);
 - recovery_s: time after the last contact until every hinge of the acting
   avatar is within 2 deg of its target for good (None if never);
 - object_peak_speed: fastest a target prop moved [m/s].
@@ -33,6 +38,7 @@ from pliant.server.simulation import Command, MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel, build_avatar
 from pliant.shared.config import Method
 from pliant.shared.room.model import AvatarEntry, Placement
+from pliant.shared.room.scene import Scene
 
 Array = npt.NDArray[np.float64]
 
@@ -45,6 +51,28 @@ class Run:
     metrics: dict[str, float | None]
     frames: list[Array]  # full qpos at the situation's frame times
     sim: MainSimulation
+
+
+def free_bodies(
+    avatar: AvatarModel, sit: Situation, method: Method, timestep: float = TIMESTEP
+) -> Array:
+    """(n, bodies, 3) world positions of the acting avatar's bodies, per step, when it
+    runs the situation's input under `method` alone on the floor: no other avatar, no
+    prop. The reference of `deflection_mm`: where the method itself puts each body,
+    lag and all, when nothing is touched."""
+    sim = MainSimulation(Scene(), timestep)
+    sim.add_avatar(AvatarEntry(1, avatar, method, Placement()))
+    actor = MethodDriver(avatar, method, sit.motion, timestep)
+    sim.reset_avatar(1, actor.initial_qpos)
+    bodies = sim.room.avatars[1].bodies
+    n = round(sit.seconds / timestep)
+    out = np.zeros((n, bodies.stop - bodies.start, 3))
+    for k in range(n):
+        c = actor.next()
+        sim.set_command(1, Command.check(avatar, c.target, c.torque, c.k_stiff, c.target_velocity))
+        sim.step()
+        out[k] = sim.data.xpos[bodies]
+    return out
 
 
 def run_situation(
@@ -79,7 +107,9 @@ def run_situation(
     frames: list[Array] = []
     pen = 0.0
     touched: set[int] = set()
+    free = free_bodies(avatar, sit, method, timestep)  # (n, bodies, 3)
     deflect = np.zeros((n, a_bodies.stop - a_bodies.start))
+    off_input = np.zeros_like(deflect)
     err = np.zeros(n)
     in_contact = np.zeros(n, dtype=bool)
     peak_speed = 0.0
@@ -104,7 +134,8 @@ def run_situation(
                 touched.add(int(m.geom_bodyid[g1 if g1 in a_set else g2]) - a_bodies.start)
         kin_d.qpos[:] = ca.target
         mujoco.mj_kinematics(kin_m, kin_d)
-        deflect[k] = np.linalg.norm(d.xpos[a_bodies] - kin_d.xpos[1:], axis=1)
+        deflect[k] = np.linalg.norm(d.xpos[a_bodies] - free[k], axis=1)
+        off_input[k] = np.linalg.norm(d.xpos[a_bodies] - kin_d.xpos[1:], axis=1)
         q = sim.qpos(1)
         err[k] = float(np.degrees(np.max(np.abs(q[hinge] - ca.target[hinge]))))
         if sit.target != ("avatar",):
@@ -117,6 +148,7 @@ def run_situation(
     metrics: dict[str, float | None] = {
         "max_penetration_mm": 1e3 * pen,
         "deflection_mm": _deflection(deflect, in_contact, sorted(touched), timestep),
+        "input_distance_mm": _deflection(off_input, in_contact, sorted(touched), timestep),
         "recovery_s": _recovery(in_contact, err, timestep),
         "contact_s": float(in_contact.sum() * timestep),
     }
@@ -128,7 +160,7 @@ def run_situation(
 def _deflection(
     deflect: Array, in_contact: npt.NDArray[np.bool_], bodies: list[int], h: float
 ) -> float:
-    """Max distance [mm] of the touched bodies from their input.
+    """Max distance [mm] of the touched bodies from a reference (deflect: (n, bodies) [m]).
 
     Over the contact window: from the first contact to 0.3 s after the last.
     """
