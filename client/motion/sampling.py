@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from pliant.client.motion.plant import RAMP_SPEED, STANCE_HEIGHT, LegPlanter, ramped_drops, stance
 from pliant.client.motion.pose import FramedSource, MotionSource, Pose, catmull_rom_weights
 from pliant.client.motion.qpos_pose import pose_angles
 from pliant.client.motion.soles import FloorFit
@@ -14,8 +17,40 @@ from pliant.shared.avatar import AvatarModel
 
 Array = npt.NDArray[np.float64]
 
-_FRAMES_KEPT = 8  # converted input frames cached (a monotonic reader needs 4)
+_FRAMES_KEPT = 8  # converted input frames cached, at least (a monotonic reader needs 4)
+#: [m] how far above the floor the frames put a sole that stands on it: between frames the
+#: spline (in joint space) dips a planted sole up to about 1 mm; from the floor itself
+#: that took the tracking simulation's foot into it, and the x1000 contact there parted it
+#: from the main simulation (the walk: 138 resets), where per-step fitting had none.
+CLEARANCE = 0.001
 _ON_FRAME = 1e-9  # [frames] a time this close to a frame is that frame
+
+
+@dataclass(frozen=True)
+class _Fitted:
+    """One input frame (or live pose) with its root shifted onto the floor.
+
+    q: (nv,) unclamped joint coordinates; c: (nv,) the same clamped to the ranges;
+    soles: (2,) the feet's soles above the floor [m]; centres: (2, 3) feet centres [m].
+    """
+
+    q: Array
+    c: Array
+    soles: Array
+    centres: Array
+
+
+class _Cache(dict[int, Any]):
+    """Per-frame results kept for the frames near the reader (the farthest go first)."""
+
+    def __init__(self, size: int) -> None:
+        super().__init__()
+        self.size = size
+
+    def put(self, k: int, value: Any) -> None:
+        if len(self) >= self.size:
+            del self[max(self, key=lambda j: abs(j - k))]
+        self[k] = value
 
 
 class TargetStream:
@@ -28,18 +63,26 @@ class TargetStream:
     it the performer goes (it never jumps to the opposite one). Velocities
     are central differences over one step of the clamped targets. The root
     height rests the avatar's colliders on the floor (`FloorFit`): soles near
-    it on it, nothing inside it.
+    it on it, nothing inside it; then each planted foot is put on the floor
+    by its own leg (`plant`: stance from the input, a damped least-squares
+    step per leg), unless `plant=False`.
 
     The input is converted once per input frame, not once per step. A
     `FramedSource` (a clip, a BVH, a three-point track; 60 to 120 Hz against
-    a 500 Hz step) is converted at its own frames only, and the steps in
-    between are a Catmull-Rom spline through the converted joint coordinates
-    (unclamped), then fit to the floor at every step: at a frame time the
-    target is exactly that of converting the frame, and velocities stay
-    continuous across frames. Any other source (live VMC) is sampled at every step, and a pose
-    it returns again (the same object: the input has not changed) is not
-    converted again. `per_step=True` samples a framed source at every step
-    too (the reference the framed path is tested against).
+    a 500 Hz step) is converted, fit to the floor and planted at its own
+    frames only, and the steps in between are a Catmull-Rom spline through
+    those frames (unclamped): at a frame time the target is exactly that of
+    converting the frame, and velocities stay continuous across frames.
+    Between frames a planted sole may dip about a millimetre below the floor
+    or rise above it (the spline is in joint space); the feet's contacts
+    engage only 1 mm inside a surface (`FOOT_MARGIN`), so such a dip does not
+    touch it. The drops of the feet ramp around a stance, over the frames
+    within `RAMP_SPEED` reach. Any other source (live VMC) is sampled at every
+    step, and a pose it returns again (the same object: the input has not
+    changed) is not converted again; its stance comes from the pose before
+    it, its drops ramp causally. `per_step=True` samples a framed source at
+    every step too (the reference the framed path is tested against, with
+    `plant=False`).
     """
 
     def __init__(
@@ -50,30 +93,62 @@ class TargetStream:
         t0: float = 0.0,
         *,
         per_step: bool = False,
+        plant: bool = True,
     ):
         self.source = source
         self.avatar = avatar
         self.timestep = timestep
         self.t0 = t0
         self.floor = FloorFit(avatar)
+        self.planter = LegPlanter(avatar) if plant else None
         self.framed: FramedSource | None = (
             source if isinstance(source, FramedSource) and not per_step else None
         )
+        self._reach = 0  # frames on each side whose stance reaches a frame's drops
         if self.framed is not None:
             p = self.framed.frame_period
             if not (math.isfinite(p) and p > 0):
                 raise ValueError(f"frame period = {p!r} must be positive [s]")
-        self._frames: dict[int, Array] = {}  # input frame -> unclamped q (nv,)
+            self._reach = math.ceil(STANCE_HEIGHT / RAMP_SPEED / p) if plant else 0
+        kept = max(_FRAMES_KEPT, 2 * self._reach + 10)
+        self._frames = _Cache(kept)  # input frame -> unclamped q (nv,)
+        self._fitted = _Cache(kept)  # input frame -> _Fitted
+        self._stances = _Cache(kept)  # input frame -> (2,) planted feet
+        self._goals = _Cache(kept)  # input frame -> (2,) drop wanted [m]
+        self._planted = _Cache(kept)  # input frame -> unclamped q (nv,), feet planted
         self._last: tuple[Pose, Array] | None = None  # the last pose converted, its q
         self._segment: tuple[int, Array] | None = None  # frame k, then q of k-1..k+2 (4, nv)
-        self._last_fit: Array | None = None  # the last live pose's q on the floor
+        # the last live pose: its time [s], fitted frame, drops [m] and final q
+        self._live: tuple[float, _Fitted, Array, Array] | None = None
         # t, then q(t) clamped, q(t+h) unclamped and clamped
         self._window: tuple[float, Array, Array, Array] | None = None
 
-    def _on_floor(self, q: Array) -> Array:
-        """q (nv,) with its root shifted to rest the colliders on the floor (in place)."""
-        q[2] += self.floor.shift(self.avatar.clamp(q))
-        return q
+    def _fit(self, q: Array) -> _Fitted:
+        """q (nv,) unclamped with its root shifted to rest the colliders on the floor."""
+        c = self.avatar.clamp(q)
+        feet = self.floor.measure(c)
+        c0 = CLEARANCE
+        dz = self.floor.shift_of(float(feet.soles.min()) - c0, feet.lowest - c0)
+        q = q.copy()
+        q[2] += dz
+        c[2] += dz
+        centres = feet.centres
+        centres[:, 2] += dz
+        return _Fitted(q, c, feet.soles + dz, centres)
+
+    def on_floor(self, q: Array) -> Array:
+        """q (nv,) with its root shifted as the stream shifts a frame's (feet not planted)."""
+        return self._fit(q).q
+
+    def _lowered(self, f: _Fitted, drops: Array) -> Array:
+        """f's unclamped q with the legs moved so that each foot comes down by drops (2,)."""
+        if self.planter is None or not np.any(drops > 1e-5):
+            return f.q
+        c = self.planter.lower(f.c, drops)
+        out = f.q.copy()
+        for dofs in self.planter.legs:
+            out[dofs] = c[dofs]
+        return out
 
     def _convert(self, pose: Pose, near: Array | None) -> Array:
         """Unclamped joint coordinates (nv,) of a pose (no floor fit yet)."""
@@ -86,13 +161,26 @@ class TargetStream:
 
     def _sample(self, t: float, near: Array | None) -> Array:
         if self.framed is not None:
-            return self._on_floor(self._spline(t))
+            return self._spline(t)
         pose = self.source.pose_at(self.t0 + t)
-        last = self._last
-        if last is not None and last[0] is pose and self._last_fit is not None:
-            return self._last_fit  # the same live pose: the same targets, floor included
-        self._last_fit = self._on_floor(self._convert(pose, near).copy())
-        return self._last_fit
+        last, live = self._last, self._live
+        if last is not None and last[0] is pose and live is not None:
+            return live[3]  # the same live pose: the same targets, floor included
+        f = self._fit(self._convert(pose, near))
+        drops = np.zeros(2)
+        if live is not None and self.planter is not None:
+            t_prev, prev, drops_prev, _ = live
+            dt = abs(t - t_prev)
+            speeds = np.full(2, np.inf)
+            if dt > 0:
+                speeds = np.linalg.norm((f.centres - prev.centres)[:, :2], axis=1) / dt
+            above = np.maximum(f.soles - CLEARANCE, 0.0)
+            goal = np.where(stance(f.soles, speeds), above, 0.0)
+            step = RAMP_SPEED * dt
+            drops = np.clip(np.clip(goal, drops_prev - step, drops_prev + step), 0.0, above)
+        q = self._lowered(f, drops)
+        self._live = (t, f, drops, q)
+        return q
 
     def _frame(self, k: int) -> Array:
         """Input frame k converted (cached), continuing from a neighbour already converted."""
@@ -103,17 +191,62 @@ class TargetStream:
             if near is None:
                 near = self._frames.get(k + 1)
             q = self._convert(self.framed.frame_pose(k), near)
-            if len(self._frames) >= _FRAMES_KEPT:
-                far = max(self._frames, key=lambda j: abs(j - k))
-                del self._frames[far]
-            self._frames[k] = q
+            self._frames.put(k, q)
+        return q
+
+    def _fit_frame(self, k: int) -> _Fitted:
+        f = self._fitted.get(k)
+        if f is None:
+            f = self._fit(self._frame(k))
+            self._fitted.put(k, f)
+        return f
+
+    def _stance(self, k: int) -> npt.NDArray[np.bool_]:
+        """(2,) whether each foot is planted at frame k (`plant.stance`, central speeds)."""
+        g = self._stances.get(k)
+        if g is None:
+            assert self.framed is not None
+            f, a, b = self._fit_frame(k), self._fit_frame(k - 1), self._fit_frame(k + 1)
+            speeds = np.linalg.norm((b.centres - a.centres)[:, :2], axis=1) / (
+                2 * self.framed.frame_period
+            )
+            g = stance(f.soles, speeds)
+            self._stances.put(k, g)
+        return g
+
+    def _goal(self, k: int) -> Array:
+        """(2,) the drop frame k wants [m]: a foot planted at k or at a frame next to it
+        (landing or lifting off: it reaches the floor a frame early, leaves it a frame
+        late) comes down to the floor, another not at all."""
+        g = self._goals.get(k)
+        if g is None:
+            near = self._stance(k - 1) | self._stance(k) | self._stance(k + 1)
+            g = np.where(near, np.maximum(self._fit_frame(k).soles - CLEARANCE, 0.0), 0.0)
+            self._goals.put(k, g)
+        return g
+
+    def _planted_frame(self, k: int) -> Array:
+        """Frame k fit to the floor, its planted feet on it (unclamped q, cached)."""
+        q = self._planted.get(k)
+        if q is None:
+            assert self.framed is not None
+            qk = self._frame(k)  # converted first: its neighbours continue from it
+            del qk
+            f = self._fit_frame(k)
+            if self.planter is None:
+                q = f.q
+            else:
+                js = range(k - self._reach, k + self._reach + 1)
+                goals = np.array([self._goal(j) for j in js])  # (n, 2)
+                p = self.framed.frame_period
+                times = p * np.arange(-self._reach, self._reach + 1, dtype=np.float64)
+                q = self._lowered(f, ramped_drops(goals, times, 0.0, f.soles - CLEARANCE))
+            self._planted.put(k, q)
         return q
 
     def _spline(self, t: float) -> Array:
-        """Unclamped q (nv,) at stream time t [s] from the four input frames around it (a new
-        array; the floor fit comes after, at every step: a planted sole stays on the floor
-        between frames, where a spline through fitted frames dipped it 0.8 mm in, enough
-        for the x1000 tracking simulation's contact to part it from the main one)."""
+        """Unclamped q (nv,) at stream time t [s] from the four planted input frames around it
+        (a new array)."""
         assert self.framed is not None
         x = (self.t0 + t) / self.framed.frame_period
         k = math.floor(x)
@@ -121,11 +254,12 @@ class TargetStream:
             k += 1
         u = x - k
         if u < _ON_FRAME:
-            return self._frame(k).copy()
+            return self._planted_frame(k).copy()
         seg = self._segment
         if seg is None or seg[0] != k:
-            qk = self._frame(k)  # converted first: its neighbours continue from it
-            q1, q2, q0 = self._frame(k + 1), self._frame(k + 2), self._frame(k - 1)
+            qk = self._planted_frame(k)  # converted first: its neighbours continue from it
+            q1, q2 = self._planted_frame(k + 1), self._planted_frame(k + 2)
+            q0 = self._planted_frame(k - 1)
             seg = self._segment = (k, np.stack([q0, qk, q1, q2]))  # (4, nv)
         out: Array = catmull_rom_weights(u) @ seg[1]
         return out

@@ -19,6 +19,8 @@ The shift is continuous in the pose, so the targets stay continuous.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import mujoco
 import numpy as np
 import numpy.typing as npt
@@ -31,6 +33,23 @@ SNAP = 0.02  # [m] soles closer than this to the floor are put on it
 _SOLE_BONES = ("Foot", "Toes")
 
 
+FEET = ("left", "right")
+
+
+@dataclass(frozen=True)
+class Feet:
+    """What `FloorFit.measure` reads off one pose, in the world, before any shift.
+
+    soles: (2,) lowest point of each foot's colliders (foot and toes), left then
+        right [m]; centres: (2, 3) each foot collider's centre [m]; lowest: the
+        lowest point of any collider [m].
+    """
+
+    soles: Array
+    centres: Array
+    lowest: float
+
+
 class FloorFit:
     """Lowest points of an avatar's colliders, and the root shift that rests it on the floor."""
 
@@ -41,31 +60,53 @@ class FloorFit:
         self.model = mujoco.MjModel.from_xml_string(avatar.mjcf)
         self.data = mujoco.MjData(self.model)
         m = self.model
-        names = [m.geom(i).name for i in range(m.ngeom)]
-        self._sole = np.array([n.removesuffix("_geom").endswith(_SOLE_BONES) for n in names])
-        self._type = m.geom_type.copy()
-        self._size = m.geom_size.copy()
+        names = [m.geom(i).name.removesuffix("_geom") for i in range(m.ngeom)]
+        kind = m.geom_type
+        self._box = np.flatnonzero(kind == mujoco.mjtGeom.mjGEOM_BOX)
+        self._cap = np.flatnonzero(kind == mujoco.mjtGeom.mjGEOM_CAPSULE)
+        self._sph = np.flatnonzero(
+            (kind != mujoco.mjtGeom.mjGEOM_BOX) & (kind != mujoco.mjtGeom.mjGEOM_CAPSULE)
+        )
+        order = np.concatenate([self._box, self._cap, self._sph])  # where `_low` puts each geom
+        slot = np.empty(m.ngeom, dtype=np.int64)
+        slot[order] = np.arange(m.ngeom)
+        self._foot_slots = [
+            slot[[names.index(f"{side}{b}") for b in _SOLE_BONES]] for side in FEET
+        ]  # (2,) slots of foot and toes, per foot
+        self.foot_geoms = np.array([names.index(f"{side}Foot") for side in FEET])  # (2,)
+        self._box_size = m.geom_size[self._box].copy()  # (nb, 3) half sizes
+        self._cap_r = m.geom_size[self._cap, 0].copy()
+        self._cap_half = m.geom_size[self._cap, 1].copy()
+        self._sph_r = m.geom_size[self._sph, 0].copy()
 
-    def lowest(self, q: Array) -> tuple[float, float]:
-        """(lowest sole, lowest collider) heights above the floor [m] at joint coordinates q."""
+    def _low(self, q: Array) -> Array:
+        """(ngeom,) lowest point of each collider [m] at q, boxes then capsules then spheres."""
         m, d = self.model, self.data
         d.qpos[:] = q
         mujoco.mj_kinematics(m, d)
         z = d.geom_xpos[:, 2]
         rz = d.geom_xmat[:, 6:9]  # third rows: the z components of the geom axes
-        size = self._size
-        low = np.empty(m.ngeom)
-        box = self._type == mujoco.mjtGeom.mjGEOM_BOX
-        cap = self._type == mujoco.mjtGeom.mjGEOM_CAPSULE
-        sph = ~(box | cap)
-        low[box] = z[box] - (np.abs(rz[box]) * size[box]).sum(axis=1)
-        low[cap] = z[cap] - np.abs(rz[cap, 2]) * size[cap, 1] - size[cap, 0]
-        low[sph] = z[sph] - size[sph, 0]
-        return float(low[self._sole].min()), float(low.min())
+        box = z[self._box] - (np.abs(rz[self._box]) * self._box_size).sum(axis=1)
+        cap = z[self._cap] - np.abs(rz[self._cap, 2]) * self._cap_half - self._cap_r
+        sph = z[self._sph] - self._sph_r
+        out: Array = np.concatenate([box, cap, sph])
+        return out
 
-    def shift(self, q: Array) -> float:
-        """Vertical root shift [m] for q (see the module doc)."""
-        sole, every = self.lowest(q)
+    def lowest(self, q: Array) -> tuple[float, float]:
+        """(lowest sole, lowest collider) heights above the floor [m] at joint coordinates q."""
+        low = self._low(q)
+        sole = min(float(low[s].min()) for s in self._foot_slots)
+        return sole, float(low.min())
+
+    def measure(self, q: Array) -> Feet:
+        """Both feet's soles and centres, and the lowest collider, at q (one forward kinematics)."""
+        low = self._low(q)
+        soles = np.array([low[s].min() for s in self._foot_slots])
+        centres: Array = self.data.geom_xpos[self.foot_geoms].copy()
+        return Feet(soles, centres, float(low.min()))
+
+    def shift_of(self, sole: float, every: float) -> float:
+        """Vertical root shift [m] for a pose whose lowest sole and collider are these."""
         s = self.snap
         if sole <= s:
             dz = -sole
@@ -74,3 +115,7 @@ class FloorFit:
         else:
             dz = 0.0
         return max(dz, -every)
+
+    def shift(self, q: Array) -> float:
+        """Vertical root shift [m] for q (see the module doc)."""
+        return self.shift_of(*self.lowest(q))

@@ -53,6 +53,10 @@ __all__ = [
 
 Array = npt.NDArray[np.float64]
 LEG_BONES = ("UpperLeg", "LowerLeg", "Foot", "Toes")
+#: IK solutions kept: a warm-started solve depends on the one before it, so a tick solved
+#: again after it left the cache could differ; `TargetStream` reads up to 2 ticks back
+#: and about 8 ahead of its step (the feet's stance, `plant`).
+_TICKS_KEPT = 32
 
 
 @dataclass(frozen=True)
@@ -250,7 +254,7 @@ class ThreePointMotion:
         q = self._cache.get(k)
         if q is None:
             q = self.ik.solve(self.samples(k / self.rate))
-            if len(self._cache) >= 8:
+            if len(self._cache) >= _TICKS_KEPT:
                 self._cache.pop(next(iter(self._cache)))
             self._cache[k] = q
         return q

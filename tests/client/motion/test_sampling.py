@@ -63,8 +63,10 @@ def test_framed_targets_equal_the_per_step_targets_at_frame_times(
 ) -> None:
     clip = _retimed(avatar, name, loop=False)
     n = min(clip.n_frames - 3, 60) * STEPS_PER_FRAME
-    framed, _ = _targets(TargetStream(clip, avatar, TIMESTEP), n)
-    every, _ = _targets(TargetStream(clip, avatar, TIMESTEP, per_step=True), n)
+    # feet not planted: a framed stream plants them from the frames around (ahead too),
+    # a per-step one causally (see the planting tests)
+    framed, _ = _targets(TargetStream(clip, avatar, TIMESTEP, plant=False), n)
+    every, _ = _targets(TargetStream(clip, avatar, TIMESTEP, per_step=True, plant=False), n)
     at_frames = slice(0, n, STEPS_PER_FRAME)
     np.testing.assert_allclose(framed[at_frames], every[at_frames], rtol=0, atol=1e-9)
     # in between: a spline through the same converted frames, not another motion
@@ -81,7 +83,9 @@ def test_a_framed_source_is_converted_once_per_frame(avatar: AvatarModel) -> Non
     _targets(stream, n)
     assert src.samples == 0
     assert len(src.frames) == len(set(src.frames))  # each frame read once
-    assert len(src.frames) <= n * TIMESTEP / clip.frame_time + 5  # and 2 before, 3 after
+    # and 2 before, 3 after, plus on each side the frames whose stance (from the speeds of
+    # the frames next to them) reaches the planted feet's drops
+    assert len(src.frames) <= n * TIMESTEP / clip.frame_time + 5 + 2 * (stream._reach + 2)
 
 
 def test_a_looping_clip_crosses_its_seam_without_a_jump(avatar: AvatarModel) -> None:

@@ -194,7 +194,7 @@ def test_motion_feeds_target_stream(avatar: AvatarModel) -> None:
         q, v = stream.at_step(k)
         assert np.all(np.isfinite(q)) and np.all(np.isfinite(v))
         want = motion.qpos_at(k * 0.002)
-        want[2] += stream.floor.shift(want)  # the stream rests the soles on the floor
+        want = stream.on_floor(want)  # the stream rests the soles on the floor
         np.testing.assert_allclose(q, want, atol=1e-9 if k % 25 == 0 else 5e-3)
         qs.append(q)
         vs.append(v)

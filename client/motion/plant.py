@@ -1,0 +1,151 @@
+"""Planted feet on the floor: stance from the input, then each planted leg lowered to it.
+
+`FloorFit` shifts the root so that the lower sole stands on the floor; the
+other foot, planted too in the performer's motion, can hover up to 30 mm
+(the performer's legs and hips are not the avatar's). Per input frame:
+
+- **Stance** (`stance`): a foot whose sole (after the root shift) is below
+  `STANCE_HEIGHT` and whose centre moves slower than `STANCE_SPEED`
+  horizontally is planted, as `pliant bench motion` counts it, a little wider.
+- **Drop** (`ramped_drops`): a planted foot is to come down by its sole
+  height; around a stance the drop ramps at `RAMP_SPEED` at most, before the
+  stance (a landing foot is brought down a little early) and after it (a foot
+  that lifts off rises from the floor), so that the target stays continuous
+  and a foot passes between the floor and its input height quickly.
+- **Leg** (`LegPlanter`): one damped least-squares step per leg on MuJoCo's
+  Jacobian of the foot (hip, knee and ankle hinges; the foot keeps its
+  orientation and its horizontal place) moves the foot down by its drop. A
+  step per input frame, not per tick: a full leg solve at every tick was
+  tried and tripled the client's time.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+
+from pliant.client.motion.soles import FEET
+from pliant.shared.avatar import AvatarModel
+
+Array = npt.NDArray[np.float64]
+
+STANCE_HEIGHT = 0.035  # [m] a sole below this (after the root shift) may be planted
+STANCE_SPEED = 0.3  # [m/s] ... if its foot moves slower than this horizontally
+RAMP_SPEED = 0.5  # [m/s] fastest change of a foot's drop around a stance
+DAMPING = 1e-4  # [m^2] of the damped least-squares steps
+ROTATION_WEIGHT = 0.2  # [m/rad] 1 rad of foot rotation costs as much as 0.2 m of slide
+ITERATIONS = 4  # steps per leg and input frame, at most
+TOLERANCE = 3e-4  # [m] a foot this close to its goal is left alone
+_LEG_BONES = ("UpperLeg", "LowerLeg", "Foot")  # the hinges that move a foot (not the toes)
+
+
+def stance(soles: Array, speeds: Array) -> npt.NDArray[np.bool_]:
+    """Planted feet: soles (..., 2) heights [m] above the floor and horizontal speeds
+    (..., 2) [m/s] of the feet -> (..., 2) bool."""
+    out: npt.NDArray[np.bool_] = (soles < STANCE_HEIGHT) & (speeds < STANCE_SPEED)
+    return out
+
+
+def ramped_drops(goal: Array, times: Array, t: float, sole: Array) -> Array:
+    """(2,) drops [m] of the feet at time t [s].
+
+    goal: (n, 2) drop wanted at the input frames around t (the sole height where
+    planted, else 0) [m]; times: (n,) those frames' times [s]; sole: (2,) the
+    soles' heights at t [m]. The drop is the upper envelope of the goals, each
+    falling off at RAMP_SPEED with the time from it, and never more than the
+    sole's height (a foot is put on the floor, not into it).
+    """
+    reach = goal - RAMP_SPEED * np.abs(times - t)[:, None]  # (n, 2)
+    out: Array = np.clip(reach.max(axis=0), 0.0, np.maximum(sole, 0.0))
+    return out
+
+
+class LegPlanter:
+    """Lowers feet by given drops: damped least-squares steps on each leg's hinges."""
+
+    def __init__(self, avatar: AvatarModel) -> None:
+        self.avatar = avatar
+        self.model = mujoco.MjModel.from_xml_string(avatar.mjcf)
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self.geoms = [  # (2,) geom ids of foot and toes, per foot
+            np.array([m.geom(f"{side}{b}_geom").id for b in ("Foot", "Toes")]) for side in FEET
+        ]
+        for gs in self.geoms:
+            if np.any(m.geom_type[gs] != mujoco.mjtGeom.mjGEOM_BOX):
+                raise ValueError("LegPlanter needs box colliders on the feet and toes")
+        self.legs = [  # (k,) dof indices moving each foot
+            np.array(
+                [
+                    i
+                    for i, d in enumerate(avatar.dofs)
+                    if d.kind == "hinge" and d.bone in {f"{side}{b}" for b in _LEG_BONES}
+                ]
+            )
+            for side in FEET
+        ]
+        self._weights = np.array([1.0, 1.0, 1.0, ROTATION_WEIGHT, ROTATION_WEIGHT, ROTATION_WEIGHT])
+        self._jacp = np.zeros((3, m.nv))
+        self._jacr = np.zeros((3, m.nv))
+
+    def _sole_point(self, foot: int) -> tuple[Array, int]:
+        """The lowest corner (3,) [m] of a foot's boxes and the body it belongs to."""
+        d = self.data
+        best: tuple[Array, int] | None = None
+        for g in self.geoms[foot]:
+            r = d.geom_xmat[g].reshape(3, 3)
+            corner = d.geom_xpos[g] - r @ (np.sign(r[2]) * self.model.geom_size[g])
+            if best is None or corner[2] < best[0][2]:
+                best = (corner, int(self.model.geom_bodyid[g]))
+        assert best is not None
+        return best
+
+    def _forward(self, q: Array) -> None:
+        d = self.data
+        d.qpos[:] = q
+        mujoco.mj_kinematics(self.model, d)
+        mujoco.mj_comPos(self.model, d)
+
+    def lower(self, q: Array, drops: Array) -> Array:
+        """q (nv,) within the joint ranges with each foot's lowest point moved down by
+        drops (2,) [m], within `TOLERANCE` where the leg can reach: a new array, the
+        root and every joint but the legs' untouched. Each step moves the lowest corner
+        down and keeps its horizontal place; the foot's orientation is kept as far as
+        `ROTATION_WEIGHT` lets it: a bent leg lowers its foot flat, a straight one tips
+        it. A step that would take the foot below its goal is scaled down by what it did
+        (a straight leg's Jacobian is near singular; a flat foot that tips a little
+        drops a corner more than the linear step said)."""
+        out = self.avatar.clamp(q)
+        if not np.any(drops > 0.0):
+            return out
+        m, d = self.model, self.data
+        self._forward(out)
+        for foot, dofs in enumerate(self.legs):
+            if drops[foot] <= 0.0:
+                continue
+            point, body = self._sole_point(foot)
+            goal = float(point[2] - drops[foot])
+            for _ in range(ITERATIONS):
+                rest = float(point[2]) - goal
+                if rest < TOLERANCE:
+                    break
+                mujoco.mj_jac(m, d, self._jacp, self._jacr, point, body)
+                jac = self._weights[:, None] * np.vstack([self._jacp[:, dofs], self._jacr[:, dofs]])
+                err = np.array([0.0, 0.0, -rest, 0.0, 0.0, 0.0])  # (6,) weighted
+                step = jac.T @ np.linalg.solve(jac @ jac.T + DAMPING * np.eye(6), err)
+                base, z0 = out[dofs].copy(), float(point[2])
+                for _ in range(4):  # shorten a step that takes the foot below its goal
+                    out[dofs] = base + step
+                    out = self.avatar.clamp(out)
+                    self._forward(out)
+                    point, body = self._sole_point(foot)
+                    if point[2] > goal - TOLERANCE:
+                        break
+                    step *= 0.9 * rest / (z0 - float(point[2]))  # by what it did
+                else:
+                    out[dofs] = base
+                    self._forward(out)
+                    point, body = self._sole_point(foot)
+                    break
+        return out
