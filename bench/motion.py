@@ -17,10 +17,14 @@ PD-STRONG. Per clip and method (`clips.<clip>.<method>` in motion.json):
   collider's centre, main and target;
 - `wall_s_per_s`: wall time of input + tracking + main step per simulated second.
 
-A foot is planted (stance, from the input alone) while its target sole is
+A foot is planted (stance, from the target alone) while its target sole is
 within `STANCE_HEIGHT` of the floor and its target centre moves slower than
-`STANCE_SPEED` horizontally. Writes motion.json, motion.png (joint error over
-time) and motion_<clip>.png (target beside main at each method's worst moment).
+`STANCE_SPEED`, vertical motion included: a foot that comes down at 0.5 m/s
+is landing, not planted (counting only the horizontal speed, as before, took
+every landing's last 30 mm for a planted foot above the floor, which no
+continuous target can avoid; `slip_mm_s` stays horizontal). Writes motion.json,
+motion.png (joint error over time) and motion_<clip>.png (target beside main at each
+method's worst moment).
 """
 
 from __future__ import annotations
@@ -49,7 +53,7 @@ Array = npt.NDArray[np.float64]
 
 METHODS = (Method.PLIANT, Method.PD_STRONG)
 STANCE_HEIGHT = 0.03  # [m] a target sole below this is on the floor
-STANCE_SPEED = 0.25  # [m/s] a target foot slower than this (horizontally) is planted
+STANCE_SPEED = 0.25  # [m/s] a target foot slower than this (in 3-D) is planted
 FEET = ("leftFoot", "rightFoot")
 SOLE_GEOMS = {"leftFoot": ("leftFoot", "leftToes"), "rightFoot": ("rightFoot", "rightToes")}
 MOCAP = Path("../shared/mocap")
@@ -162,14 +166,16 @@ def run_source(
     wall = 0.0
     for _ in range(n):
         t0 = time.perf_counter()
-        tracking = drv.tracking_qpos
         cmd = drv.next()
         sim.set_command(
             1, Command.check(avatar, cmd.target, cmd.torque, cmd.k_stiff, cmd.target_velocity)
         )
-        main_q = sim.qpos(1)
         sim.step()
         wall += time.perf_counter() - t0
+        # the state each command led to, against that command's target: read before the
+        # step, the avatar was one step (2 ms) behind its target in every figure
+        main_q = sim.qpos(1)
+        tracking = drv.tracking_qpos
         if cmd.clamped:  # the tracking torque, before the driver clamps it as the server does
             tr.clamped += 1
         tr.target.append(cmd.target)
@@ -210,9 +216,10 @@ def _metrics(avatar: AvatarModel, tr: Trace, h: float) -> dict[str, Any]:
         out["fidelity_rad_rms"] = float(np.sqrt(np.mean(diff**2)))
     ts, ms = np.array(tr.target_soles), np.array(tr.main_soles)  # (n, 2)
     tf, mf = np.array(tr.target_feet), np.array(tr.main_feet)  # (n, 2, 3)
-    t_speed = np.linalg.norm(np.gradient(tf[:, :, :2], h, axis=0), axis=2)  # (n, 2)
+    t_vel = np.gradient(tf, h, axis=0)  # (n, 2, 3)
+    t_speed = np.linalg.norm(t_vel[:, :, :2], axis=2)  # (n, 2) horizontal
     m_speed = np.linalg.norm(np.gradient(mf[:, :, :2], h, axis=0), axis=2)
-    planted = (ts < STANCE_HEIGHT) & (t_speed < STANCE_SPEED)
+    planted = (ts < STANCE_HEIGHT) & (np.linalg.norm(t_vel, axis=2) < STANCE_SPEED)
     out["planted_fraction"] = float(planted.mean())
     if planted.any():
         out["sole_min_mm"] = float(1e3 * ts[planted].min())
