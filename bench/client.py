@@ -95,6 +95,21 @@ class _TimedSource:
     def frame_pose(self, k: int) -> Pose:
         return self._timed(lambda: self._source.frame_pose(k))
 
+    def __getattr__(self, name: str) -> Any:
+        """`frame_qpos` where the source has it (three-point), timed as input."""
+        if name != "frame_qpos" or not hasattr(self._source, "frame_qpos"):
+            raise AttributeError(name)
+        read = self._source.frame_qpos
+
+        def frame_qpos(k: int) -> Any:
+            t = time.perf_counter()
+            q = read(k)
+            self._split.input += time.perf_counter() - t
+            self.poses += 1
+            return q
+
+        return frame_qpos
+
     @property
     def frame_period(self) -> float:
         return float(self._source.frame_period)

@@ -82,7 +82,8 @@ class TargetStream:
     changed) is not converted again; its stance comes from the pose before
     it, its drops ramp causally. `per_step=True` samples a framed source at
     every step too (the reference the framed path is tested against, with
-    `plant=False`).
+    `plant=False`). A framed source with `frame_qpos(k)` (joint coordinates of frame k,
+    as three-point's IK solves them) is read through it: no Euler round trip.
     """
 
     def __init__(
@@ -187,10 +188,14 @@ class TargetStream:
         q = self._frames.get(k)
         if q is None:
             assert self.framed is not None
-            near = self._frames.get(k - 1)
-            if near is None:
-                near = self._frames.get(k + 1)
-            q = self._convert(self.framed.frame_pose(k), near)
+            direct = getattr(self.framed, "frame_qpos", None)
+            if direct is not None:  # joint coordinates already (three-point's IK)
+                q = np.array(direct(k), dtype=np.float64)
+            else:
+                near = self._frames.get(k - 1)
+                if near is None:
+                    near = self._frames.get(k + 1)
+                q = self._convert(self.framed.frame_pose(k), near)
             self._frames.put(k, q)
         return q
 

@@ -98,7 +98,7 @@ class ThreePointIK:
         eye_offset: tuple[float, float, float] = (0.08, 0.0, 0.10),
         palm_fraction: float = 0.35,
         rate: float = 60.0,
-        iterations: int = 3,
+        iterations: int = 1,
         max_speed: float = 15.0,
         crouch_slack: float = 0.12,
         reach_slack: float = 0.05,
@@ -280,6 +280,10 @@ class ThreePointMotion:
 
     def frame_pose(self, k: int) -> Pose:
         return qpos_to_pose(self.avatar, self._tick(max(k, 0)))
+
+    def frame_qpos(self, k: int) -> Array:
+        """Joint targets (nv,) of tick k (what `TargetStream` reads: no Euler round trip)."""
+        return self._tick(max(k, 0)).copy()
 
 
 def scripted_three_point(kind: str, avatar: AvatarModel | None = None) -> ScriptedThreePoint:
