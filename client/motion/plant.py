@@ -6,16 +6,19 @@ other foot, planted too in the performer's motion, can hover up to 30 mm
 
 - **Stance** (`stance`): a foot whose sole (after the root shift) is below
   `STANCE_HEIGHT` and whose centre moves slower than `STANCE_SPEED`
-  horizontally is planted, as `pliant bench motion` counts it, a little wider.
+  horizontally is planted, as `pliant bench motion` counts it, a little wider;
+  so is a foot in the frames next to a stance (it lands a frame early and lifts
+  off a frame late) and between two stances less than `STANCE_GAP` apart.
 - **Drop** (`ramped_drops`): a planted foot is to come down by its sole
   height; around a stance the drop ramps at `RAMP_SPEED` at most, before the
   stance (a landing foot is brought down a little early) and after it (a foot
   that lifts off rises from the floor), so that the target stays continuous
   and a foot passes between the floor and its input height quickly.
-- **Leg** (`LegPlanter`): one damped least-squares step per leg on MuJoCo's
-  Jacobian of the foot (hip, knee and ankle hinges; the foot keeps its
-  orientation and its horizontal place) moves the foot down by its drop. A
-  step per input frame, not per tick: a full leg solve at every tick was
+- **Leg** (`LegPlanter`): damped least-squares steps (at most `ITERATIONS`)
+  per leg on MuJoCo's Jacobian of the foot's lowest corner (hip, knee and
+  ankle hinges; the corner keeps its horizontal place and the foot its
+  orientation as far as `ROTATION_WEIGHT` lets it) move the foot down by its
+  drop. Per input frame, not per tick: a full leg solve at every tick was
   tried and tripled the client's time.
 """
 
@@ -33,6 +36,7 @@ Array = npt.NDArray[np.float64]
 STANCE_HEIGHT = 0.035  # [m] a sole below this (after the root shift) may be planted
 STANCE_SPEED = 0.3  # [m/s] ... if its foot moves slower than this horizontally
 RAMP_SPEED = 0.5  # [m/s] fastest change of a foot's drop around a stance
+STANCE_GAP = 0.1  # [s] a foot off its stance for less than this stays planted
 DAMPING = 1e-4  # [m^2] of the damped least-squares steps
 ROTATION_WEIGHT = 0.2  # [m/rad] 1 rad of foot rotation costs as much as 0.2 m of slide
 ITERATIONS = 4  # steps per leg and input frame, at most

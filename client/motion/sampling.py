@@ -9,7 +9,14 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from pliant.client.motion.plant import RAMP_SPEED, STANCE_HEIGHT, LegPlanter, ramped_drops, stance
+from pliant.client.motion.plant import (
+    RAMP_SPEED,
+    STANCE_GAP,
+    STANCE_HEIGHT,
+    LegPlanter,
+    ramped_drops,
+    stance,
+)
 from pliant.client.motion.pose import FramedSource, MotionSource, Pose, catmull_rom_weights
 from pliant.client.motion.qpos_pose import pose_angles
 from pliant.client.motion.soles import FloorFit
@@ -106,12 +113,14 @@ class TargetStream:
             source if isinstance(source, FramedSource) and not per_step else None
         )
         self._reach = 0  # frames on each side whose stance reaches a frame's drops
+        self._gap = 0  # frames: stances closer than this are one
         if self.framed is not None:
             p = self.framed.frame_period
             if not (math.isfinite(p) and p > 0):
                 raise ValueError(f"frame period = {p!r} must be positive [s]")
             self._reach = math.ceil(STANCE_HEIGHT / RAMP_SPEED / p) if plant else 0
-        kept = max(_FRAMES_KEPT, 2 * self._reach + 10)
+            self._gap = max(2, math.ceil(STANCE_GAP / p)) if plant else 0
+        kept = max(_FRAMES_KEPT, 2 * (self._reach + self._gap) + 10)
         self._frames = _Cache(kept)  # input frame -> unclamped q (nv,)
         self._fitted = _Cache(kept)  # input frame -> _Fitted
         self._stances = _Cache(kept)  # input frame -> (2,) planted feet
@@ -222,10 +231,17 @@ class TargetStream:
     def _goal(self, k: int) -> Array:
         """(2,) the drop frame k wants [m]: a foot planted at k or at a frame next to it
         (landing or lifting off: it reaches the floor a frame early, leaves it a frame
-        late) comes down to the floor, another not at all."""
+        late), or between two stances less than `STANCE_GAP` apart (a foot hovering
+        about `STANCE_HEIGHT` would otherwise bob up and down), comes down to the floor,
+        another not at all."""
         g = self._goals.get(k)
         if g is None:
             near = self._stance(k - 1) | self._stance(k) | self._stance(k + 1)
+            g = self._gap
+            if g > 0 and not near.all():  # a lift shorter than STANCE_GAP is no lift
+                before = np.any([self._stance(k - j) for j in range(2, g + 1)], axis=0)
+                after = np.any([self._stance(k + j) for j in range(2, g + 1)], axis=0)
+                near = near | (before & after)
             g = np.where(near, np.maximum(self._fit_frame(k).soles - CLEARANCE, 0.0), 0.0)
             self._goals.put(k, g)
         return g

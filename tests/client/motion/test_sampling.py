@@ -85,7 +85,9 @@ def test_a_framed_source_is_converted_once_per_frame(avatar: AvatarModel) -> Non
     assert len(src.frames) == len(set(src.frames))  # each frame read once
     # and 2 before, 3 after, plus on each side the frames whose stance (from the speeds of
     # the frames next to them) reaches the planted feet's drops
-    assert len(src.frames) <= n * TIMESTEP / clip.frame_time + 5 + 2 * (stream._reach + 2)
+    assert len(src.frames) <= n * TIMESTEP / clip.frame_time + 5 + 2 * (
+        stream._reach + stream._gap + 2
+    )
 
 
 def test_a_looping_clip_crosses_its_seam_without_a_jump(avatar: AvatarModel) -> None:
