@@ -77,14 +77,10 @@ def test_an_honest_client_that_stalls_is_held_then_decays_without_a_reset(
     assert sim.resets == {}, sim.reset_reasons
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 15, not fixed: a stall past the hold and the decay (240-320 ms: PD alone "
-    "meanwhile) leaves the avatar off the client's tracking state; about 150 ticks after "
-    "it, in the punch's fast end (2.1 s into the clip; the same with a stream of 3 loops, "
-    "so not the replay's wrap), the feedforward spins the light neck past MAX_SPEED "
-    "(too_fast). 2 of 84 single stalls of 240-600 ms at offsets spread over the loop",
-)
+# Was a strict xfail (issue 15): these two stalls past the hold and the decay reset the
+# avatar (too_fast: the feedforward spun the light neck past MAX_SPEED about 150 ticks
+# later, in the punch's fast end). Both pass since the punch's planted feet (branch
+# `feet`: its legs put on the floor) changed its targets; the cause is not shown fixed.
 @pytest.mark.parametrize("stall", [(824, 120), (771, 160)])
 def test_an_honest_client_that_stalls_past_the_decay_recovers_without_a_reset(
     avatar: AvatarModel, punch: UpstreamStream, stall: tuple[int, int]
