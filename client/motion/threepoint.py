@@ -53,6 +53,10 @@ __all__ = [
 
 Array = npt.NDArray[np.float64]
 LEG_BONES = ("UpperLeg", "LowerLeg", "Foot", "Toes")
+#: IK solutions kept: a warm-started solve depends on the one before it, so a tick solved
+#: again after it left the cache could differ; `TargetStream` reads up to 2 ticks back
+#: and about 8 ahead of its step (the feet's stance, `plant`).
+_TICKS_KEPT = 32
 
 
 @dataclass(frozen=True)
@@ -94,7 +98,7 @@ class ThreePointIK:
         eye_offset: tuple[float, float, float] = (0.08, 0.0, 0.10),
         palm_fraction: float = 0.35,
         rate: float = 60.0,
-        iterations: int = 3,
+        iterations: int = 1,
         max_speed: float = 15.0,
         crouch_slack: float = 0.12,
         reach_slack: float = 0.05,
@@ -250,7 +254,7 @@ class ThreePointMotion:
         q = self._cache.get(k)
         if q is None:
             q = self.ik.solve(self.samples(k / self.rate))
-            if len(self._cache) >= 8:
+            if len(self._cache) >= _TICKS_KEPT:
                 self._cache.pop(next(iter(self._cache)))
             self._cache[k] = q
         return q
@@ -276,6 +280,10 @@ class ThreePointMotion:
 
     def frame_pose(self, k: int) -> Pose:
         return qpos_to_pose(self.avatar, self._tick(max(k, 0)))
+
+    def frame_qpos(self, k: int) -> Array:
+        """Joint targets (nv,) of tick k (what `TargetStream` reads: no Euler round trip)."""
+        return self._tick(max(k, 0)).copy()
 
 
 def scripted_three_point(kind: str, avatar: AvatarModel | None = None) -> ScriptedThreePoint:
