@@ -35,19 +35,31 @@ from typing import Any
 import mujoco
 
 from pliant.bench.server_joins import JOIN_EVENTS, JOIN_HOLD_S, JOIN_ROOM, joins
+from pliant.bench.server_rooms import MODES, ROOM_AVATARS, ROOM_COUNTS, ROOM_SECONDS, rooms
 from pliant.bench.server_steps import measure, record_path
 from pliant.bench.server_workload import prepare
 from pliant.server.simulation import MainSimulation
 from pliant.shared.avatar import TIMESTEP, build_avatar
 from pliant.shared.room.scene import Scene
 
-__all__ = ["AVATARS", "JOIN_EVENTS", "QUICK_AVATARS", "SCENARIOS", "plot", "run"]
+__all__ = [
+    "AVATARS",
+    "JOIN_EVENTS",
+    "QUICK_AVATARS",
+    "ROOM_COUNTS",
+    "SCENARIOS",
+    "plot",
+    "plot_rooms",
+    "run",
+]
 
 AVATARS = (1, 4, 8, 16, 32)
 QUICK_AVATARS = (1, 4, 8)
 SCENARIOS = ("pairs", "crowd")
 STEPS = 2000  # timed ticks per run (4 s of simulated time at 2 ms)
 QUICK_STEPS = 300
+QUICK_ROOM_COUNTS = (1, 2)
+QUICK_ROOM_SECONDS = 0.5
 
 
 def solver_settings(model: mujoco.MjModel) -> dict[str, Any]:
@@ -76,12 +88,19 @@ def run(
     join_events: int = JOIN_EVENTS,
     join_room: int = JOIN_ROOM,
     join_hold_s: float = JOIN_HOLD_S,
+    room_counts: Sequence[int] | None = None,
+    room_avatars: int = ROOM_AVATARS,
+    room_seconds: float | None = None,
+    room_modes: Sequence[str] = MODES,
     log: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """The whole benchmark; writes out_dir/server.json and out_dir/server.png.
+    """The whole benchmark; writes out_dir/server.json, out_dir/server.png and (with
+    rooms) out_dir/server-rooms.png.
 
     quick: N = 1, 4, 8 and QUICK_STEPS ticks (unless avatars / steps say otherwise).
     join_events: join/leave cycles of the joins test (0 skips it; "joins" is then null).
+    room_counts: rooms side by side of the rooms-per-machine curve (`server_rooms`; ()
+        skips it: "rooms" is then null), each of `pairs` room_avatars, for room_seconds.
     """
     ns = tuple(avatars) if avatars else (QUICK_AVATARS if quick else AVATARS)
     steps = steps or (QUICK_STEPS if quick else STEPS)
@@ -103,10 +122,27 @@ def run(
     join = None
     if join_events > 0:
         join = joins(w, base=join_room, events=join_events, hold_s=join_hold_s)
+    counts = (
+        tuple(room_counts)
+        if room_counts is not None
+        else (QUICK_ROOM_COUNTS if quick else ROOM_COUNTS)
+    )
+    curve = None
+    if counts:
+        secs = room_seconds or (QUICK_ROOM_SECONDS if quick else ROOM_SECONDS)
+        curve = rooms(w, counts, room_avatars, secs, room_modes)
+        if log is not None:
+            for r in curve:
+                log(
+                    f"rooms {r['mode']:<9} {r['rooms']}: {r['avatar_steps_per_s']:7.0f} "
+                    f"avatar-steps/s ({r['throughput_ratio']:.2f}x one room's), "
+                    f"{r['cores_used']:.2f} cores used"
+                )
     records = record_path(w.avatar)
     report: dict[str, Any] = {
         "runs": runs,
         "joins": join,
+        "rooms": curve,
         "records": records,
         "timestep": w.h,
         "tracking_us_per_step": w.tracking_us_per_step(),
@@ -116,6 +152,8 @@ def run(
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "server.json").write_text(json.dumps(report, indent=2))
     plot(out_dir / "server.png", runs)
+    if curve:
+        plot_rooms(out_dir / "server-rooms.png", curve)
     return report
 
 
@@ -158,6 +196,38 @@ def plot(path: Path, runs: Sequence[dict[str, Any]]) -> None:
     h = runs[0].get("timestep", TIMESTEP) if runs else TIMESTEP
     ax.set_title(f"Main simulation step, PLIANT, {1e3 * h:g} ms step, {_cpus()} CPUs")
     ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_rooms(path: Path, curve: Sequence[dict[str, Any]]) -> None:
+    """The rooms-per-machine curve: throughput over one room's vs rooms, per mode, with
+    the cores' line (min(rooms, CPUs))."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.0, 4.0))
+    for i, mode in enumerate(dict.fromkeys(r["mode"] for r in curve)):
+        rs = sorted((r for r in curve if r["mode"] == mode), key=lambda r: r["rooms"])
+        label = "rooms on threads of one process" if mode == "threads" else f"rooms in {mode}"
+        ax.plot(
+            [r["rooms"] for r in rs],
+            [r["throughput_ratio"] for r in rs],
+            "o-",
+            color=f"C{i}",
+            label=label,
+        )
+    ks = sorted({r["rooms"] for r in curve})
+    ax.plot(ks, [min(k, _cpus()) for k in ks], ":", color="k", lw=1, label="one core per room")
+    ax.set_xticks(ks, [str(k) for k in ks])
+    ax.set_xlabel(f"rooms of {curve[0]['avatars_per_room']} avatars (pairs) at once")
+    ax.set_ylabel("avatar-steps per second / one room's")
+    ax.set_title(f"Rooms over cores, {_cpus()} CPUs")
+    ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -23,6 +23,14 @@ def register(bench_subparsers: Any) -> None:
     )
     p.add_argument("--timestep", type=float, default=None, help="physics step [s] (default 2 ms)")
     p.add_argument("--joins", type=int, default=None, help="join/leave cycles (0: skip)")
+    p.add_argument(
+        "--rooms",
+        type=int,
+        nargs="*",
+        default=None,
+        help="rooms side by side for the rooms-per-machine curve, e.g. 1 2 3 4 (none: skip)",
+    )
+    p.add_argument("--room-seconds", type=float, default=None, help="[s] per rooms measurement")
     p.set_defaults(run=_run)
 
 
@@ -34,6 +42,10 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError("--avatars must be between 1 and 64")
     if args.steps is not None and args.steps < 10:
         raise ConfigError("--steps must be at least 10")
+    if args.rooms is not None and any(k < 1 or k > 16 for k in args.rooms):
+        raise ConfigError("--rooms must be between 1 and 16")
+    if args.room_seconds is not None and not 0.1 <= args.room_seconds <= 60:
+        raise ConfigError("--room-seconds must be between 0.1 and 60")
     report = run(
         args.out,
         quick=args.quick,
@@ -42,6 +54,8 @@ def _run(args: argparse.Namespace) -> int:
         scenarios=args.scenarios or SCENARIOS,
         timestep=args.timestep or TIMESTEP,
         join_events=JOIN_EVENTS if args.joins is None else args.joins,
+        room_counts=args.rooms,
+        room_seconds=args.room_seconds,
         log=print,
     )
     print()
@@ -73,6 +87,12 @@ def _run(args: argparse.Namespace) -> int:
             f"\n       a loop doing nothing on the same schedule: "
             f"{j['floor_ticks_late_over_one_step']}, worst "
             f"{j['floor_max_lateness_steps']:.2f} steps"
+        )
+    for r in report["rooms"] or []:
+        print(
+            f"rooms: {r['rooms']} on {r['mode']:<9} {r['throughput_ratio']:.2f}x one room's "
+            f"avatar-steps/s, {r['cores_used']:.2f} cores used, GIL share of a tick "
+            f"{r['gil_fraction']:.2f} (bound {r['bound']:.2f}x)"
         )
     rec = report["records"]
     print(

@@ -32,6 +32,9 @@ def report(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Pa
         join_events=2,
         join_room=2,
         join_hold_s=0.05,
+        room_counts=(1, 2),
+        room_avatars=2,
+        room_seconds=0.2,
     )
     return rep, out
 
@@ -40,6 +43,38 @@ def test_writes_the_json_it_returns_and_a_plot(report: tuple[dict[str, Any], Pat
     rep, out = report
     assert json.loads((out / "server.json").read_text()) == json.loads(json.dumps(rep))
     assert (out / "server.png").stat().st_size > 1000
+
+
+def test_rooms_side_by_side_on_threads_and_in_processes(
+    report: tuple[dict[str, Any], Path],
+) -> None:
+    """The rooms-per-machine curve: every room ticked, each mode's ratio over its own one room."""
+    rep, out = report
+    curve = rep["rooms"]
+    assert [(r["mode"], r["rooms"]) for r in curve] == [
+        ("threads", 1),
+        ("threads", 2),
+        ("processes", 1),
+        ("processes", 2),
+    ]
+    for r in curve:
+        assert len(r["ticks"]) == r["rooms"] and all(t > 0 for t in r["ticks"])
+        # each room ticked for at least `seconds` of wall time
+        bound = r["avatars_per_room"] * sum(r["ticks"]) / r["seconds"]
+        assert 0 < r["avatar_steps_per_s"] <= bound
+        assert 0.0 < r["gil_fraction"] < 1.0
+        assert 0.0 < r["mj_step_us"] < r["tick_us"]
+        assert 0.0 < r["cores_used"] <= r["rooms"] * 1.05
+        assert 1.0 <= r["bound"] <= r["rooms"]
+    singles = [r for r in curve if r["rooms"] == 1]
+    assert [r["throughput_ratio"] for r in singles] == [1.0, 1.0]
+    two = {r["mode"]: r for r in curve if r["rooms"] == 2}
+    for mode, r in two.items():
+        one = next(s for s in singles if s["mode"] == mode)
+        assert r["throughput_ratio"] == pytest.approx(
+            r["avatar_steps_per_s"] / one["avatar_steps_per_s"]
+        )
+    assert (out / "server-rooms.png").stat().st_size > 1000
 
 
 def test_one_run_per_scenario_and_room_size(report: tuple[dict[str, Any], Path]) -> None:
