@@ -36,6 +36,7 @@ import mujoco
 
 from pliant.bench.server_joins import JOIN_EVENTS, JOIN_HOLD_S, JOIN_ROOM, joins
 from pliant.bench.server_rooms import MODES, ROOM_AVATARS, ROOM_COUNTS, ROOM_SECONDS, rooms
+from pliant.bench.server_slots import SLOT_BASE, SLOT_COUNTS, slots
 from pliant.bench.server_steps import measure, record_path
 from pliant.bench.server_workload import prepare
 from pliant.server.simulation import MainSimulation
@@ -92,6 +93,8 @@ def run(
     room_avatars: int = ROOM_AVATARS,
     room_seconds: float | None = None,
     room_modes: Sequence[str] = MODES,
+    slot_counts: Sequence[int] = SLOT_COUNTS,
+    slot_base: int = SLOT_BASE,
     log: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """The whole benchmark; writes out_dir/server.json, out_dir/server.png and (with
@@ -101,6 +104,8 @@ def run(
     join_events: join/leave cycles of the joins test (0 skips it; "joins" is then null).
     room_counts: rooms side by side of the rooms-per-machine curve (`server_rooms`; ()
         skips it: "rooms" is then null), each of `pairs` room_avatars, for room_seconds.
+    slot_counts: empty slots beside `slot_base` avatars in the sleeping-slots prototype
+        (`server_slots`; () skips it: "slots" is then null).
     """
     ns = tuple(avatars) if avatars else (QUICK_AVATARS if quick else AVATARS)
     steps = steps or (QUICK_STEPS if quick else STEPS)
@@ -138,11 +143,22 @@ def run(
                     f"avatar-steps/s ({r['throughput_ratio']:.2f}x one room's), "
                     f"{r['cores_used']:.2f} cores used"
                 )
+    proto = None
+    if slot_counts:
+        quick_slots = {"ticks": 50, "repeats": 2, "joins": 2} if quick else {}
+        proto = slots(w, slot_base, slot_counts, **quick_slots)
+        if log is not None:
+            for c in proto["step"]:
+                log(
+                    f"slots: {c['config']:<32} tick {c['tick_us']:6.0f} us "
+                    f"({c['ratio_to_today']:.2f}x today's)"
+                )
     records = record_path(w.avatar)
     report: dict[str, Any] = {
         "runs": runs,
         "joins": join,
         "rooms": curve,
+        "slots": proto,
         "records": records,
         "timestep": w.h,
         "tracking_us_per_step": w.tracking_us_per_step(),

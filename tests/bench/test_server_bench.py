@@ -35,6 +35,8 @@ def report(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Pa
         room_counts=(1, 2),
         room_avatars=2,
         room_seconds=0.2,
+        slot_counts=(2,),
+        slot_base=2,
     )
     return rep, out
 
@@ -75,6 +77,25 @@ def test_rooms_side_by_side_on_threads_and_in_processes(
             r["avatar_steps_per_s"] / one["avatar_steps_per_s"]
         )
     assert (out / "server-rooms.png").stat().st_size > 1000
+
+
+def test_a_join_written_into_a_sleeping_slot_is_the_recompiled_avatar(
+    report: tuple[dict[str, Any], Path],
+) -> None:
+    """The sleeping-slots prototype: the slot's rows and the joiner's motion are those a
+    recompile gives, the empty slots sleep, and each configuration's tick is timed."""
+    p = report[0]["slots"]
+    c = p["check"]
+    assert c["same_topology"] and c["joiner_awake"]
+    assert c["fields_max_rel_diff"] < 1e-9  # compiled in other rooms: rounding at most
+    assert c["qpos_max_abs_diff_after_steps"] < 1e-9
+    configs = {s["config"]: s for s in p["step"]}
+    assert configs["islands off, no slots (today)"]["ratio_to_today"] == 1.0
+    asleep = configs["islands on, 2 slots asleep"]
+    assert asleep["trees"] == asleep["trees_awake"] + 2  # both empty slots asleep
+    assert all(_positive(s["tick_us"]) for s in p["step"])
+    for k in ("join_tick_us", "lone_compile_ms", "today_swap_us", "today_plan_ms"):
+        assert 0 < p["join"][k]["mean"] <= p["join"][k]["max"]
 
 
 def test_one_run_per_scenario_and_room_size(report: tuple[dict[str, Any], Path]) -> None:
