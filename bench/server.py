@@ -104,7 +104,7 @@ def run(
     join_events: join/leave cycles of the joins test (0 skips it; "joins" is then null).
     room_counts: rooms side by side of the rooms-per-machine curve (`server_rooms`; ()
         skips it: "rooms" is then null), each of `pairs` room_avatars, for room_seconds.
-    slot_counts: empty slots beside `slot_base` avatars in the sleeping-slots prototype
+    slot_counts: empty slots beside `slot_base` avatars, for what they cost the step
         (`server_slots`; () skips it: "slots" is then null).
     """
     ns = tuple(avatars) if avatars else (QUICK_AVATARS if quick else AVATARS)
@@ -124,9 +124,13 @@ def run(
                     f"({r['realtime_factor']:5.2f}x), tick {r['tick_us_per_step']:6.0f} us, "
                     f"late p99 {r['lateness_ms']['p99']:.2f} ms"
                 )
-    join = None
+    join = join_slots = None
     if join_events > 0:
         join = joins(w, base=join_room, events=join_events, hold_s=join_hold_s)
+        # the same with the room compiled once with a slot for everyone (written in place)
+        join_slots = joins(
+            w, base=join_room, events=join_events, hold_s=join_hold_s, avatar_slots=join_room + 1
+        )
     counts = (
         tuple(room_counts)
         if room_counts is not None
@@ -145,8 +149,7 @@ def run(
                 )
     proto = None
     if slot_counts:
-        quick_slots = {"ticks": 50, "repeats": 2, "joins": 2} if quick else {}
-        proto = slots(w, slot_base, slot_counts, **quick_slots)
+        proto = slots(w, slot_base, slot_counts, *((50, 2) if quick else ()))
         if log is not None:
             for c in proto["step"]:
                 log(
@@ -157,6 +160,7 @@ def run(
     report: dict[str, Any] = {
         "runs": runs,
         "joins": join,
+        "joins_slots": join_slots,
         "rooms": curve,
         "slots": proto,
         "records": records,

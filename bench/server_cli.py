@@ -71,12 +71,16 @@ def _run(args: argparse.Namespace) -> int:
             f"{late['p50']:>10.2f}{late['p99']:>8.2f}{late['max']:>10.2f}"
             f"{r['contacts_mean']:>10.1f}{r['resets']:>8}"
         )
-    j = report["joins"]
-    if j is not None:
+    for key, what in (("joins", "recompiled"), ("joins_slots", "into slots")):
+        j = report[key]
+        if j is None:
+            continue
         print(
-            f"\njoins: {j['joins']} joins and leaves in a room of {j['room_avatars']}: worst tick "
+            f"\njoins ({what}): {j['joins']} joins and leaves in a room of "
+            f"{j['room_avatars']}: worst tick "
             f"{j['max_lateness_steps']:.2f} steps late ({j['lateness_ms']['max']:.2f} ms); "
-            f"a join {j['join_ms']['max']:.0f} ms at most, swap {j['swap_ms']['max']:.1f} ms max"
+            f"a join {j['join_ms']['max']:.0f} ms at most, on the tick thread "
+            f"{j['join_tick_us']['mean']:.0f} us mean, {j['join_tick_us']['max']:.0f} us max"
             f"\n       ticks over one step late: {j['ticks_late_over_one_step']} of "
             f"{j['timed_ticks']}; the room alone, as long: "
             f"{j['control_ticks_late_over_one_step']}, worst "

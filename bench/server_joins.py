@@ -80,8 +80,12 @@ def joins(
     base: int = JOIN_ROOM,
     events: int = JOIN_EVENTS,
     hold_s: float = JOIN_HOLD_S,
+    avatar_slots: int = 0,
 ) -> dict[str, Any]:
     """Players join and leave a running `Room`, the server's own (no network).
+
+    avatar_slots: the room's empty avatar slots (`Room`'s `avatar_slots`; 0: every
+    join and leave recompiles the room, as the server's rooms do by default).
 
     The room holds `base` players in `pairs` whose clients send their recorded
     commands as Upstream batches (BATCH records, ROOM_FEED_AHEAD steps ahead of
@@ -98,14 +102,25 @@ def joins(
     joiner = Slot(slots[base].entry, "stance")
     slots = slots[:base]
     spawns = [s.entry.placement for s in slots] + [joiner.entry.placement]
-    room = Room("bench-joins", Scene("bench"), RoomConfig(timestep=h), spawns=spawns)
+    room = Room(
+        "bench-joins",
+        Scene("bench"),
+        RoomConfig(timestep=h),
+        spawns=spawns,
+        avatar_slots=avatar_slots,
+    )
     ticks: list[Tick] = []
     swaps: list[int] = []  # indices of the ticks that installed a membership change
     recording = threading.Event()
     model = [room.sim.room]
 
+    recompiles = 0  # swaps that installed a new MjModel (not a slot written in place)
+
     def swapped(index: int) -> None:  # after the room's own before_tick: its swaps made
+        nonlocal recompiles
         if room.sim.room is not model[0]:
+            if recording.is_set() and room.sim.model is not model[0].model:
+                recompiles += 1
             model[0] = room.sim.room
             swaps.append(index)
 
@@ -197,6 +212,10 @@ def joins(
         "leaves": events,
         "join_ms": {"mean": 1e3 * float(np.mean(join_s)), "max": 1e3 * max(join_s)},
         "swap_ms": {"mean": 1e3 * float(np.mean(swap_s)), "max": 1e3 * max(swap_s)},
+        # what a join or leave costs the tick thread: its tick's time before the step
+        "join_tick_us": {"mean": 1e6 * float(np.mean(swap_s)), "max": 1e6 * max(swap_s)},
+        "avatar_slots": avatar_slots,
+        "recompiles": recompiles,
         "ticks": len(ticks),
         "resets": sum(room.sim.resets.values()),
         "physics_realtime": bool(room.metrics.physics_realtime),

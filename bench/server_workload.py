@@ -106,13 +106,16 @@ def build_room(
     scripts: dict[str, Script],
     h: float,
     configure: Callable[[RoomModel], None] | None = None,
+    avatar_slots: int = 0,
 ) -> MainSimulation:
     """A main simulation holding every slot's avatar, each where its first command starts.
 
     configure: called on the compiled room before it is installed (e.g. to
     try other solver settings on `room.model.opt`).
+    avatar_slots: the simulation's capacity in avatar slots (`MainSimulation`'s
+    `slots`): those the avatars do not take stay empty, asleep.
     """
-    sim = MainSimulation(Scene("bench"), h)
+    sim = MainSimulation(Scene("bench"), h, slots=avatar_slots)
     room = sim.plan(add=[s.entry for s in slots])
     if configure is not None:
         configure(room)

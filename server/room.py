@@ -90,14 +90,18 @@ class Room:
         clock: Clock = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
         realtime_slots: RealtimeSlots = REALTIME_SLOTS,
+        avatar_slots: int = 0,
     ) -> None:
         """realtime_slots: how many rooms' physics threads may run real-time at once
-        (shared by the process's rooms unless a test gives a room its own)."""
+        (shared by the process's rooms unless a test gives a room its own).
+        avatar_slots: compile the room once with this many empty avatar slots, so that
+        joins and leaves of the default avatar's topology are written in place, not
+        recompiled (`MainSimulation`'s `slots`; 0, the default: every change recompiles)."""
         self.name = name
         self._realtime_slots = realtime_slots
         self.config = config or RoomConfig()
         self.scene = scene
-        self.sim = MainSimulation(scene, self.config.timestep)
+        self.sim = MainSimulation(scene, self.config.timestep, slots=avatar_slots)
         self.idle = IdleGate()  # the physics thread lends its sleeps to the compile thread
         self.spawns = spawns or default_spawns()
         self.metrics = RoomMetrics()

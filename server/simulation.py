@@ -24,6 +24,7 @@ others keep their state. Each reset is counted by player and reason (`reset_reas
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 
@@ -31,7 +32,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
-from pliant.shared.avatar import TIMESTEP, AvatarModel
+from pliant.shared.avatar import TIMESTEP, AvatarModel, build_avatar
 from pliant.shared.config import UNIT_K_STIFF, KStiff, Method, check_k_stiff
 from pliant.shared.control.servo import set_servo_gains
 from pliant.shared.errors import ConfigError
@@ -40,11 +41,14 @@ from pliant.shared.protocol.jitter import Record
 from pliant.shared.room.model import (
     AvatarEntry,
     AvatarIndex,
+    Placement,
     RoomModel,
+    SlotChange,
     carry_map,
     compile_room,
 )
 from pliant.shared.room.scene import Scene
+from pliant.shared.room.slots import SLOT_ID0, park_place, same_topology, write
 
 Array = npt.NDArray[np.float64]
 
@@ -131,12 +135,29 @@ def _finite(x: Array, n: int, what: str) -> Array:
 
 
 class MainSimulation:
-    """Owns a room's MjModel/MjData and steps it."""
+    """Owns a room's MjModel/MjData and steps it.
 
-    def __init__(self, scene: Scene | None = None, timestep: float = TIMESTEP) -> None:
+    slots: empty avatar slots of `slot_avatar`'s topology (default: the default
+    avatar) to compile the room with (see `pliant.shared.room.slots`): a join of that
+    topology, or a leave, is then written into a slot in place (`plan` compiles the
+    avatar alone; `swap` writes it) instead of recompiling the room. 0: every join
+    and leave recompiles (the default). Other joins, and joins past the slots,
+    recompile the room, keeping as many empty slots as it had room for."""
+
+    def __init__(
+        self,
+        scene: Scene | None = None,
+        timestep: float = TIMESTEP,
+        slots: int = 0,
+        slot_avatar: AvatarModel | None = None,
+    ) -> None:
         self.timestep = timestep
         self.scene = scene or Scene()
-        self.room = compile_room(self.scene, [], timestep)
+        if slots < 0:
+            raise ConfigError(f"slots must be 0 or more, got {slots}")
+        self.slot_avatar = slot_avatar or (build_avatar() if slots else None)
+        self.capacity = slots  # avatars the room holds without recompiling
+        self.room = compile_room(self.scene, [], timestep, empty=self._empty(slots, set()))
         assert self.room.data is not None  # compile_room allocates it
         self.data = self.room.data
         self.commands: dict[int, Command] = {}
@@ -158,6 +179,21 @@ class MainSimulation:
     def entries(self) -> list[AvatarEntry]:
         return [a.entry for a in self.room.avatars.values()]
 
+    def _empty(self, n: int, taken: set[int]) -> list[AvatarEntry]:
+        """Entries of n empty slots, at park places no slot in `taken` holds."""
+        if n <= 0 or self.slot_avatar is None:
+            return []
+        out: list[AvatarEntry] = []
+        k = 0
+        while len(out) < n:
+            if SLOT_ID0 + k not in taken:
+                x, y = park_place(k)
+                out.append(
+                    AvatarEntry(SLOT_ID0 + k, self.slot_avatar, Method.PLIANT, Placement(x, y))
+                )
+            k += 1
+        return out
+
     def plan(
         self,
         add: Iterable[AvatarEntry] = (),
@@ -165,7 +201,8 @@ class MainSimulation:
         wait_idle: Callable[[], object] | None = None,
     ) -> RoomModel:
         """Compile the room with these changes (call off the tick thread if you like;
-        `wait_idle` as in `compile_room`)."""
+        `wait_idle` as in `compile_room`). In a room with slots, one join or one leave
+        of the slots' topology compiles only that avatar (`RoomModel.change`)."""
         gone = set(remove)
         entries = [e for e in self.entries if e.player_id not in gone]
         new = list(add)
@@ -174,16 +211,76 @@ class MainSimulation:
             if e.player_id in ids:
                 raise ConfigError(f"player {e.player_id} is already in the room")
             ids.add(e.player_id)
-        room = compile_room(self.scene, entries + new, self.timestep, wait_idle=wait_idle)
+        written = self._plan_slot(new, gone, wait_idle)
+        if written is not None:
+            return written
+        empty = self._empty(self.capacity - len(entries) - len(new), set())
+        room = compile_room(
+            self.scene, entries + new, self.timestep, wait_idle=wait_idle, empty=empty
+        )
         return replace(room, carry=carry_map(self.room, room))
+
+    def _plan_slot(
+        self, new: list[AvatarEntry], gone: set[int], wait_idle: Callable[[], object] | None
+    ) -> RoomModel | None:
+        """A join into a free slot, or a leave that empties one; None: recompile."""
+        room, m = self.room, self.room.model
+        if self.slot_avatar is None or len(new) + len(gone) != 1:
+            return None
+        if new:
+            if not room.slots:
+                return None
+            e = new[0]
+            sid, slot = next(iter(room.slots.items()))
+            lone = compile_room(self.scene, [e], self.timestep, wait_idle=wait_idle)
+            src = lone.avatars[e.player_id]
+            a, b = slot.rows(m), src.rows(lone.model)
+            if not same_topology(m, a, lone.model, b):
+                return None
+            idx = replace(slot, entry=e, kp=src.kp, kv=src.kv)
+            avatars = {**room.avatars, e.player_id: idx}
+            slots = {k: v for k, v in room.slots.items() if k != sid}
+            owner = e.player_id
+            change = SlotChange(weakref.ref(room), a, lone, b, e.avatar.rest_qpos(), False)
+        else:
+            pid = next(iter(gone))
+            if pid not in room.avatars:
+                return None
+            (e,) = self._empty(1, set(room.slots))
+            lone = compile_room(self.scene, [e], self.timestep, wait_idle=wait_idle)
+            src = lone.avatars[e.player_id]
+            slot = room.avatars[pid]
+            a, b = slot.rows(m), src.rows(lone.model)
+            if not same_topology(m, a, lone.model, b):
+                return None
+            idx = replace(slot, entry=e, kp=src.kp, kv=src.kv)
+            avatars = {k: v for k, v in room.avatars.items() if k != pid}
+            slots = {**room.slots, e.player_id: idx}
+            owner = -1
+            change = SlotChange(weakref.ref(room), a, lone, b, e.avatar.rest_qpos(), True)
+        geom_player = room.geom_player.copy()
+        geom_player[slot.geoms] = owner
+        return replace(
+            room,
+            avatars=avatars,
+            slots=slots,
+            geom_player=geom_player,
+            data=None,
+            carry=None,
+            change=change,
+        )
 
     def swap(self, room: RoomModel) -> tuple[RoomModel, mujoco.MjData]:
         """Install a recompiled room at a tick boundary; state of everything that stays is kept.
 
         -> the room and data it replaced. Freeing them holds the GIL (about 0.5 ms
         at 12 avatars, timed by hand; the swap itself is `pliant bench server`'s
-        "swap_ms"): a physics thread hands them to a background thread to drop."""
+        "swap_ms"): a physics thread hands them to a background thread to drop.
+        A slot change (`room.change`) is written into the running model instead: the
+        data stays, and so does everyone else's state."""
         old, od = self.room, self.data
+        if room.change is not None:
+            return self._write_slot(room)
         carry = room.carry
         if carry is None or carry.base() is not old:  # planned against another room
             carry = carry_map(old, room)
@@ -203,6 +300,20 @@ class MainSimulation:
         self.commands = {pid: c for pid, c in self.commands.items() if pid in room.avatars}
         mujoco.mj_kinematics(room.model, nd)  # poses for readers; the next step does the rest
         return old, od
+
+    def _write_slot(self, room: RoomModel) -> tuple[RoomModel, mujoco.MjData]:
+        c = room.change
+        assert c is not None
+        old, d = self.room, self.data
+        if c.base() is not old:
+            raise ConfigError("this slot change was planned against another room")
+        write(old.model, d, c.slot, c.lone.model, c.source, c.rest, empty=c.empty)
+        self.room = replace(room, data=d, change=None)
+        self._roots = _root_slides_of(self.room)
+        self._k_applied = {}
+        self.commands = {pid: x for pid, x in self.commands.items() if pid in self.room.avatars}
+        mujoco.mj_kinematics(self.room.model, d)
+        return old, d
 
     def add_avatar(self, entry: AvatarEntry) -> AvatarIndex:
         self.swap(self.plan(add=[entry]))
@@ -416,5 +527,7 @@ class MainSimulation:
 def _root_slides_of(room: RoomModel) -> npt.NDArray[np.intp]:
     """qpos addresses of every avatar's three root slides in a compiled room."""
     starts = [idx.qpos.start for idx in room.avatars.values()]
+    if not starts:
+        return np.zeros(0, dtype=np.intp)
     out: npt.NDArray[np.intp] = (np.asarray(starts, dtype=np.intp)[:, None] + np.arange(3)).ravel()
     return out

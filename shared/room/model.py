@@ -23,7 +23,7 @@ import math
 import threading
 import weakref
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import mujoco
 import numpy as np
@@ -35,6 +35,7 @@ from pliant.shared.control.servo import set_servo_gains
 from pliant.shared.errors import ConfigError
 from pliant.shared.gains import avatar_gains
 from pliant.shared.room.scene import Scene, add_scene
+from pliant.shared.room.slots import SlotRows, park, rows
 from pliant.shared.rotations import quat_from_axis_angle
 
 Array = npt.NDArray[np.float64]
@@ -85,6 +86,32 @@ class AvatarIndex:
     kp: Array  # (nv,) method gains at k_stiff = 1
     kv: Array
 
+    def rows(self, model: mujoco.MjModel) -> SlotRows:
+        """Its rows in `model` (the one it indexes), for writing it in place."""
+        return rows(model, self.bodies, self.dofs, self.geoms, self.act, self.qpos)
+
+
+@dataclass(frozen=True)
+class SlotChange:
+    """A join or leave written into a slot of the running room instead of a recompile
+    (`MainSimulation.swap` applies it; see `pliant.shared.room.slots`).
+
+    Attributes:
+        base: the room it was planned against (weak).
+        slot: the slot's rows in that room's model.
+        lone: the avatar (a player's, or an empty slot's) compiled alone, at its place.
+        source: its rows in `lone.model`.
+        rest: (nq,) the pose it starts at.
+        empty: whether the slot becomes empty (a leave).
+    """
+
+    base: weakref.ref[RoomModel]
+    slot: SlotRows
+    lone: RoomModel
+    source: SlotRows
+    rest: Array
+    empty: bool
+
 
 @dataclass(frozen=True)
 class RoomModel:
@@ -99,6 +126,9 @@ class RoomModel:
     floor: int = 0  # geom id of the floor
 
     carry: StateMap | None = None  # from the room it was planned against (see `carry_map`)
+    #: empty avatar slots by slot id (`compile_room`'s `empty`); never in `avatars`
+    slots: dict[int, AvatarIndex] = field(default_factory=dict)
+    change: SlotChange | None = None  # a slot join or leave to write (instead of `carry`)
 
     def prop_address(self, name: str) -> tuple[int, int]:
         """A free prop's first qpos and qvel addresses (7 and 6 of them: its free joint)."""
@@ -251,20 +281,28 @@ def compile_room(
     timestep: float = TIMESTEP,
     solver: SolverSettings = SOLVER,
     wait_idle: Callable[[], object] | None = None,
+    empty: Iterable[AvatarEntry] = (),
 ) -> RoomModel:
     """Build and compile a room model. Pure: safe to call from any thread.
 
     wait_idle: called just before the one step that holds the GIL for long
         (allocating the MjData, about 1 ms at 12 avatars); a room's background
-        compile passes its physics thread's `IdleGate.wait`."""
+        compile passes its physics thread's `IdleGate.wait`.
+    empty: avatars of empty slots (ids from `slots.SLOT_ID0`, parked at
+        `slots.park_place`): compiled collision-free and asleep, at their rest pose
+        (`RoomModel.slots`); a room with slots solves islands apart (sleep needs it)."""
     check_range("timestep", timestep, 1e-4, 0.01)
     entries = list(entries)
-    xml, assets = room_xml(scene, entries, timestep, solver)
+    parked = list(empty)
+    if parked:
+        solver = replace(solver, islands=True)
+    xml, assets = room_xml(scene, entries + parked, timestep, solver)
     model = mujoco.MjModel.from_xml_string(xml, assets)
     avatars: dict[int, AvatarIndex] = {}
     geom_player = np.full(model.ngeom, -1, dtype=np.int64)
     geom_body = model.geom_bodyid
-    for n, e in enumerate(entries):
+    slots: dict[int, AvatarIndex] = {}
+    for n, e in enumerate(entries + parked):
         first = model.joint(e.prefix + e.avatar.dofs[0].name).id
         adr = int(model.jnt_qposadr[first])
         vadr = int(model.jnt_dofadr[first])
@@ -272,7 +310,8 @@ def compile_room(
         nb = len(e.avatar.bodies)
         geoms = np.flatnonzero((geom_body >= body0) & (geom_body < body0 + nb))
         gs = slice(int(geoms[0]), int(geoms[-1]) + 1)
-        geom_player[gs] = e.player_id
+        if n < len(entries):
+            geom_player[gs] = e.player_id
         model.geom_rgba[gs] = PALETTE[n % len(PALETTE)]
         own = model.geom_margin[gs]
         model.geom_margin[gs] = np.where(own == 0.0, AVATAR_CONTACT_MARGIN, own)
@@ -281,13 +320,22 @@ def compile_room(
         act = slice(a0, a0 + e.avatar.nv)
         qpos = slice(adr, adr + e.avatar.nv)
         dofs = slice(vadr, vadr + e.avatar.nv)
-        avatars[e.player_id] = AvatarIndex(e, qpos, dofs, act, slice(body0, body0 + nb), gs, kp, kv)
+        idx = AvatarIndex(e, qpos, dofs, act, slice(body0, body0 + nb), gs, kp, kv)
         set_servo_gains(model, act, kp, kv)
+        if n < len(entries):
+            avatars[e.player_id] = idx
+            continue
+        slots[e.player_id] = idx
+        park(model, idx.rows(model))
+        model.qpos0[qpos] = e.avatar.rest_qpos()  # its data starts there, asleep
+    if parked:
+        model.opt.enableflags |= int(mujoco.mjtEnableBit.mjENBL_SLEEP)  # before the data
     props = {p.name: int(model.body(f"prop/{p.name}").id) for p in scene.props if p.free}
     floor = int(model.geom("floor").id)
     if wait_idle is not None:
         wait_idle()
-    return RoomModel(model, scene, avatars, props, geom_player, mujoco.MjData(model), floor)
+    data = mujoco.MjData(model)
+    return RoomModel(model, scene, avatars, props, geom_player, data, floor, slots=slots)
 
 
 @dataclass(frozen=True)

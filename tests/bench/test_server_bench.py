@@ -79,23 +79,23 @@ def test_rooms_side_by_side_on_threads_and_in_processes(
     assert (out / "server-rooms.png").stat().st_size > 1000
 
 
-def test_a_join_written_into_a_sleeping_slot_is_the_recompiled_avatar(
+def test_empty_slots_asleep_beside_the_room_are_timed_against_todays(
     report: tuple[dict[str, Any], Path],
 ) -> None:
-    """The sleeping-slots prototype: the slot's rows and the joiner's motion are those a
-    recompile gives, the empty slots sleep, and each configuration's tick is timed."""
     p = report[0]["slots"]
-    c = p["check"]
-    assert c["same_topology"] and c["joiner_awake"]
-    assert c["fields_max_rel_diff"] < 1e-9  # compiled in other rooms: rounding at most
-    assert c["qpos_max_abs_diff_after_steps"] < 1e-9
     configs = {s["config"]: s for s in p["step"]}
+    assert list(configs) == [
+        "islands off, no slots (today)",
+        "islands on, no slots",
+        "islands on, 2 slots asleep",
+    ]
     assert configs["islands off, no slots (today)"]["ratio_to_today"] == 1.0
     asleep = configs["islands on, 2 slots asleep"]
     assert asleep["trees"] == asleep["trees_awake"] + 2  # both empty slots asleep
-    assert all(_positive(s["tick_us"]) for s in p["step"])
-    for k in ("join_tick_us", "lone_compile_ms", "today_swap_us", "today_plan_ms"):
-        assert 0 < p["join"][k]["mean"] <= p["join"][k]["max"]
+    for s in p["step"]:
+        assert _positive(s["tick_us"])
+        lo, hi = s["ratio_range"]
+        assert 0 < lo <= s["ratio_to_today"] <= hi
 
 
 def test_one_run_per_scenario_and_room_size(report: tuple[dict[str, Any], Path]) -> None:
@@ -158,6 +158,19 @@ def test_joins_report_the_worst_lateness_in_steps(report: tuple[dict[str, Any], 
     assert 0 <= floor["p50"] <= floor["p99"] <= floor["max"]
     assert j["floor_max_lateness_steps"] == pytest.approx(floor["max"] / 1e3 / rep["timestep"])
     assert j["timed_ticks"] > 0
+
+
+def test_joins_into_slots_compile_no_room_and_are_timed_as_todays(
+    report: tuple[dict[str, Any], Path],
+) -> None:
+    rep, _ = report
+    today, slots = rep["joins"], rep["joins_slots"]
+    assert today["avatar_slots"] == 0 and today["recompiles"] == 4  # 2 joins, 2 leaves
+    assert slots["avatar_slots"] == 3 and slots["recompiles"] == 0  # all written in place
+    for j in (today, slots):
+        assert j["joins"] == j["leaves"] == 2 and j["resets"] == 0
+        assert 0 < j["join_tick_us"]["mean"] <= j["join_tick_us"]["max"]
+        assert j["join_tick_us"]["max"] == pytest.approx(1e3 * j["swap_ms"]["max"])
 
 
 def test_the_record_path_is_timed_in_steady_playout(
