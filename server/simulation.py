@@ -48,7 +48,7 @@ from pliant.shared.room.model import (
     compile_room,
 )
 from pliant.shared.room.scene import Scene
-from pliant.shared.room.slots import SLOT_ID0, park_place, same_topology, write
+from pliant.shared.room.slots import SLOT_ID0, float_fields, park_place, same_topology, write
 
 Array = npt.NDArray[np.float64]
 
@@ -227,6 +227,7 @@ class MainSimulation:
         room, m = self.room, self.room.model
         if self.slot_avatar is None or len(new) + len(gone) != 1:
             return None
+        float_fields(m)  # looked up here, once, not on the tick thread
         if new:
             if not room.slots:
                 return None

@@ -87,7 +87,7 @@ def float_fields(m: mujoco.MjModel) -> list[tuple[str, str]]:
                 a = getattr(m, name) if name.startswith(prefix) else None
                 if isinstance(a, np.ndarray) and a.dtype == np.float64 and a.shape[:1] == (n,):
                     found.append((prefix, name))
-        _fields.extend(found)
+        _fields[:] = found  # one assignment: threads that raced find the same list
     return _fields
 
 
