@@ -52,6 +52,7 @@ from pliant.shared.room.slots import SLOT_ID0, float_fields, park_place, same_to
 
 Array = npt.NDArray[np.float64]
 
+_SLEEP = int(mujoco.mjtEnableBit.mjENBL_SLEEP)
 MAX_SPEED = 100.0  # [m/s or rad/s] beyond this an avatar counts as diverged
 MAX_PLACE_OVERLAP = 0.02  # [m] a reset never puts an avatar deeper into another
 #: [m] how far an avatar's root may travel from its play space along each axis: well
@@ -245,8 +246,8 @@ class MainSimulation:
             change = SlotChange(weakref.ref(room), a, lone, b, e.avatar.rest_qpos(), False)
         else:
             pid = next(iter(gone))
-            if pid not in room.avatars:
-                return None
+            if pid not in room.avatars or not m.opt.enableflags & _SLEEP:
+                return None  # (a room grown past its slots compiled without sleep)
             (e,) = self._empty(1, set(room.slots))
             lone = compile_room(self.scene, [e], self.timestep, wait_idle=wait_idle)
             src = lone.avatars[e.player_id]

@@ -117,6 +117,11 @@ def test_joins_past_the_slots_and_other_topologies_recompile(
     assert all(np.isfinite(sim.qpos(p)).all() for p in (1, 2, 3))
     sim.swap(sim.plan(remove=[1]))  # its bones are not a slot's: a recompile
     assert set(sim.room.avatars) == {2, 3}
+    assert not sim.room.slots  # 3 avatars in a room of 2 slots: no empty one
+    sim.swap(sim.plan(remove=[3]))  # grown past its slots: recompiled, with its slots again
+    assert set(sim.room.avatars) == {2} and len(sim.room.slots) == 1
+    sim.step(mujoco.mjMINAWAKE + 5)
+    assert _asleep(sim) == 1
 
 
 def test_a_slot_change_planned_against_another_room_is_refused(
