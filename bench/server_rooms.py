@@ -25,6 +25,7 @@ from __future__ import annotations
 import multiprocessing
 import multiprocessing.synchronize
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -36,6 +37,7 @@ import mujoco
 from pliant.bench.server_workload import WARMUP, Slot, Workload, build_room, layout
 from pliant.server.simulation import Command, MainSimulation
 from pliant.server.snapshot import build_snapshot
+from pliant.server.threads import SWITCH_INTERVAL_S
 from pliant.server.ticker import Ticker
 from pliant.shared.config import KStiff
 from pliant.shared.protocol.jitter import Record
@@ -107,6 +109,8 @@ def _run(b: _Bench, seconds: float, start: Callable[[], object]) -> None:
 
 
 def _threads(rooms: list[_Bench], seconds: float) -> None:
+    if sys.getswitchinterval() > SWITCH_INTERVAL_S:  # as `Ticker.start` sets it for rooms
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
     barrier = threading.Barrier(len(rooms))
     threads = [
         threading.Thread(target=_run, args=(b, seconds, barrier.wait), name=f"room-{i}")
