@@ -48,7 +48,7 @@ from pliant.shared.room.model import (
     compile_room,
 )
 from pliant.shared.room.scene import Scene
-from pliant.shared.room.slots import SLOT_ID0, float_fields, park_place, same_topology, write
+from pliant.shared.room.slots import SLOT_ID0, apply, park_place, prepare, same_topology
 
 Array = npt.NDArray[np.float64]
 
@@ -228,7 +228,6 @@ class MainSimulation:
         room, m = self.room, self.room.model
         if self.slot_avatar is None or len(new) + len(gone) != 1:
             return None
-        float_fields(m)  # looked up here, once, not on the tick thread
         if new:
             if not room.slots:
                 return None
@@ -243,7 +242,7 @@ class MainSimulation:
             avatars = {**room.avatars, e.player_id: idx}
             slots = {k: v for k, v in room.slots.items() if k != sid}
             owner = e.player_id
-            change = SlotChange(weakref.ref(room), a, lone, b, e.avatar.rest_qpos(), False)
+            write = prepare(m, a, lone.model, b, e.avatar.rest_qpos(), empty=False)
         else:
             pid = next(iter(gone))
             if pid not in room.avatars or not m.opt.enableflags & _SLEEP:
@@ -259,9 +258,10 @@ class MainSimulation:
             avatars = {k: v for k, v in room.avatars.items() if k != pid}
             slots = {**room.slots, e.player_id: idx}
             owner = -1
-            change = SlotChange(weakref.ref(room), a, lone, b, e.avatar.rest_qpos(), True)
+            write = prepare(m, a, lone.model, b, e.avatar.rest_qpos(), empty=True)
         geom_player = room.geom_player.copy()
         geom_player[slot.geoms] = owner
+        change = SlotChange(weakref.ref(room), write)
         return replace(
             room,
             avatars=avatars,
@@ -309,7 +309,7 @@ class MainSimulation:
         old, d = self.room, self.data
         if c.base() is not old:
             raise ConfigError("this slot change was planned against another room")
-        write(old.model, d, c.slot, c.lone.model, c.source, c.rest, empty=c.empty)
+        apply(old.model, d, c.write)
         self.room = replace(room, data=d, change=None)
         self._roots = _root_slides_of(self.room)
         self._k_applied = {}

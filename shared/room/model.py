@@ -35,7 +35,7 @@ from pliant.shared.control.servo import set_servo_gains
 from pliant.shared.errors import ConfigError
 from pliant.shared.gains import avatar_gains
 from pliant.shared.room.scene import Scene, add_scene
-from pliant.shared.room.slots import SlotRows, park, rows
+from pliant.shared.room.slots import SlotRows, SlotWrite, park, rows
 from pliant.shared.rotations import quat_from_axis_angle
 
 Array = npt.NDArray[np.float64]
@@ -98,19 +98,11 @@ class SlotChange:
 
     Attributes:
         base: the room it was planned against (weak).
-        slot: the slot's rows in that room's model.
-        lone: the avatar (a player's, or an empty slot's) compiled alone, at its place.
-        source: its rows in `lone.model`.
-        rest: (nq,) the pose it starts at.
-        empty: whether the slot becomes empty (a leave).
+        write: what to write, prepared at plan time.
     """
 
     base: weakref.ref[RoomModel]
-    slot: SlotRows
-    lone: RoomModel
-    source: SlotRows
-    rest: Array
-    empty: bool
+    write: SlotWrite
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,7 @@ collision-free (contype and conaffinity 0) and asleep (`mjENBL_SLEEP`, the tree
 policy `init`; sleep needs islands, so such a room solves islands apart). A
 join whose avatar has a slot's topology (`same_topology`) is compiled alone,
 in a room of one at its placement, off the tick thread, and then written into
-the slot on the tick thread (`write`): every float field of the slot's bodies,
+the slot (`prepare` off the tick thread, `apply` on it): every float field of its bodies,
 joints, DoFs, geoms and actuators (positions, masses, inertias, sizes, gains,
 ranges, margins, and the derived constants that the compiler's `mj_setConst`
 gave them: subtree masses, inverse weights, actuator lengths), its collision
@@ -22,7 +22,6 @@ one has them; `stat.meaninertia`, a room-wide average, keeps its compiled value.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import mujoco
@@ -123,45 +122,74 @@ def park(m: mujoco.MjModel, a: SlotRows) -> None:
     m.tree_sleep_policy[m.body_treeid[a.bodies.start]] = int(mujoco.mjtSleepPolicy.mjSLEEP_INIT)
 
 
-def write(
+@dataclass(frozen=True)
+class SlotWrite:
+    """What a join or leave writes into a slot, prepared off the tick thread (`prepare`):
+    views of the running model's arrays and the values for the slot's rows."""
+
+    rows: SlotRows
+    fields: tuple[tuple[np.ndarray, slice, np.ndarray], ...]  # (model array, rows, values)
+    contype: np.ndarray
+    conaffinity: np.ndarray
+    tree: int
+    policy: int
+    rest: np.ndarray  # (nq,) the pose it starts at
+
+
+def prepare(
     m: mujoco.MjModel,
-    d: mujoco.MjData,
     a: SlotRows,
     lm: mujoco.MjModel,
     b: SlotRows,
-    rest: Sequence[float] | np.ndarray,
+    rest: np.ndarray,
     *,
     empty: bool,
-) -> None:
-    """Write the avatar at rows `b` of `lm` (compiled alone) into slot `a` of the running
-    room (m, d), on its tick thread, and put it at `rest` (wakes its tree). empty: it is
-    a parked slot (collision-free, allowed to fall asleep), else a player's avatar
-    (never asleep: an actuated avatar must follow its commands)."""
-    for prefix, name in float_fields(m):
-        getattr(m, name)[a.of(prefix)] = getattr(lm, name)[b.of(prefix)]
+) -> SlotWrite:
+    """The write of the avatar at rows `b` of `lm` (compiled alone) into slot `a` of the
+    running model `m` (read only here: call it off the tick thread). empty: it is a
+    parked slot (collision-free, allowed to fall asleep), else a player's avatar (never
+    asleep: an actuated avatar must follow its commands)."""
+    fields = tuple(
+        (getattr(m, name), a.of(prefix), getattr(lm, name)[b.of(prefix)].copy())
+        for prefix, name in float_fields(m)
+    )
     if empty:
-        m.geom_contype[a.geoms] = 0
-        m.geom_conaffinity[a.geoms] = 0
+        contype = np.zeros(a.geoms.stop - a.geoms.start, dtype=m.geom_contype.dtype)
+        conaffinity = contype
         policy = mujoco.mjtSleepPolicy.mjSLEEP_ALLOWED
     else:
-        m.geom_contype[a.geoms] = lm.geom_contype[b.geoms]
-        m.geom_conaffinity[a.geoms] = lm.geom_conaffinity[b.geoms]
+        contype = lm.geom_contype[b.geoms].copy()
+        conaffinity = lm.geom_conaffinity[b.geoms].copy()
         policy = mujoco.mjtSleepPolicy.mjSLEEP_NEVER
-    m.tree_sleep_policy[m.body_treeid[a.bodies.start]] = int(policy)
-    d.qpos[a.qpos] = rest  # writing a sleeping tree's state wakes it
+    tree = int(m.body_treeid[a.bodies.start])
+    return SlotWrite(a, fields, contype, conaffinity, tree, int(policy), np.array(rest))
+
+
+def apply(m: mujoco.MjModel, d: mujoco.MjData, w: SlotWrite) -> None:
+    """Write `w` into the running room (m, d), on its tick thread, and put the slot's
+    avatar at its rest pose (which wakes its tree)."""
+    for arr, rows_, values in w.fields:
+        arr[rows_] = values
+    a = w.rows
+    m.geom_contype[a.geoms] = w.contype
+    m.geom_conaffinity[a.geoms] = w.conaffinity
+    m.tree_sleep_policy[w.tree] = w.policy
+    d.qpos[a.qpos] = w.rest  # writing a sleeping tree's state wakes it
     d.qvel[a.dofs] = 0.0
     d.qacc_warmstart[a.dofs] = 0.0
     d.qfrc_applied[a.dofs] = 0.0
-    d.ctrl[a.actuators] = rest
+    d.ctrl[a.actuators] = w.rest
 
 
 __all__ = [
     "SLOT_ID0",
     "SlotRows",
+    "SlotWrite",
+    "apply",
     "float_fields",
     "park",
     "park_place",
+    "prepare",
     "rows",
     "same_topology",
-    "write",
 ]
