@@ -23,6 +23,14 @@ def register(bench_subparsers: Any) -> None:
     )
     p.add_argument("--timestep", type=float, default=None, help="physics step [s] (default 2 ms)")
     p.add_argument("--joins", type=int, default=None, help="join/leave cycles (0: skip)")
+    p.add_argument(
+        "--rooms",
+        type=int,
+        nargs="*",
+        default=None,
+        help="rooms side by side for the rooms-per-machine curve, e.g. 1 2 3 4 (none: skip)",
+    )
+    p.add_argument("--room-seconds", type=float, default=None, help="[s] per rooms measurement")
     p.set_defaults(run=_run)
 
 
@@ -34,6 +42,10 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError("--avatars must be between 1 and 64")
     if args.steps is not None and args.steps < 10:
         raise ConfigError("--steps must be at least 10")
+    if args.rooms is not None and any(k < 1 or k > 16 for k in args.rooms):
+        raise ConfigError("--rooms must be between 1 and 16")
+    if args.room_seconds is not None and not 0.1 <= args.room_seconds <= 60:
+        raise ConfigError("--room-seconds must be between 0.1 and 60")
     report = run(
         args.out,
         quick=args.quick,
@@ -42,6 +54,8 @@ def _run(args: argparse.Namespace) -> int:
         scenarios=args.scenarios or SCENARIOS,
         timestep=args.timestep or TIMESTEP,
         join_events=JOIN_EVENTS if args.joins is None else args.joins,
+        room_counts=args.rooms,
+        room_seconds=args.room_seconds,
         log=print,
     )
     print()
@@ -57,12 +71,16 @@ def _run(args: argparse.Namespace) -> int:
             f"{late['p50']:>10.2f}{late['p99']:>8.2f}{late['max']:>10.2f}"
             f"{r['contacts_mean']:>10.1f}{r['resets']:>8}"
         )
-    j = report["joins"]
-    if j is not None:
+    for key, what in (("joins", "recompiled"), ("joins_slots", "into slots")):
+        j = report[key]
+        if j is None:
+            continue
         print(
-            f"\njoins: {j['joins']} joins and leaves in a room of {j['room_avatars']}: worst tick "
+            f"\njoins ({what}): {j['joins']} joins and leaves in a room of "
+            f"{j['room_avatars']}: worst tick "
             f"{j['max_lateness_steps']:.2f} steps late ({j['lateness_ms']['max']:.2f} ms); "
-            f"a join {j['join_ms']['max']:.0f} ms at most, swap {j['swap_ms']['max']:.1f} ms max"
+            f"a join {j['join_ms']['max']:.0f} ms at most, on the tick thread "
+            f"{j['join_tick_us']['mean']:.0f} us mean, {j['join_tick_us']['max']:.0f} us max"
             f"\n       ticks over one step late: {j['ticks_late_over_one_step']} of "
             f"{j['timed_ticks']}; the room alone, as long: "
             f"{j['control_ticks_late_over_one_step']}, worst "
@@ -73,6 +91,12 @@ def _run(args: argparse.Namespace) -> int:
             f"\n       a loop doing nothing on the same schedule: "
             f"{j['floor_ticks_late_over_one_step']}, worst "
             f"{j['floor_max_lateness_steps']:.2f} steps"
+        )
+    for r in report["rooms"] or []:
+        print(
+            f"rooms: {r['rooms']} on {r['mode']:<9} {r['throughput_ratio']:.2f}x one room's "
+            f"avatar-steps/s, {r['cores_used']:.2f} cores used, GIL share of a tick "
+            f"{r['gil_fraction']:.2f} (bound {r['bound']:.2f}x)"
         )
     rec = report["records"]
     print(

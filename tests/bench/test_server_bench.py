@@ -32,6 +32,11 @@ def report(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Pa
         join_events=2,
         join_room=2,
         join_hold_s=0.05,
+        room_counts=(1, 2),
+        room_avatars=2,
+        room_seconds=0.2,
+        slot_counts=(2,),
+        slot_base=2,
     )
     return rep, out
 
@@ -40,6 +45,57 @@ def test_writes_the_json_it_returns_and_a_plot(report: tuple[dict[str, Any], Pat
     rep, out = report
     assert json.loads((out / "server.json").read_text()) == json.loads(json.dumps(rep))
     assert (out / "server.png").stat().st_size > 1000
+
+
+def test_rooms_side_by_side_on_threads_and_in_processes(
+    report: tuple[dict[str, Any], Path],
+) -> None:
+    """The rooms-per-machine curve: every room ticked, each mode's ratio over its own one room."""
+    rep, out = report
+    curve = rep["rooms"]
+    assert [(r["mode"], r["rooms"]) for r in curve] == [
+        ("threads", 1),
+        ("threads", 2),
+        ("processes", 1),
+        ("processes", 2),
+    ]
+    for r in curve:
+        assert len(r["ticks"]) == r["rooms"] and all(t > 0 for t in r["ticks"])
+        # each room ticked for at least `seconds` of wall time
+        bound = r["avatars_per_room"] * sum(r["ticks"]) / r["seconds"]
+        assert 0 < r["avatar_steps_per_s"] <= bound
+        assert 0.0 < r["gil_fraction"] < 1.0
+        assert 0.0 < r["mj_step_us"] < r["tick_us"]
+        assert 0.0 < r["cores_used"] <= r["rooms"] * 1.05
+        assert 1.0 <= r["bound"] <= r["rooms"]
+    singles = [r for r in curve if r["rooms"] == 1]
+    assert [r["throughput_ratio"] for r in singles] == [1.0, 1.0]
+    two = {r["mode"]: r for r in curve if r["rooms"] == 2}
+    for mode, r in two.items():
+        one = next(s for s in singles if s["mode"] == mode)
+        assert r["throughput_ratio"] == pytest.approx(
+            r["avatar_steps_per_s"] / one["avatar_steps_per_s"]
+        )
+    assert (out / "server-rooms.png").stat().st_size > 1000
+
+
+def test_empty_slots_asleep_beside_the_room_are_timed_against_todays(
+    report: tuple[dict[str, Any], Path],
+) -> None:
+    p = report[0]["slots"]
+    configs = {s["config"]: s for s in p["step"]}
+    assert list(configs) == [
+        "islands off, no slots (today)",
+        "islands on, no slots",
+        "islands on, 2 slots asleep",
+    ]
+    assert configs["islands off, no slots (today)"]["ratio_to_today"] == 1.0
+    asleep = configs["islands on, 2 slots asleep"]
+    assert asleep["trees"] == asleep["trees_awake"] + 2  # both empty slots asleep
+    for s in p["step"]:
+        assert _positive(s["tick_us"])
+        lo, hi = s["ratio_range"]
+        assert 0 < lo <= s["ratio_to_today"] <= hi
 
 
 def test_one_run_per_scenario_and_room_size(report: tuple[dict[str, Any], Path]) -> None:
@@ -102,6 +158,19 @@ def test_joins_report_the_worst_lateness_in_steps(report: tuple[dict[str, Any], 
     assert 0 <= floor["p50"] <= floor["p99"] <= floor["max"]
     assert j["floor_max_lateness_steps"] == pytest.approx(floor["max"] / 1e3 / rep["timestep"])
     assert j["timed_ticks"] > 0
+
+
+def test_joins_into_slots_compile_no_room_and_are_timed_as_todays(
+    report: tuple[dict[str, Any], Path],
+) -> None:
+    rep, _ = report
+    today, slots = rep["joins"], rep["joins_slots"]
+    assert today["avatar_slots"] == 0 and today["recompiles"] == 4  # 2 joins, 2 leaves
+    assert slots["avatar_slots"] == 3 and slots["recompiles"] == 0  # all written in place
+    for j in (today, slots):
+        assert j["joins"] == j["leaves"] == 2 and j["resets"] == 0
+        assert 0 < j["join_tick_us"]["mean"] <= j["join_tick_us"]["max"]
+        assert j["join_tick_us"]["max"] == pytest.approx(1e3 * j["swap_ms"]["max"])
 
 
 def test_the_record_path_is_timed_in_steady_playout(
