@@ -12,6 +12,7 @@ from pliant.shared.protocol import upstream_encoding as up
 from pliant.shared.protocol.codec import decode, encode
 from pliant.shared.protocol.messages import AvatarBodies, PlayerId, Snapshot, Upstream
 from pliant.shared.protocol.snapshot_encoding import SnapshotEncoding, SnapshotHistory
+from pliant.shared.protocol.snapshot_interest import NEAR_M, view
 from pliant.shared.protocol.upstream_encoding import UpstreamEncoding, UpstreamHistory
 
 Array = npt.NDArray[np.float64]
@@ -111,21 +112,29 @@ def measure_snapshots(
     *,
     rate: float,
     encoding: SnapshotEncoding | None = None,
+    viewer: int | None = None,
+    near: float = NEAR_M,
 ) -> EncodingReport:
     """positions (T, A, nb, 3) [m] and quaternions (T, A, nb, 4) of A avatars, sent as
-    `rate` [Hz] snapshots on one connection (the first is full). Errors: "positions" [m]
-    per coordinate, "angle" [rad] of the rotation between sent and received."""
+    `rate` [Hz] snapshots on one connection (the first is full). `viewer`: the avatar
+    whose root is the viewer's place, for the coarseness by distance of
+    `snapshot_interest` (None: full steps for all). Errors: "positions" [m] per
+    coordinate, "angle" [rad] of the rotation between sent and received, and
+    "seen_angle" [rad]: position errors as angles from the viewer (with a viewer)."""
     encoding = encoding or SnapshotEncoding()
     sender, receiver = SnapshotHistory(), SnapshotHistory()
     steps, avatars = positions.shape[:2]
     pos_back = np.empty_like(positions)
     quat_back = np.empty_like(quaternions)
     nbytes = 0
+    coarse: tuple[int, ...] | None = None
     for i in range(steps):
         bodies = [
             AvatarBodies(PlayerId(a), positions[i, a], quaternions[i, a]) for a in range(avatars)
         ]
-        msg = Snapshot(i, i / rate, bodies, full=i == 0, encoding=encoding)
+        if viewer is not None:
+            coarse = view(positions[i, viewer, 0], positions[i, :, 0], coarse, near)
+        msg = Snapshot(i, i / rate, bodies, full=i == 0, encoding=encoding, coarse=coarse or ())
         data = encode(msg, snapshots=sender)
         back = decode(data, snapshots=receiver)
         assert isinstance(back, Snapshot)
@@ -140,4 +149,11 @@ def measure_snapshots(
     angle = 2.0 * np.arccos(np.clip(dots, 0.0, 1.0))
     max_error["angle"] = float(angle.max())
     rms_error["angle"] = float(np.sqrt(np.mean(angle**2)))
+    if viewer is not None:
+        eye = positions[:, viewer, 0][:, None, None, :]  # (T, 1, 1, 3)
+        dist = np.linalg.norm(positions - eye, axis=-1)  # (T, A, nb)
+        err = np.linalg.norm(pos_back - positions, axis=-1)
+        seen = err / np.maximum(dist, 0.25)  # nearer than 25 cm: as if at 25 cm
+        max_error["seen_angle"] = float(seen.max())
+        rms_error["seen_angle"] = float(np.sqrt(np.mean(seen**2)))
     return EncodingReport(steps, nbytes, steps / rate, max_error, rms_error)

@@ -42,7 +42,7 @@ from pliant.shared.protocol.messages import (
     Upstream,
     Welcome,
 )
-from pliant.shared.protocol.snapshot_fields import decode_snapshot, encode_snapshot
+from pliant.shared.protocol.snapshot_fields import AvatarCache, decode_snapshot, encode_snapshot
 from pliant.shared.protocol.upstream_fields import StreamGap, decode_upstream, encode_upstream
 from pliant.shared.protocol.wire_fields import Commit, Decoded, Fields, Wire
 
@@ -76,15 +76,20 @@ def encode(
     *,
     snapshots: snap.SnapshotHistory | None = None,
     upstream: up.UpstreamHistory | None = None,
+    avatars: AvatarCache | None = None,
 ) -> bytes:
     """The frame for `msg`. With a history, a Snapshot (`snapshots`) or an Upstream batch
     (`upstream`) is coded against the earlier frames of its stream and then recorded in
-    it; without one, every avatar and batch is key-coded (decodable on its own)."""
+    it; without one, every avatar and batch is key-coded (decodable on its own).
+    `avatars`: a Snapshot's avatars already coded for other streams (`broadcast`)."""
     encoder = _ENCODERS.get(type(msg))
     if encoder is None:
         raise ProtocolError(ErrorCode.BAD_TYPE, f"cannot encode a {type(msg).__name__}")
     wire: Wire = {"t": type(msg).__name__, "v": PROTOCOL_VERSION}
-    commit = encoder(msg, wire, upstream if isinstance(msg, Upstream) else snapshots)
+    if isinstance(msg, Snapshot):
+        commit = encode_snapshot(msg, wire, snapshots, avatars)
+    else:
+        commit = encoder(msg, wire, upstream)
     data: bytes = msgpack.packb(wire, use_bin_type=True)
     if len(data) > MAX_MESSAGE_BYTES:
         raise ProtocolError(

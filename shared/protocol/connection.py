@@ -40,6 +40,7 @@ from pliant.shared.protocol.messages import (
     Welcome,
 )
 from pliant.shared.protocol.snapshot_encoding import SnapshotHistory
+from pliant.shared.protocol.snapshot_fields import AvatarCache
 from pliant.shared.protocol.upstream_encoding import UpstreamHistory
 
 Clock = Callable[[], float]
@@ -363,15 +364,22 @@ class ClientConnection(_Connection):
             self.hello = msg
 
 
-def broadcast(snapshot: Snapshot, connections: Iterable[ServerConnection]) -> int:
+def broadcast(
+    snapshot: Snapshot,
+    connections: Iterable[ServerConnection],
+    avatars: AvatarCache | None = None,
+) -> int:
     """Send `snapshot` to every OPEN connection, encoding it once per distinct snapshot
-    history instead of once per connection. -> the number of encodings made."""
+    history instead of once per connection. -> the number of encodings made.
+
+    `avatars`: share one between the calls that send variants of one snapshot (each
+    viewer's `coarse`), so that an avatar coded alike for two streams is coded once."""
     groups: dict[tuple[object, ...], list[ServerConnection]] = {}
     for conn in connections:
         if conn.state is State.OPEN:
             groups.setdefault(conn.snapshots.signature(), []).append(conn)
     for first, *rest in groups.values():
-        frame = encode(snapshot, snapshots=first.snapshots)
+        frame = encode(snapshot, snapshots=first.snapshots, avatars=avatars)
         first.queue_frame(frame)
         for conn in rest:
             conn.snapshots.assign(first.snapshots)

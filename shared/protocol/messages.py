@@ -32,7 +32,7 @@ from pliant.shared.protocol.checks import (
     check_unit_quaternions,
 )
 from pliant.shared.protocol.codes import ErrorCode
-from pliant.shared.protocol.snapshot_encoding import SnapshotEncoding
+from pliant.shared.protocol.snapshot_encoding import SnapshotEncoding, check_coarse
 from pliant.shared.protocol.upstream_encoding import UpstreamEncoding
 
 Array = npt.NDArray[np.float64]
@@ -367,6 +367,9 @@ class Snapshot(_ArrayEquality):
     joined: Sequence[PlayerId] = ()
     left: Sequence[PlayerId] = ()
     encoding: SnapshotEncoding = field(default_factory=SnapshotEncoding)
+    # per avatar of `bodies`, how much coarser it is sent (docs/protocol.md 4.3.1): 0
+    # (the encoding's steps) .. 3 (8 times coarser); () when all are 0
+    coarse: Sequence[int] = ()
 
     def __post_init__(self) -> None:
         check_int(self.tick, "Snapshot.tick", 0, MAX_STEP)
@@ -394,6 +397,15 @@ class Snapshot(_ArrayEquality):
             _set(self, name, items)
         if not isinstance(self.encoding, SnapshotEncoding):
             raise ProtocolError(ErrorCode.BAD_TYPE, "Snapshot.encoding must be a SnapshotEncoding")
+        coarse = check_tuple(self.coarse, "Snapshot.coarse", MAX_AVATARS)
+        if coarse and len(coarse) != len(self.bodies):
+            raise ProtocolError(
+                ErrorCode.BAD_SHAPE,
+                f"Snapshot.coarse has {len(coarse)} values for {len(self.bodies)} avatars",
+            )
+        for i, c in enumerate(coarse):
+            check_coarse(c, f"Snapshot.coarse[{i}]")
+        _set(self, "coarse", coarse if any(coarse) else ())
 
 
 @dataclass(frozen=True)

@@ -9,12 +9,21 @@ prediction:
   root's, every quaternion against 0. Needs no history.
 - mode 1: everything against the same player's previous frame in this stream.
 - mode 2: everything against the linear extrapolation 2 f[-1] - f[-2] of the previous two.
+- mode 3: everything against the quadratic extrapolation 3 f[-1] - 3 f[-2] + f[-3].
 
-Both ends keep the last two quantised frames of each player (`SnapshotHistory`), so they
+The encoder picks the delta mode per avatar and frame (`encode_avatar`); the decoder
+follows the one sent.
+
+Both ends keep the last three quantised frames of each player (`SnapshotHistory`), so they
 predict exactly alike. The residuals are zigzagged and Rice-coded in three groups: root
 position (3), other positions (3 (nb - 1)), quaternions (4 nb); a body whose position (or
 quaternion) residuals are all zero is left out behind a mask when that is shorter
 (`masked`: a resting avatar costs a few bytes).
+
+An avatar may be sent `coarse` (1..MAX_COARSE): with position_bits - coarse and
+quaternion_bits - coarse, 2^coarse times coarser, for a viewer far from it (the server
+picks it, `pliant.server.interest`). Its frames then live on that coarser grid, and a
+delta needs previous frames of the same coarseness.
 """
 
 from __future__ import annotations
@@ -32,7 +41,11 @@ from pliant.shared.protocol.upstream_encoding import MAX_FIXED, quantise
 Array = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
-KEY, DELTA1, DELTA2 = 0, 1, 2
+KEY, DELTA1, DELTA2, DELTA3 = 0, 1, 2, 3
+MAX_MODE = DELTA3
+MAX_COARSE = 3
+"""The coarsest an avatar is sent: 2^3 times the encoding's steps (7.8 mm positions at
+the default 10 bits)."""
 
 
 @dataclass(frozen=True)
@@ -66,14 +79,16 @@ class Frame:
 
     positions: IntArray  # (nb, 3)
     quaternions: IntArray  # (nb, 4)
+    coarse: int = 0  # the grid: 2^-(bits - coarse)
     key: bytes = field(init=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "key", self.positions.tobytes() + self.quaternions.tobytes())
+        content = self.positions.tobytes() + self.quaternions.tobytes()
+        object.__setattr__(self, "key", bytes([self.coarse]) + content)
 
 
 class SnapshotHistory:
-    """The last two quantised frames of each player, as one end of a snapshot stream holds
+    """The last three quantised frames of each player, as one end of a snapshot stream holds
     them. The server keeps one per connection, the client one for its connection.
 
     Two histories with equal `signature()` hold the same frames, so one encoding of a
@@ -84,12 +99,14 @@ class SnapshotHistory:
         self._encoding: SnapshotEncoding | None = None
         self._frames: dict[int, list[Frame]] = {}
 
-    def previous(self, player_id: int, encoding: SnapshotEncoding, nb: int) -> list[Frame]:
-        """The frames a delta may use: 0, 1 or 2, oldest first."""
+    def previous(
+        self, player_id: int, encoding: SnapshotEncoding, nb: int, coarse: int = 0
+    ) -> list[Frame]:
+        """The frames a delta may use: 0 to 3, oldest first."""
         if encoding != self._encoding:
             return []
         frames = self._frames.get(player_id, [])
-        if frames and frames[-1].positions.shape[0] != nb:
+        if frames and (frames[-1].positions.shape[0] != nb or frames[-1].coarse != coarse):
             return []
         return frames
 
@@ -106,9 +123,11 @@ class SnapshotHistory:
             self._encoding = encoding
         for player_id, frame in frames.items():
             old = self._frames.get(player_id, [])
-            if old and old[-1].positions.shape != frame.positions.shape:
+            if old and (
+                old[-1].positions.shape != frame.positions.shape or old[-1].coarse != frame.coarse
+            ):
                 old = []
-            self._frames[player_id] = [*old[-1:], frame]
+            self._frames[player_id] = [*old[-(MAX_MODE - 1) :], frame]
         for player_id in left:
             self._frames.pop(player_id, None)
 
@@ -136,37 +155,71 @@ def _units(nb: int) -> IntArray:
     return np.concatenate([np.repeat(body, 3), nb + np.repeat(body, 4)])
 
 
-def _prediction(previous: list[Frame], nb: int) -> tuple[IntArray, IntArray]:
-    if len(previous) >= 2:
-        a, b = previous[-2], previous[-1]
-        return 2 * b.positions - a.positions, 2 * b.quaternions - a.quaternions
-    if len(previous) == 1:
-        return previous[-1].positions, previous[-1].quaternions
-    return np.zeros((nb, 3), np.int64), np.zeros((nb, 4), np.int64)
+def _prediction(previous: list[Frame], mode: int, nb: int) -> tuple[IntArray, IntArray]:
+    """The prediction of `mode` from the last frames (previous[-1] the newest)."""
+    if mode == KEY:
+        return np.zeros((nb, 3), np.int64), np.zeros((nb, 4), np.int64)
+    weights = _WEIGHTS[mode]  # of f[-1], f[-2], ...
+    p = sum(w * previous[-1 - i].positions for i, w in enumerate(weights))
+    q = sum(w * previous[-1 - i].quaternions for i, w in enumerate(weights))
+    return np.asarray(p, np.int64), np.asarray(q, np.int64)
+
+
+_WEIGHTS = {DELTA1: (1,), DELTA2: (2, -1), DELTA3: (3, -3, 1)}
+"""Extrapolation of order mode - 1: constant, linear, quadratic."""
+
+
+def check_coarse(coarse: object, field: str) -> int:
+    if type(coarse) is not int:
+        raise ProtocolError(ErrorCode.BAD_TYPE, f"{field} must be an int")
+    if not 0 <= coarse <= MAX_COARSE:
+        raise ProtocolError(ErrorCode.OUT_OF_RANGE, f"{field}={coarse} outside 0..{MAX_COARSE}")
+    return coarse
 
 
 def encode_avatar(
-    positions: Array, quaternions: Array, encoding: SnapshotEncoding, previous: list[Frame]
+    positions: Array,
+    quaternions: Array,
+    encoding: SnapshotEncoding,
+    previous: list[Frame],
+    coarse: int = 0,
 ) -> tuple[int, bytes, Frame]:
-    """-> (mode, payload, the frame as the decoder will reconstruct it)."""
+    """-> (mode, payload, the frame as the decoder will reconstruct it). `previous` must
+    be frames of the same coarseness (`SnapshotHistory.previous`).
+
+    With history, the delta mode is the one whose residuals have the smallest sum of
+    magnitudes (the lowest on a tie): a smooth motion codes best against the quadratic
+    extrapolation, a jerky or coarse one against a lower order."""
     nb = positions.shape[0]
-    mode = min(len(previous), 2)
-    pred_p, pred_q = _prediction(previous, nb)
-    p = quantise(positions, encoding.position_bits, "Snapshot.bodies.positions")
+    p = quantise(positions, encoding.position_bits - coarse, "Snapshot.bodies.positions")
     quat = np.array(quaternions, dtype=np.float64)
-    flip = quat[:, 0] < 0 if mode == KEY else (quat * pred_q).sum(axis=1) < 0
+    # the sign nearer the stream's last frame (a key frame: w >= 0)
+    flip = (quat * previous[-1].quaternions).sum(axis=1) < 0 if previous else quat[:, 0] < 0
     quat[flip] *= -1.0
-    q = quantise(quat, encoding.quaternion_bits, "Snapshot.bodies.quaternions")
-    pp = pred_p.copy()
-    if mode == KEY:
-        pp[1:] = p[0]
-    residual = np.concatenate([(p - pp).ravel(), (q - pred_q).ravel()])
+    q = quantise(quat, encoding.quaternion_bits - coarse, "Snapshot.bodies.quaternions")
+    candidates = range(DELTA1, min(len(previous), MAX_MODE) + 1) if previous else (KEY,)
+    residual, mode, cost = np.zeros(0, np.int64), KEY, -1
+    for candidate in candidates:
+        pred_p, pred_q = _prediction(previous, candidate, nb)
+        if candidate == KEY:
+            pred_p[1:] = p[0]
+        r = np.concatenate([(p - pred_p).ravel(), (q - pred_q).ravel()])
+        if int(np.abs(r).max()) >= 1 << 25:  # a wild extrapolation: beyond Rice's range
+            continue
+        total = int(np.abs(r).sum())
+        if cost < 0 or total < cost:
+            residual, mode, cost = r, candidate, total
     payload = masked.encode(rice.zigzag(residual), _groups(nb), _units(nb), 2 * nb)
-    return mode, payload, Frame(p, q)
+    return mode, payload, Frame(p, q, coarse)
 
 
 def decode_avatar(
-    payload: bytes, nb: int, mode: int, encoding: SnapshotEncoding, previous: list[Frame]
+    payload: bytes,
+    nb: int,
+    mode: int,
+    encoding: SnapshotEncoding,
+    previous: list[Frame],
+    coarse: int = 0,
 ) -> Frame:
     """Inverse of `encode_avatar`; `previous` must hold at least `mode` frames."""
     if len(previous) < mode:
@@ -175,7 +228,7 @@ def decode_avatar(
         )
     coded = masked.decode(payload, _groups(nb), _units(nb), 2 * nb, "Snapshot.bodies")
     residual = rice.unzigzag(coded)
-    pred_p, pred_q = _prediction(previous[len(previous) - mode :] if mode else [], nb)
+    pred_p, pred_q = _prediction(previous, mode, nb)
     dp = residual[: 3 * nb].reshape(nb, 3)
     dq = residual[3 * nb :].reshape(nb, 4)
     p = pred_p + dp
@@ -184,13 +237,14 @@ def decode_avatar(
     q = pred_q + dq
     if int(np.abs(p).max()) >= MAX_FIXED:
         raise ProtocolError(ErrorCode.OUT_OF_RANGE, "Snapshot.bodies: position out of range")
-    if int(np.abs(q).max()) > 2 << encoding.quaternion_bits:
+    if int(np.abs(q).max()) > 2 << (encoding.quaternion_bits - coarse):
         raise ProtocolError(ErrorCode.OUT_OF_RANGE, "Snapshot.bodies: quaternion out of range")
-    return Frame(p, q)
+    return Frame(p, q, coarse)
 
 
 def frame_to_float(frame: Frame, encoding: SnapshotEncoding) -> tuple[Array, Array]:
     """-> (positions (nb, 3) [m], quaternions (nb, 4)), on the quantisation grid."""
-    pos: Array = frame.positions.astype(np.float64) / float(1 << encoding.position_bits)
-    quat: Array = frame.quaternions.astype(np.float64) / float(1 << encoding.quaternion_bits)
+    pb, qb = encoding.position_bits - frame.coarse, encoding.quaternion_bits - frame.coarse
+    pos: Array = frame.positions.astype(np.float64) / float(1 << pb)
+    quat: Array = frame.quaternions.astype(np.float64) / float(1 << qb)
     return pos, quat

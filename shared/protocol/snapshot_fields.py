@@ -38,7 +38,16 @@ DEFAULT_WIRE = snap.SnapshotEncoding().as_wire()
 """`encoding` is omitted when it is the default."""
 
 
-def encode_snapshot(m: Any, w: Wire, history: snap.SnapshotHistory | None) -> Commit:
+AvatarCache = dict[tuple[object, ...], tuple[int, bytes, snap.Frame]]
+"""One snapshot's avatars as already coded for some stream: (player, coarseness, the
+frames predicted from) -> (mode, payload, frame). `connection.broadcast` shares one
+between the streams it encodes one snapshot for, so that viewers who see an avatar
+alike cost one encoding of it."""
+
+
+def encode_snapshot(
+    m: Any, w: Wire, history: snap.SnapshotHistory | None, cache: AvatarCache | None = None
+) -> Commit:
     w["tick"] = m.tick
     w["server_time"] = float(m.server_time)
     if m.full:
@@ -46,16 +55,23 @@ def encode_snapshot(m: Any, w: Wire, history: snap.SnapshotHistory | None) -> Co
     if m.encoding != snap.SnapshotEncoding():
         w["encoding"] = m.encoding.as_wire()
     frames: dict[int, snap.Frame] = {}
-    avatars = []
-    for b in m.bodies:
+    avatars: list[list[Any]] = []
+    coarse = m.coarse or (0,) * len(m.bodies)
+    for b, c in zip(m.bodies, coarse, strict=True):
         nb = b.positions.shape[0]
         previous = (
-            [] if history is None or m.full else history.previous(b.player_id, m.encoding, nb)
+            [] if history is None or m.full else history.previous(b.player_id, m.encoding, nb, c)
         )
-        mode, payload, frames[b.player_id] = snap.encode_avatar(
-            b.positions, b.quaternions, m.encoding, previous
+        key = (b.player_id, c, m.encoding, tuple(f.key for f in previous))
+        coded = None if cache is None else cache.get(key)
+        if coded is None:
+            coded = snap.encode_avatar(b.positions, b.quaternions, m.encoding, previous, c)
+            if cache is not None:
+                cache[key] = coded
+        mode, payload, frames[b.player_id] = coded
+        avatars.append(
+            [b.player_id, nb, mode, payload, c] if c else [b.player_id, nb, mode, payload]
         )
-        avatars.append([b.player_id, nb, mode, payload])
     w["bodies"] = avatars
     if m.props:
         w["props"] = {
@@ -87,19 +103,24 @@ def decode_snapshot(f: Fields, history: snap.SnapshotHistory | None) -> Decoded:
     full = f.opt("full", False)
     frames: dict[int, snap.Frame] = {}
     bodies = []
+    coarse: list[int] = []
     for i, entry in enumerate(check_tuple(f.get("bodies"), "Snapshot.bodies", MAX_AVATARS)):
         where = f"Snapshot.bodies[{i}]"
-        if not isinstance(entry, list) or len(entry) != 4:
-            raise ProtocolError(ErrorCode.MALFORMED, f"{where} must be [player_id, nb, mode, bin]")
+        if not isinstance(entry, list) or len(entry) not in (4, 5):
+            raise ProtocolError(
+                ErrorCode.MALFORMED, f"{where} must be [player_id, nb, mode, bin(, coarse)]"
+            )
         pid = check_int(entry[0], f"{where}.player_id", 0, MAX_PLAYER_ID)
         nb = check_int(entry[1], f"{where}.nb", 1, MAX_BODIES)
-        mode = check_int(entry[2], f"{where}.mode", 0, 2)
+        mode = check_int(entry[2], f"{where}.mode", 0, snap.MAX_MODE)
+        c = snap.check_coarse(entry[4], f"{where}.coarse") if len(entry) == 5 else 0
+        coarse.append(c)
         if full is True and mode != snap.KEY:
             raise ProtocolError(ErrorCode.MALFORMED, f"{where}: a full snapshot is key-coded")
         if pid in frames:
             raise ProtocolError(ErrorCode.MALFORMED, "Snapshot.bodies repeats a player")
-        previous = [] if history is None else history.previous(pid, encoding, nb)
-        frame = snap.decode_avatar(as_bytes(entry[3], where), nb, mode, encoding, previous)
+        previous = [] if history is None else history.previous(pid, encoding, nb, c)
+        frame = snap.decode_avatar(as_bytes(entry[3], where), nb, mode, encoding, previous, c)
         frames[pid] = frame
         pos, quat = snap.frame_to_float(frame, encoding)
         bodies.append(AvatarBodies(PlayerId(pid), pos, quat))
@@ -159,6 +180,7 @@ def decode_snapshot(f: Fields, history: snap.SnapshotHistory | None) -> Decoded:
         joined=f.opt("joined", []),
         left=left,
         encoding=encoding,
+        coarse=coarse,
     )
     if history is None:
         return msg, None

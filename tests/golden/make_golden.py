@@ -1,6 +1,7 @@
 """Writes the golden frames: one .msgpack file per message type (and the second frame of
-an Upstream and a Snapshot stream, coded against the first), plus expected.json with the
-same messages as plain JSON for the browser's tests.
+an Upstream and a Snapshot stream, coded against the first; and a stream of four
+snapshots, snapshot_coarse_0..3, with a mode 3 delta and coarse avatars), plus
+expected.json with the same messages as plain JSON for the browser's tests.
 
     .venv/bin/python tests/golden/make_golden.py           # rewrite the files
     .venv/bin/python tests/golden/make_golden.py --check   # fail if they are out of date
@@ -129,6 +130,42 @@ MASKED: dict[str, Message] = {
     ),
 }
 
+
+def _coarse_stream() -> list[Snapshot]:
+    """Four snapshots of two avatars (docs/protocol.md 4.3, 4.3.1): player 4 moves along a
+    parabola (its fourth frame is exactly the quadratic extrapolation: mode 3), player 9
+    comes 4 times coarser (coarse 2) and then twice (coarse 1: a key frame again)."""
+    out = []
+    for k in range(4):
+        p4 = np.array([[0.5, -1.0, 0.875], [0.5, -1.0, 1.375], [0.75, -1.0, 1.125]])
+        p4[:, 0] += k * k * 2.0**-9
+        p9 = np.array([[2.0, 1.0, 0.9375], [2.0, 1.0, 1.5]])
+        p9[:, 1] += k * 2.0**-7
+        out.append(
+            Snapshot(
+                tick=1200 + 8 * k,
+                server_time=2.5 + 0.016 * k,
+                bodies=[
+                    AvatarBodies(
+                        PlayerId(4),
+                        p4,
+                        np.array(
+                            [[1.0, 0.0, 0.0, 0.0], [0.5, 0.5, 0.5, 0.5], [0.0, 0.0, 0.0, 1.0]]
+                        ),
+                    ),
+                    AvatarBodies(
+                        PlayerId(9), p9, np.array([[0.5, 0.5, 0.5, 0.5], [1.0, 0.0, 0.0, 0.0]])
+                    ),
+                ],
+                full=k == 0,
+                coarse=(0, 2 if k < 3 else 1),
+            )
+        )
+    return out
+
+
+COARSE = _coarse_stream()
+
 SINGLE: dict[str, Message] = {
     "hello": Hello(
         player_name="ada",
@@ -168,6 +205,9 @@ def frames() -> dict[str, tuple[Message, bytes]]:
     snaps = SnapshotHistory()
     out["snapshot"] = (SNAPSHOTS[0], encode(SNAPSHOTS[0], snapshots=snaps))
     out["snapshot_delta"] = (SNAPSHOTS[1], encode(SNAPSHOTS[1], snapshots=snaps))
+    coarse = SnapshotHistory()
+    for k, msg in enumerate(COARSE):
+        out[f"snapshot_coarse_{k}"] = (msg, encode(msg, snapshots=coarse))
     return dict(sorted(out.items()))
 
 

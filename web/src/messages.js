@@ -102,6 +102,7 @@ export const MAX_STEP = 2 ** 53;
  * @property {number[]} joined
  * @property {number[]} left
  * @property {SnapshotEncoding} encoding
+ * @property {number[]} coarse per avatar of `bodies`, how much coarser it came (0..3); [] when all 0
  *
  * @typedef {object} Upstream
  * @property {"Upstream"} t

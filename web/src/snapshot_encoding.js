@@ -5,7 +5,10 @@
 // mode 0, key:  root position against 0, other positions against the root's, quaternions
 //               against 0;
 // mode 1:       everything against the player's previous frame in this stream;
-// mode 2:       everything against 2 f[-1] - f[-2].
+// mode 2:       everything against 2 f[-1] - f[-2];
+// mode 3:       everything against 3 f[-1] - 3 f[-2] + f[-3].
+// An avatar sent `coarse` (1..3) is on a grid 2^coarse coarser (position_bits - coarse,
+// quaternion_bits - coarse); its deltas refer to frames of the same coarseness.
 // Groups: root position (3), other positions (3 (nb - 1)), quaternions (4 nb).
 
 import { bodyUnits, maskedDecode } from "./masked.js";
@@ -15,6 +18,9 @@ import { MAX_FIXED } from "./upstream_encoding.js";
 export const KEY = 0;
 export const DELTA1 = 1;
 export const DELTA2 = 2;
+export const DELTA3 = 3;
+export const MAX_MODE = DELTA3;
+export const MAX_COARSE = 3;
 
 /**
  * @typedef {object} SnapshotEncoding
@@ -28,6 +34,7 @@ export const DELTA2 = 2;
  * @property {number} nb body count
  * @property {Float64Array} positions (nb * 3) quantised positions, row-major
  * @property {Float64Array} quaternions (nb * 4) quantised quaternions, row-major
+ * @property {number} coarse the grid: 2^-(bits - coarse)
  */
 
 /**
@@ -44,7 +51,7 @@ function sameEncoding(a, b) {
 }
 
 /**
- * The last two quantised frames of each player, as one end of a snapshot stream holds them
+ * The last three quantised frames of each player, as one end of a snapshot stream holds them
  * (a port of the Python SnapshotHistory). Keep one per connection; start a new one on
  * every reconnect.
  */
@@ -57,16 +64,18 @@ export class SnapshotHistory {
   }
 
   /**
-   * The frames a delta may use: 0, 1 or 2, oldest first.
+   * The frames a delta may use: 0 to 3, oldest first.
    * @param {number} playerId
    * @param {SnapshotEncoding} encoding
    * @param {number} nb
+   * @param {number} [coarse]
    * @returns {Frame[]}
    */
-  previous(playerId, encoding, nb) {
+  previous(playerId, encoding, nb, coarse = 0) {
     if (!sameEncoding(encoding, this._encoding)) return [];
     const frames = this._frames.get(playerId) ?? [];
-    if (frames.length && frames[frames.length - 1].nb !== nb) return [];
+    const last = frames[frames.length - 1];
+    if (last && (last.nb !== nb || last.coarse !== coarse)) return [];
     return frames;
   }
 
@@ -84,8 +93,9 @@ export class SnapshotHistory {
     }
     for (const [playerId, frame] of frames) {
       let old = this._frames.get(playerId) ?? [];
-      if (old.length && old[old.length - 1].nb !== frame.nb) old = [];
-      this._frames.set(playerId, [...old.slice(-1), frame]);
+      const last = old[old.length - 1];
+      if (last && (last.nb !== frame.nb || last.coarse !== frame.coarse)) old = [];
+      this._frames.set(playerId, [...old.slice(-(MAX_MODE - 1)), frame]);
     }
     for (const playerId of left) this._frames.delete(playerId);
   }
@@ -110,25 +120,25 @@ function groups(nb) {
   return [3, 3 * (nb - 1), 4 * nb];
 }
 
+/** Weights of f[-1], f[-2], ... per delta mode: constant, linear, quadratic extrapolation. */
+const WEIGHTS = [[], [1], [2, -1], [3, -3, 1]];
+
 /**
- * The prediction from the last 0, 1 or 2 frames.
+ * The prediction of `mode` from the last frames (previous[-1] the newest).
  * @param {Frame[]} previous
+ * @param {number} mode
  * @param {number} nb
  * @returns {[Float64Array, Float64Array]}
  */
-function prediction(previous, nb) {
-  if (previous.length >= 2) {
-    const a = previous[previous.length - 2];
-    const b = previous[previous.length - 1];
-    return [
-      b.positions.map((x, i) => 2 * x - a.positions[i]),
-      b.quaternions.map((x, i) => 2 * x - a.quaternions[i]),
-    ];
-  }
-  if (previous.length === 1) {
-    return [previous[0].positions.slice(), previous[0].quaternions.slice()];
-  }
-  return [new Float64Array(nb * 3), new Float64Array(nb * 4)];
+function prediction(previous, mode, nb) {
+  const p = new Float64Array(nb * 3);
+  const q = new Float64Array(nb * 4);
+  WEIGHTS[mode].forEach((w, i) => {
+    const f = previous[previous.length - 1 - i];
+    for (let j = 0; j < p.length; j++) p[j] += w * f.positions[j];
+    for (let j = 0; j < q.length; j++) q[j] += w * f.quaternions[j];
+  });
+  return [p, q];
 }
 
 /**
@@ -138,9 +148,10 @@ function prediction(previous, nb) {
  * @param {number} mode 0, 1 or 2
  * @param {SnapshotEncoding} encoding
  * @param {Frame[]} previous
+ * @param {number} [coarse] 0..3
  * @returns {Frame}
  */
-export function decodeAvatar(payload, nb, mode, encoding, previous) {
+export function decodeAvatar(payload, nb, mode, encoding, previous, coarse = 0) {
   if (previous.length < mode) {
     throw new ProtocolError(
       "malformed",
@@ -149,7 +160,7 @@ export function decodeAvatar(payload, nb, mode, encoding, previous) {
   }
   const coded = maskedDecode(payload, groups(nb), bodyUnits(nb), 2 * nb, "Snapshot.bodies");
   const residual = coded.map(unzigzag);
-  const [p, q] = prediction(mode ? previous.slice(previous.length - mode) : [], nb);
+  const [p, q] = prediction(previous, mode, nb);
   for (let i = 0; i < 3 * nb; i++) p[i] += residual[i];
   if (mode === KEY) for (let i = 3; i < 3 * nb; i++) p[i] += p[i % 3];
   for (let i = 0; i < 4 * nb; i++) q[i] += residual[3 * nb + i];
@@ -158,13 +169,13 @@ export function decodeAvatar(payload, nb, mode, encoding, previous) {
       throw new ProtocolError("out_of_range", "Snapshot.bodies: position out of range");
     }
   }
-  const qmax = 2 * 2 ** encoding.quaternion_bits;
+  const qmax = 2 * 2 ** (encoding.quaternion_bits - coarse);
   for (let i = 0; i < q.length; i++) {
     if (Math.abs(q[i]) > qmax) {
       throw new ProtocolError("out_of_range", "Snapshot.bodies: quaternion out of range");
     }
   }
-  return { nb, positions: p, quaternions: q };
+  return { nb, positions: p, quaternions: q, coarse };
 }
 
 /**
@@ -174,8 +185,8 @@ export function decodeAvatar(payload, nb, mode, encoding, previous) {
  * @returns {{positions: Float64Array, quaternions: Float64Array}}
  */
 export function frameToFloat(frame, encoding) {
-  const ps = 2 ** encoding.position_bits;
-  const qs = 2 ** encoding.quaternion_bits;
+  const ps = 2 ** (encoding.position_bits - frame.coarse);
+  const qs = 2 ** (encoding.quaternion_bits - frame.coarse);
   return {
     positions: frame.positions.map((x) => x / ps),
     quaternions: frame.quaternions.map((x) => x / qs),

@@ -4,7 +4,7 @@
 import { checkBool, checkFloat, checkInt, checkList, checkStr, checkUnitQuaternions, checkValues, isMap } from "./checks.js";
 import { MAX_AVATARS, MAX_BODIES, MAX_CONTACTS, MAX_ID, MAX_PLAYER_ID, MAX_PROPS, MAX_STEP } from "./messages.js";
 import { ProtocolError } from "./rice.js";
-import { KEY, decodeAvatar, frameToFloat } from "./snapshot_encoding.js";
+import { KEY, MAX_COARSE, MAX_MODE, decodeAvatar, frameToFloat } from "./snapshot_encoding.js";
 import { bin, fromBin } from "./wire_arrays.js";
 
 /**
@@ -127,20 +127,24 @@ export function decSnapshot(f, h) {
   const frames = new Map();
   /** @type {AvatarBodies[]} */
   const bodies = [];
+  /** @type {number[]} */
+  const coarse = [];
   checkList(f.get("bodies"), "Snapshot.bodies", MAX_AVATARS).forEach((entry, i) => {
     const where = `Snapshot.bodies[${i}]`;
-    if (!Array.isArray(entry) || entry.length !== 4) {
-      throw new ProtocolError("malformed", `${where} must be [player_id, nb, mode, bin]`);
+    if (!Array.isArray(entry) || (entry.length !== 4 && entry.length !== 5)) {
+      throw new ProtocolError("malformed", `${where} must be [player_id, nb, mode, bin(, coarse)]`);
     }
     const pid = checkInt(entry[0], `${where}.player_id`, 0, MAX_PLAYER_ID);
     const nb = checkInt(entry[1], `${where}.nb`, 1, MAX_BODIES);
-    const mode = checkInt(entry[2], `${where}.mode`, 0, 2);
+    const mode = checkInt(entry[2], `${where}.mode`, 0, MAX_MODE);
+    const c = entry.length === 5 ? checkInt(entry[4], `${where}.coarse`, 0, MAX_COARSE) : 0;
+    coarse.push(c);
     if (full === true && mode !== KEY) {
       throw new ProtocolError("malformed", `${where}: a full snapshot is key-coded`);
     }
     if (frames.has(pid)) throw new ProtocolError("malformed", "Snapshot.bodies repeats a player");
-    const previous = history === null ? [] : history.previous(pid, encoding, nb);
-    const frame = decodeAvatar(bin(entry[3], where), nb, mode, encoding, previous);
+    const previous = history === null ? [] : history.previous(pid, encoding, nb, c);
+    const frame = decodeAvatar(bin(entry[3], where), nb, mode, encoding, previous, c);
     frames.set(pid, frame);
     const { positions, quaternions } = frameToFloat(frame, encoding);
     checkUnitQuaternions(quaternions, "AvatarBodies.quaternions");
@@ -160,6 +164,7 @@ export function decSnapshot(f, h) {
     joined: playerList(f.opt("joined", []), "Snapshot.joined"),
     left: playerList(f.opt("left", []), "Snapshot.left"),
     encoding,
+    coarse: coarse.some((c) => c !== 0) ? coarse : [],
   };
   if (history === null) return [msg, null];
   return [msg, () => history.commit(encoding, msg.full, frames, msg.left)];

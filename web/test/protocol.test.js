@@ -107,6 +107,18 @@ test("snapshot then snapshot_delta decode in one history", () => {
   match(second, EXPECTED.snapshot_delta, "snapshot_delta", F32);
 });
 
+test("the coarse stream (mode 3, coarse avatars) decodes frame by frame to expected.json", () => {
+  const history = new SnapshotHistory();
+  for (let k = 0; k < 4; k++) {
+    const name = `snapshot_coarse_${k}`;
+    const msg = /** @type {import("../src/protocol.js").Snapshot} */ (decode(frame(name), history));
+    match(msg, EXPECTED[name], name, F32);
+    assert.deepEqual(msg.coarse, k < 3 ? [0, 2] : [0, 1]);
+  }
+  // its last frame refers to three earlier frames of player 4
+  assert.throws(() => decode(frame("snapshot_coarse_3"), new SnapshotHistory()), /malformed: .*mode 3 delta/);
+});
+
 test("the masked golden snapshot decodes to expected.json", () => {
   const msg = decode(frame("snapshot_masked"), new SnapshotHistory());
   match(msg, EXPECTED.snapshot_masked, "snapshot_masked", F32);

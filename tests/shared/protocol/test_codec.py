@@ -92,10 +92,14 @@ def test_golden_frame_decodes_to_the_expected_message_and_back(name: str) -> Non
     if name.endswith("_delta"):  # decode the stream's first frame first
         first = (GOLDEN / f"{name.removesuffix('_delta')}.msgpack").read_bytes()
         decode(first, snapshots=snapshots, upstream=upstream_history)
+    stream, _, index = name.rpartition("_")
+    if stream == "snapshot_coarse":  # and the frames before it in its stream
+        for k in range(int(index)):
+            decode((GOLDEN / f"{stream}_{k}.msgpack").read_bytes(), snapshots=snapshots)
     msg = decode(data, snapshots=snapshots, upstream=upstream_history)
     expected = frames[name][0]
     assert msg == expected
-    if not name.endswith("_delta"):
+    if not name.endswith("_delta") and not (stream == "snapshot_coarse" and index != "0"):
         assert encode(msg) == data
 
 
@@ -124,6 +128,41 @@ def test_a_resting_avatar_costs_a_few_bytes_per_snapshot() -> None:
         sizes.append(len(msgpack.unpackb(data)["bodies"][0][3]))
     assert sizes[0] > 100  # the key frame
     assert max(sizes[1:]) <= 1 + 6 + 3  # marker, mask of 44 units, three parameters
+
+
+def test_golden_coarse_stream_takes_every_mode_and_coarseness() -> None:
+    """snapshot_coarse_0..3 (docs/protocol.md 4.3): a quadratic extrapolation (mode 3), an
+    avatar sent coarse, and a change of coarseness that starts that avatar afresh."""
+    entries = [
+        msgpack.unpackb((GOLDEN / f"snapshot_coarse_{k}.msgpack").read_bytes())["bodies"]
+        for k in range(4)
+    ]
+    assert [[e[2] for e in frame] for frame in entries] == [[0, 0], [1, 1], [2, 2], [3, 0]]
+    assert [[e[4] if len(e) == 5 else 0 for e in frame] for frame in entries] == [[0, 2]] * 3 + [
+        [0, 1]
+    ]
+    history = SnapshotHistory()
+    for k in range(4):
+        msg = decode((GOLDEN / f"snapshot_coarse_{k}.msgpack").read_bytes(), snapshots=history)
+        assert isinstance(msg, Snapshot)
+        assert msg == make_golden.COARSE[k]
+    # frame 3 refers to frames 0..2 of player 4: without them it is malformed
+    with pytest.raises(ProtocolError, match="mode 3 delta"):
+        decode((GOLDEN / "snapshot_coarse_3.msgpack").read_bytes(), snapshots=SnapshotHistory())
+
+
+def test_a_delta_needs_frames_of_its_coarseness() -> None:
+    """An avatar's frames at one coarseness are no history for another: a delta that
+    names another coarseness than its frames' is malformed, not silently mis-scaled."""
+    history = SnapshotHistory()
+    decode((GOLDEN / "snapshot_coarse_0.msgpack").read_bytes(), snapshots=history)
+    wire = msgpack.unpackb((GOLDEN / "snapshot_coarse_1.msgpack").read_bytes())
+    wire["bodies"][1][4] = 1  # player 9's frames are at coarse 2
+    with pytest.raises(ProtocolError, match="mode 1 delta without a previous frame"):
+        decode(msgpack.packb(wire, use_bin_type=True), snapshots=history)
+    wire["bodies"][1][4] = 4
+    with pytest.raises(ProtocolError, match=r"coarse=4 outside 0\.\.3"):
+        decode(msgpack.packb(wire, use_bin_type=True), snapshots=history)
 
 
 def test_golden_delta_frames_need_their_history() -> None:
@@ -235,9 +274,31 @@ def test_snapshot_round_trip_with_history_and_players_coming_and_going() -> None
             assert got.player_id == sent.player_id
             assert np.abs(got.positions - sent.positions).max() <= 2.0**-11
         if tick == 4:
-            assert modes == [2, 1]  # player 1: two frames of history; player 2 new at 3
+            # player 1: two frames of history (random jumps: mode 1 codes them best);
+            # player 2 new at 3: one frame
+            assert modes == [1, 1]
         assert receiver.players() == sender.players()
     assert sender.players() == [1, 2]
+
+
+@pytest.mark.parametrize(("path", "mode"), [("still", 1), ("line", 2), ("parabola", 3)])
+def test_the_encoder_picks_the_extrapolation_that_fits(path: str, mode: int) -> None:
+    """With three frames of history, an avatar at rest is coded against its last frame,
+    one moving steadily against the linear and one accelerating against the quadratic
+    extrapolation: each then costs only its mask (all residuals zero)."""
+    sender, receiver = SnapshotHistory(), SnapshotHistory()
+    quat = np.tile([1.0, 0.0, 0.0, 0.0], (4, 1))
+    base = np.random.default_rng(5).uniform(-1, 1, (4, 3))
+    for k in range(5):
+        shift = {"still": 0, "line": k, "parabola": k * k}[path] * 2.0**-8
+        msg = Snapshot(k, k / 60, [AvatarBodies(PlayerId(1), base + shift, quat)], full=k == 0)
+        data = encode(msg, snapshots=sender)
+        back = decode(data, snapshots=receiver)
+        assert isinstance(back, Snapshot)
+        np.testing.assert_allclose(back.bodies[0].positions, base + shift, atol=2**-11)
+        entry = msgpack.unpackb(data)["bodies"][0]
+    assert entry[2] == mode
+    assert len(entry[3]) <= 1 + 1 + 3  # marker, mask of 8 units, three parameters
 
 
 def test_snapshot_quaternion_sign_follows_the_stream() -> None:

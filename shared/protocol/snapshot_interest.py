@@ -1,0 +1,60 @@
+"""How coarsely a viewer is sent each avatar: by its distance (docs/protocol.md 4.3.1).
+
+An error of e metres at d metres from the eye is an angle of e / d. Sending an avatar
+2^c times coarser when it is 2^(c-1) NEAR_M or further away keeps that angle at or below
+what the viewer sees of an avatar at NEAR_M / 2 with the full steps: 2^-position_bits /
+NEAR_M rad (0.49 mrad at the default 10 bits, under one pixel of a Quest 3 at about 25
+pixels a degree). A band changes only once the distance is HYSTERESIS past its edge, so
+that an avatar walking along an edge does not cost a key frame at every step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from pliant.shared.protocol.snapshot_encoding import MAX_COARSE
+
+Array = npt.NDArray[np.float64]
+
+NEAR_M = 2.0
+"""[m] avatars nearer than this come with the encoding's full steps."""
+HYSTERESIS = 0.1
+"""A band changes once the distance is this fraction past its edge."""
+
+
+def band(distance: float, near: float = NEAR_M) -> int:
+    """The coarseness for `distance` [m]: 0 nearer than `near`, then one more for every
+    doubling, at most MAX_COARSE."""
+    if not distance >= near:  # also NaN: full steps
+        return 0
+    return min(MAX_COARSE, 1 + math.floor(math.log2(distance / near)))
+
+
+def coarseness(distance: float, previous: int | None = None, near: float = NEAR_M) -> int:
+    """The band for `distance`, keeping `previous` while it is within HYSTERESIS of it."""
+    if previous is not None:
+        lo = band(distance / (1.0 + HYSTERESIS), near)
+        hi = band(distance * (1.0 + HYSTERESIS), near)
+        if lo <= previous <= hi:
+            return previous
+    return band(distance, near)
+
+
+def view(
+    eye: Array | None,
+    roots: Array,
+    previous: Sequence[int] | None = None,
+    near: float = NEAR_M,
+) -> tuple[int, ...]:
+    """Per avatar, its coarseness for a viewer at `eye` (3,) [m]; roots (A, 3) [m] the
+    avatars' root bodies; `previous` the last view of the same avatars (or None). No eye
+    (a spectator, whose place the server does not know): full steps for all."""
+    if eye is None:
+        return (0,) * len(roots)
+    d: list[float] = np.linalg.norm(roots - eye, axis=1).tolist()  # (A,)
+    prev = previous if previous is not None and len(previous) == len(d) else None
+    return tuple(coarseness(x, None if prev is None else prev[i], near) for i, x in enumerate(d))
