@@ -4,12 +4,18 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
+import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from pliant.server.reports import FailureLog, ResetReport
 from pliant.server.room import Room
-from pliant.shared.protocol import Snapshot
+from pliant.shared.protocol import Snapshot, broadcast
+from pliant.shared.protocol.snapshot_fields import AvatarCache
+from pliant.shared.protocol.snapshot_interest import view
 
 if TYPE_CHECKING:
     from pliant.server.session import Session
@@ -32,6 +38,48 @@ class Hub:
     player_tokens: dict[int, str | None] = field(default_factory=dict)
     resets: ResetReport = field(default_factory=ResetReport)
     failures: FailureLog = field(default_factory=FailureLog)
+    # per connection, how coarsely it was last sent each player (snapshot_interest)
+    views: dict[Session, dict[int, int]] = field(default_factory=dict)
+
+
+def send_snapshot(hub: Hub, snap: Snapshot) -> None:
+    """One snapshot to every open connection of the room.
+
+    A connection gets snapshots of ticks after its Welcome only (an older one may
+    predate its own avatar), and its first one is `full`: all avatars key-coded. Each
+    player's connection gets the other avatars as coarse as their distance from its
+    own avatar allows (`snapshot_interest.view`); a spectator's, all at full steps.
+    Connections that see the snapshot alike share its encoding, and an avatar coded
+    alike for two streams is coded once."""
+    roots = np.array([b.positions[0] for b in snap.bodies]).reshape(-1, 3)  # (A, 3)
+    index = {int(b.player_id): i for i, b in enumerate(snap.bodies)}
+    groups: dict[tuple[bool, tuple[int, ...]], list[Session]] = {}
+    views: dict[Session, dict[int, int]] = {}
+    for s in hub.sessions:
+        if not s.ready or s.welcome_tick is None or snap.tick <= s.welcome_tick:
+            continue
+        mine = None if s.player is None or s.spectator else index.get(s.player.player_id)
+        last = hub.views.get(s, {})
+        coarse = view(
+            None if mine is None else roots[mine],
+            roots,
+            [last.get(int(b.player_id)) for b in snap.bodies],
+        )
+        views[s] = {int(b.player_id): c for b, c in zip(snap.bodies, coarse, strict=True)}
+        groups.setdefault((s.snapshots_sent == 0, coarse), []).append(s)
+    hub.views = views
+    avatars: AvatarCache = {}
+    for (fresh, coarse), group in groups.items():
+        message = dataclasses.replace(snap, full=fresh or snap.full, coarse=coarse)
+        try:
+            broadcast(message, [s.conn for s in group], avatars)
+        except Exception:  # one kind of frame failed: the others still go out
+            hub.failures.failed(hub.room, "encoding a snapshot", time.monotonic())
+    for group in groups.values():
+        for s in group:
+            s.snapshots_sent += 1
+    for s in list(hub.sessions):
+        s.flush_nowait()
 
 
 def say_bye(loop: asyncio.AbstractEventLoop, hub: Hub, reason: str) -> None:

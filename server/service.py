@@ -14,13 +14,13 @@ from pydantic import BaseModel, Field
 
 from pliant.server.config import RoomConfig, ServerConfig
 from pliant.server.gate import ConnectionGate
-from pliant.server.hub import Hub, say_bye
+from pliant.server.hub import Hub, say_bye, send_snapshot
 from pliant.server.room import Room
-from pliant.server.session import AvatarCache, Session
+from pliant.server.session import AvatarCache
 from pliant.server.vrm_routes import worn_vrms
 from pliant.server.vrm_store import VrmStore
 from pliant.shared.errors import ConfigError, PliantError
-from pliant.shared.protocol import Limits, Snapshot, broadcast
+from pliant.shared.protocol import Limits, Snapshot
 from pliant.shared.room.model import Placement
 from pliant.shared.room.scene import Scene
 
@@ -109,7 +109,7 @@ class Server:
             snap = await hub.snapshots.get()
             room = hub.room
             try:
-                self._send_snapshot(hub, snap)
+                send_snapshot(hub, snap)
             except Exception:  # a bug: keep the room's stream going, say so once
                 hub.failures.failed(room, "broadcasting a snapshot", self.clock())
             try:  # whatever became of the snapshot: players whose time is up go
@@ -118,30 +118,6 @@ class Server:
                 hub.resets.report(room, self.clock())
             except Exception:
                 hub.failures.failed(room, "expiring players", self.clock())
-
-    @staticmethod
-    def _send_snapshot(hub: Hub, snap: Snapshot) -> None:
-        """One snapshot to every open connection of the room.
-
-        A connection gets snapshots of ticks after its Welcome only (an older one may
-        predate its own avatar), and its first one is `full`: all avatars key-coded."""
-        fresh: list[Session] = []
-        going: list[Session] = []
-        for s in hub.sessions:
-            if not s.ready or s.welcome_tick is None or snap.tick <= s.welcome_tick:
-                continue
-            (going if s.snapshots_sent else fresh).append(s)
-        for group, message in ((going, snap), (fresh, dataclasses.replace(snap, full=True))):
-            if not group:
-                continue
-            try:
-                broadcast(message, [s.conn for s in group])
-            except Exception:  # one kind of frame failed: the other still goes out
-                hub.failures.failed(hub.room, "encoding a snapshot", time.monotonic())
-        for s in going + fresh:
-            s.snapshots_sent += 1
-        for s in list(hub.sessions):
-            s.flush_nowait()
 
     async def revoked(self, hub: Hub, token: str) -> None:
         """A token was revoked: the connections admitted with it are closed (Bye "token

@@ -157,3 +157,62 @@ def measure_snapshots(
         max_error["seen_angle"] = float(seen.max())
         rms_error["seen_angle"] = float(np.sqrt(np.mean(seen**2)))
     return EncodingReport(steps, nbytes, steps / rate, max_error, rms_error)
+
+
+def _quat_axis_angle(axis: Array, angle: Array) -> Array:
+    """(T, 4) from a unit axis (3,) and angles (T,)."""
+    return np.concatenate([np.cos(angle / 2)[:, None], np.sin(angle / 2)[:, None] * axis], 1)
+
+
+def _quat_mul(a: Array, b: Array) -> Array:
+    """Row-wise Hamilton product of (T, 4) arrays."""
+    aw, ax, ay, az = a.T
+    bw, bx, by, bz = b.T
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=1,
+    )
+
+
+def lively_dancers(
+    avatars: int, seconds: float = 2.0, rate: float = 60.0, nb: int = 22
+) -> tuple[Array, Array]:
+    """The protocol's reference stream of avatars that move every body (docs/protocol.md
+    4.3): (T, A, nb, 3) positions and (T, A, nb, 4) quaternions. Each avatar walks at about
+    1.2 m/s while turning slowly; its bodies swing by 2-15 cm and rotate by 0.1-0.6 rad at
+    0.5-2.5 Hz about their own axes."""
+    t = np.arange(int(seconds * rate)) / rate
+    pos = np.empty((t.size, avatars, nb, 3))
+    quat = np.empty((t.size, avatars, nb, 4))
+    for a in range(avatars):
+        rng = np.random.default_rng(100 + a)
+        yaw = rng.uniform(-np.pi, np.pi) + 0.3 * t
+        heading = np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(t)], 1)
+        root = np.array([rng.uniform(-3, 3), rng.uniform(-3, 3), 0.95])
+        root = root + np.cumsum(1.2 * heading / rate, axis=0)
+        root[:, 2] += 0.03 * np.sin(2 * np.pi * 1.8 * t)
+        turn = _quat_axis_angle(np.array([0.0, 0.0, 1.0]), yaw)
+        for b in range(nb):
+            offset = np.zeros(3) if b == 0 else rng.normal(0, 0.35, 3)
+            swing = np.zeros((t.size, 3))
+            if b:
+                for _ in range(2):
+                    f, amp = rng.uniform(0.5, 2.5), rng.uniform(0.02, 0.15)
+                    swing += amp * np.sin(2 * np.pi * f * t[:, None] + rng.uniform(0, 6, 3))
+            local = offset + swing  # in the heading frame
+            c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+            world = np.concatenate(
+                [c * local[:, :1] - s * local[:, 1:2], s * local[:, :1] + c * local[:, 1:2]], 1
+            )
+            pos[:, a, b] = root + np.concatenate([world, local[:, 2:]], 1)
+            axis = rng.normal(size=3)
+            axis /= np.linalg.norm(axis)
+            f, amp = rng.uniform(0.5, 2.5), rng.uniform(0.1, 0.6)
+            angle = rng.uniform(-1, 1) + amp * np.sin(2 * np.pi * f * t + rng.uniform(0, 6))
+            quat[:, a, b] = _quat_mul(turn, _quat_axis_angle(axis, angle))
+    return pos, quat

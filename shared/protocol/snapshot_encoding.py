@@ -92,7 +92,7 @@ class SnapshotHistory:
     them. The server keeps one per connection, the client one for its connection.
 
     Two histories with equal `signature()` hold the same frames, so one encoding of a
-    snapshot serves both (`assign` then makes the second a copy of the first): after two
+    snapshot serves both (`assign` then makes the second a copy of the first): after three
     snapshots a late joiner's history usually matches everyone else's."""
 
     def __init__(self) -> None:

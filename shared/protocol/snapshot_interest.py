@@ -47,11 +47,12 @@ def coarseness(distance: float, previous: int | None = None, near: float = NEAR_
 def view(
     eye: Array | None,
     roots: Array,
-    previous: Sequence[int] | None = None,
+    previous: Sequence[int | None] | None = None,
     near: float = NEAR_M,
 ) -> tuple[int, ...]:
     """Per avatar, its coarseness for a viewer at `eye` (3,) [m]; roots (A, 3) [m] the
-    avatars' root bodies; `previous` the last view of the same avatars (or None). No eye
+    avatars' root bodies; `previous` the last view of the same avatars (None for one not
+    seen before, or for all). No eye
     (a spectator, whose place the server does not know): full steps for all."""
     if eye is None:
         return (0,) * len(roots)

@@ -7,7 +7,12 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from pliant.shared.protocol.bandwidth import measure_array, measure_snapshots, measure_upstream
+from pliant.shared.protocol.bandwidth import (
+    lively_dancers,
+    measure_array,
+    measure_snapshots,
+    measure_upstream,
+)
 from pliant.shared.protocol.upstream_encoding import UpstreamEncoding
 
 Array = npt.NDArray[np.float64]
@@ -87,67 +92,11 @@ def test_upstream_encoding_is_a_parameter() -> None:
     assert report.max_error["torques"] <= 2**-7 + 1e-12
 
 
-def quat_axis_angle(axis: Array, angle: Array) -> Array:
-    """(T, 4) from a unit axis (3,) and angles (T,)."""
-    return np.concatenate([np.cos(angle / 2)[:, None], np.sin(angle / 2)[:, None] * axis], 1)
-
-
-def quat_mul(a: Array, b: Array) -> Array:
-    """Row-wise Hamilton product of (T, 4) arrays."""
-    aw, ax, ay, az = a.T
-    bw, bx, by, bz = b.T
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=1,
-    )
-
-
-def walking_avatars(avatars: int, seconds: float = 2.0, rate: float = 60.0, nb: int = 22):
-    """(T, A, nb, 3) positions and (T, A, nb, 4) quaternions: each avatar walks at about
-    1.2 m/s while turning slowly; its bodies swing by 2-15 cm and rotate by 0.1-0.6 rad at
-    0.5-2.5 Hz about their own axes."""
-    t = np.arange(int(seconds * rate)) / rate
-    pos = np.empty((t.size, avatars, nb, 3))
-    quat = np.empty((t.size, avatars, nb, 4))
-    for a in range(avatars):
-        rng = np.random.default_rng(100 + a)
-        yaw = rng.uniform(-np.pi, np.pi) + 0.3 * t
-        heading = np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(t)], 1)
-        root = np.array([rng.uniform(-3, 3), rng.uniform(-3, 3), 0.95])
-        root = root + np.cumsum(1.2 * heading / rate, axis=0)
-        root[:, 2] += 0.03 * np.sin(2 * np.pi * 1.8 * t)
-        turn = quat_axis_angle(np.array([0.0, 0.0, 1.0]), yaw)
-        for b in range(nb):
-            offset = np.zeros(3) if b == 0 else rng.normal(0, 0.35, 3)
-            swing = np.zeros((t.size, 3))
-            if b:
-                for _ in range(2):
-                    f, amp = rng.uniform(0.5, 2.5), rng.uniform(0.02, 0.15)
-                    swing += amp * np.sin(2 * np.pi * f * t[:, None] + rng.uniform(0, 6, 3))
-            local = offset + swing  # in the heading frame
-            c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-            world = np.concatenate(
-                [c * local[:, :1] - s * local[:, 1:2], s * local[:, :1] + c * local[:, 1:2]], 1
-            )
-            pos[:, a, b] = root + np.concatenate([world, local[:, 2:]], 1)
-            axis = rng.normal(size=3)
-            axis /= np.linalg.norm(axis)
-            f, amp = rng.uniform(0.5, 2.5), rng.uniform(0.1, 0.6)
-            angle = rng.uniform(-1, 1) + amp * np.sin(2 * np.pi * f * t + rng.uniform(0, 6))
-            quat[:, a, b] = quat_mul(turn, quat_axis_angle(axis, angle))
-    return pos, quat
-
-
 @pytest.mark.parametrize("avatars", [2, 4])
 def test_snapshots_fit_the_budget(avatars: int) -> None:
     """Per avatar in a room of `avatars`: the frame's own fields (about 57 bytes, 3.4 kB/s
     at 60 Hz) are shared by all avatars; the first snapshot is a full one."""
-    pos, quat = walking_avatars(avatars)
+    pos, quat = lively_dancers(avatars)
     report = measure_snapshots(pos, quat, rate=60.0)
     assert report.bytes_per_s / avatars <= SNAPSHOT_BUDGET
     assert report.max_error["positions"] <= 2e-3
@@ -156,6 +105,6 @@ def test_snapshots_fit_the_budget(avatars: int) -> None:
 
 
 def test_each_added_avatar_costs_less_than_the_budget() -> None:
-    one = measure_snapshots(*walking_avatars(1), rate=60.0)
-    four = measure_snapshots(*walking_avatars(4), rate=60.0)
+    one = measure_snapshots(*lively_dancers(1), rate=60.0)
+    four = measure_snapshots(*lively_dancers(4), rate=60.0)
     assert (four.bytes_per_s - one.bytes_per_s) / 3 <= 0.75 * SNAPSHOT_BUDGET
