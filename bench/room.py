@@ -17,6 +17,9 @@ from __future__ import annotations
 
 import asyncio
 import json
+import threading
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -47,6 +50,9 @@ BUDGETS = {
 WARMUP_S = 1.0  # the jitter buffer settles on the link's delay
 ALIGN_WINDOW = 60  # snapshots aligned with the bot's steps together
 MAX_LATENCY_S = 1.5  # [s] the longest latency the alignment looks for
+CONTRAST = 1.6  # a window's latency counts when its best offset matches this much better
+# than the median one (as client/replay.py's alignment)
+LIVE_BOTS = 2  # up to this many bots track live; more replay recorded streams (room_replay)
 BEFORE_CONTACT_S = 0.3  # fidelity leaves out contact phases: from this long before a contact
 AFTER_CONTACT_S = 2.0  # to this long after it (the avatar yields, then slowly returns)
 
@@ -67,21 +73,26 @@ def _placements(bots: list[Player], spawns: tuple[Placement, ...]) -> dict[int, 
 
 def _window_offset(
     bot: Player, window: list[tuple[float, Snapshot, Array]], h: float
-) -> int | None:
+) -> tuple[int | None, bool]:
     """client step = tick + offset for one window of snapshots: the offset that best aligns
     the bot's own motion among those the wire allows (every step the window pairs with
     was made before its snapshot arrived, and at most MAX_LATENCY_S before). None: no
-    allowed offset pairs at least half of the window with a step."""
+    allowed offset pairs at least half of the window with a step.
+
+    And whether that offset stands out (its error CONTRAST times below the median of the
+    allowed ones): a pose held through the window (a hug's embrace) matches many offsets
+    alike, and the best of them by a hair is no measure of the latency."""
     track, wall = bot.stats.tracking_q, bot.stats.step_wall
     if not wall:
-        return None
+        return None, False
     a0, first, _ = window[0]
     made_by_then = [s for s, made in wall.items() if made <= a0]
     if not made_by_then:
-        return None
+        return None, False
     newest = max(made_by_then)  # the first snapshot shows this step or an earlier one
     ticks = [snap.tick for _, snap, _ in window]
     best, best_off = np.inf, None
+    allowed: list[float] = []
     for step in range(newest, max(newest - round(MAX_LATENCY_S / h), -1), -1):
         off = step - first.tick
         err, n, causal = 0.0, 0, True
@@ -94,21 +105,31 @@ def _window_offset(
             if tq is not None and made is not None:
                 err += float(np.sum((q[3:] - tq[3:]) ** 2))
                 n += 1
-        if causal and n >= len(window) // 2 and err / n < best:
-            best, best_off = err / n, off
-    return best_off
+        if causal and n >= len(window) // 2:
+            allowed.append(err / n)
+            if err / n < best:
+                best, best_off = err / n, off
+    distinct = best_off is not None and float(np.median(allowed)) >= CONTRAST * best + 1e-6
+    return best_off, distinct
 
 
-def _offsets(bot: Player, snaps: list[tuple[float, Snapshot, Array]], h: float) -> list[int | None]:
-    """Per snapshot, its window's offset (`_window_offset`). One offset for the whole run
-    does not hold: a bot that falls behind real time and catches up (a loaded machine)
-    shifts its steps against the room's ticks, and a stale offset pairs snapshots with
-    steps not yet made (a negative latency) or with the wrong pose."""
-    out: list[int | None] = []
+def _aligned(
+    bot: Player, snaps: list[tuple[float, Snapshot, Array]], h: float
+) -> list[tuple[int | None, bool]]:
+    """Per snapshot, its window's (offset, distinct) (`_window_offset`). One offset for the
+    whole run does not hold: a bot that falls behind real time and catches up (a loaded
+    machine) shifts its steps against the room's ticks, and a stale offset pairs snapshots
+    with steps not yet made (a negative latency) or with the wrong pose."""
+    out: list[tuple[int | None, bool]] = []
     for w in range(0, len(snaps), ALIGN_WINDOW):
         window = snaps[w : w + ALIGN_WINDOW]
         out += [_window_offset(bot, window, h)] * len(window)
     return out
+
+
+def _offsets(bot: Player, snaps: list[tuple[float, Snapshot, Array]], h: float) -> list[int | None]:
+    """Per snapshot, its window's offset (see `_aligned`)."""
+    return [off for off, _ in _aligned(bot, snaps, h)]
 
 
 def _moves(bot: Player, snaps: list[tuple[float, Snapshot, Array]]) -> bool:
@@ -164,21 +185,21 @@ def analyse(
                 snaps.append((arrival, snap, q_prev))
         if len(snaps) < 20:
             continue
-        offsets = _offsets(bot, snaps, bot.timestep)
+        aligned = _aligned(bot, snaps, bot.timestep)
         contact_times = np.array(
             [a for a, s, _ in snaps if any(int(c.player_id) == pid for c in s.contacts)]
         )
         moving = _moves(bot, snaps)
         start = snaps[0][0] + WARMUP_S
         tr = Trace([], [], [])
-        for (arrival, snap, q), off in zip(snaps, offsets, strict=True):
+        for (arrival, snap, q), (off, distinct) in zip(snaps, aligned, strict=True):
             if off is None:
                 unaligned += 1
                 continue
             step = snap.tick + off
             tq = bot.stats.tracking_q.get(step)
             made = bot.stats.step_wall.get(step)
-            if made is not None and moving:
+            if made is not None and moving and distinct:
                 tr.latencies.append(arrival - made)
             if tq is None or arrival < start:
                 continue
@@ -210,9 +231,61 @@ def analyse(
     return report, traces
 
 
+class JitterPoll:
+    """The room's jitter buffers, sampled every `period` s in a thread while the bots
+    play: per sample and player, how long the buffer holds records back beyond their
+    transit (`slack`, steps) and its lag."""
+
+    def __init__(self, info: Callable[[], dict[str, Any]], period: float = 0.2) -> None:
+        self._info = info
+        self._period = period
+        self._stop = threading.Event()
+        self.samples: list[tuple[float, int, dict[str, Any]]] = []
+        self._thread = threading.Thread(target=self._run, name="jitter-poll", daemon=True)
+
+    def __enter__(self) -> JitterPoll:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._period):
+            try:
+                players = self._info()["players"]
+            except Exception:  # the server is busy or gone: the next sample
+                continue
+            now = time.monotonic()
+            for p in players:
+                if p.get("jitter") is not None:
+                    self.samples.append((now, int(p["id"]), p["jitter"]))
+
+    def summary(self, h: float) -> dict[str, Any]:
+        """slack [ms] over the samples (p50, p99, max) and the largest lag [ms]."""
+        if not self.samples:
+            return {"samples": 0}
+        slack = np.array([j["slack"] for _, _, j in self.samples]) * h * 1e3
+        return {
+            "samples": len(self.samples),
+            "slack_ms": {
+                "p50": float(np.percentile(slack, 50)),
+                "p99": float(np.percentile(slack, 99)),
+                "max": float(slack.max()),
+            },
+            "lag_ms_max": 1e3 * h * max(j["lag"] for _, _, j in self.samples),
+            "mean_wait_ms_max": max(j["mean_wait_ms"] for _, _, j in self.samples),
+        }
+
+
 def run(
     out_dir: Path, bots_n: int = 2, scenario_name: str = "hug", seconds: float = 10.0
 ) -> dict[str, Any]:
+    if bots_n > LIVE_BOTS:
+        from pliant.bench.room_replay import run_replaying
+
+        return run_replaying(out_dir, bots_n, seconds)
     avatar = build_avatar()
     sc = scenario(scenario_name, avatar)
     spawns = sc.spawns + tuple(
@@ -221,7 +294,8 @@ def run(
     with ServerProcess() as srv:
         srv.create_room("bench", "empty", [(p.x, p.y, p.yaw) for p in spawns])
         bots = make_bots(f"{srv.ws}/ws/bench", scenario_name, bots_n, keep_log=True)
-        asyncio.run(run_bots(bots, seconds, stagger_s=0.25))
+        with JitterPoll(lambda: srv.room("bench")) as jitter:
+            asyncio.run(run_bots(bots, seconds, stagger_s=0.25))
         info = srv.room("bench")
         gc_count = srv.metric("pliant_gc_pause_seconds_count")
         gc_total = srv.metric("pliant_gc_pause_seconds_sum")
@@ -242,6 +316,8 @@ def run(
             "server_gc_pauses": int(gc_count),
             "server_gc_pause_mean_ms": 1e3 * gc_total / max(gc_count, 1.0),
             "server_gc_pause_longest_ms": 1e3 * gc_longest,
+            # how long the room's jitter buffers held records beyond their transit
+            "server_jitter": jitter.summary(bots[0].timestep),
             "budgets": BUDGETS,
         }
     )

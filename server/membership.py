@@ -308,6 +308,22 @@ class Membership:
                     "mode": p.mode,
                     "connected": p.connected,
                     "playout": None if p.status is None else p.status.value,
+                    "jitter": _jitter(p),
                 }
                 for p in self.players.values()
             ]
+
+
+def _jitter(p: Player) -> dict[str, Any]:
+    """What the player's jitter buffer holds back: its lag against the transit of the
+    records [steps], and how long played records waited in it [ms]."""
+    with p.lock:
+        st = p.jitter.stats()
+    return {
+        "lag": st.lag,
+        "target_lag": st.target_lag,
+        "slack": st.slack,
+        "jitter": st.jitter,
+        "mean_wait_ms": 1e3 * st.mean_wait,
+        "counts": st.counts,
+    }

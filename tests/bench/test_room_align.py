@@ -57,3 +57,27 @@ def test_no_offset_is_taken_that_would_show_a_step_before_it_was_made() -> None:
     for (arrival, snap, _), off in zip(snaps, offsets, strict=True):
         if off is not None:
             assert bot.stats.step_wall[snap.tick + off] <= arrival
+
+
+def test_a_window_whose_pose_is_held_gives_no_latency() -> None:
+    """Through a held pose (a hug's embrace) every offset matches alike: the alignment
+    still gives one (the fidelity may use it) but says it does not stand out, so that no
+    latency is taken from it (else any causal step within MAX_LATENCY_S could be picked)."""
+
+    def region(bot: object, snaps: list[object]) -> list[bool]:
+        aligned = room._aligned(bot, snaps, H)  # type: ignore[arg-type]
+        return [
+            distinct
+            for (_, snap, _), (off, distinct) in zip(snaps, aligned, strict=True)  # type: ignore[misc]
+            if 900 <= snap.tick - 50 < 1300 and off is not None
+        ]
+
+    moving = region(*_run(50, 50))
+    assert moving and all(moving)  # the control: a moving pose stands out
+    bot, snaps = _run(50, 50)
+    held = np.r_[0.0, 0.0, 0.0, np.full(5, 0.3)]
+    for s in range(0, 1500):  # longer than a window and the search (1.5 s) together
+        bot.stats.tracking_q[s] = held
+    snaps = [(a, snap, held if snap.tick - 50 < 1500 else q) for a, snap, q in snaps]
+    inside = region(bot, snaps)
+    assert inside and not any(inside)
