@@ -44,6 +44,8 @@ def encode(values: IntArray, sizes: Sequence[int], units: IntArray, n_units: int
     plain = rice.encode(v, sizes)
     used = np.zeros(n_units, dtype=bool)
     used[units[v != 0]] = True
+    if used.all():  # nothing to leave out: the masked form is the plain one and a mask
+        return plain
     keep = used[units]
     masked = (
         bytes([MARKER])
