@@ -66,6 +66,14 @@ class Trace:
     latencies: list[float]
 
 
+def latency_summary(lat_ms: Array) -> dict[str, float | None]:
+    """p50 and p99 [ms]; None without samples (a NaN would make room.json differ from
+    itself: NaN != NaN)."""
+    if lat_ms.size == 0:
+        return {"p50": None, "p99": None}
+    return {"p50": float(np.percentile(lat_ms, 50)), "p99": float(np.percentile(lat_ms, 99))}
+
+
 def _placements(bots: list[Player], spawns: tuple[Placement, ...]) -> dict[int, Placement]:
     ids = sorted(b.player_id for b in bots if b.player_id is not None)
     return {pid: spawns[i] if i < len(spawns) else Placement() for i, pid in enumerate(ids)}
@@ -217,11 +225,11 @@ def analyse(
     n_avatars = max(len(places), 1)
     ups = [b.link.bytes_out / seconds / 1e3 for b in bots if b.link is not None]
     downs = [b.link.bytes_in / seconds / 1e3 / n_avatars for b in bots if b.link is not None]
-    lat = np.array(lat_all) * 1e3 if lat_all else np.array([np.nan])
+    lat = np.array(lat_all) * 1e3
     report = {
         "max_penetration_mm": 1e3 * pen,
         "fidelity_rad_rms": float(np.sqrt(np.mean(np.square(errs_all)))) if errs_all else None,
-        "latency_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99))},
+        "latency_ms": latency_summary(lat),
         "latency_samples": len(lat_all),
         "unaligned_snapshots": unaligned,
         "up_kBps_per_client": float(np.mean(ups)) if ups else None,
@@ -324,7 +332,7 @@ def run(
     checks = {
         "max_penetration_mm": report["max_penetration_mm"] <= BUDGETS["max_penetration_mm"],
         "fidelity_rad_rms": (report["fidelity_rad_rms"] or np.inf) <= BUDGETS["fidelity_rad_rms"],
-        "latency_p99_ms": report["latency_ms"]["p99"] <= BUDGETS["latency_p99_ms"],
+        "latency_p99_ms": (report["latency_ms"]["p99"] or np.inf) <= BUDGETS["latency_p99_ms"],
         "up_kBps_per_client": (report["up_kBps_per_client"] or np.inf)
         <= BUDGETS["up_kBps_per_client"],
         "down_kBps_per_avatar": (report["down_kBps_per_avatar"] or np.inf)
@@ -359,8 +367,8 @@ def _plot(path: Path, traces: dict[int, Trace], report: dict[str, Any]) -> None:
     b.axvline(100.0, color="k", ls="--", lw=1, label="budget p99 100 ms")
     b.set_xlabel("input -> snapshot latency [ms]")
     b.set_title(
-        f"latency p50 {report['latency_ms']['p50']:.0f} ms, "
-        f"p99 {report['latency_ms']['p99']:.0f} ms"
+        f"latency p50 {report['latency_ms']['p50'] or np.nan:.0f} ms, "
+        f"p99 {report['latency_ms']['p99'] or np.nan:.0f} ms"
     )
     b.legend(fontsize=8)
     fig.tight_layout()

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from pliant.bench.room import BUDGETS, WARMUP_S, JitterPoll
+from pliant.bench.room import BUDGETS, WARMUP_S, JitterPoll, latency_summary
 from pliant.bench.serverproc import ServerProcess
 from pliant.client.replay import ReplayBot, ReplayStats, record_stream
 from pliant.shared.room.model import Placement
@@ -41,14 +41,11 @@ def analyse_replay(stats: list[ReplayStats], links: list[Any], seconds: float) -
         if a >= st.joined_at + WARMUP_S
     ]
     n = max(len(stats), 1)
-    lat_ms = np.array(lat) * 1e3 if lat else np.array([np.nan])
+    lat_ms = np.array(lat) * 1e3
     return {
         "max_penetration_mm": None,  # a grid of REPLAY_SPACING: nobody touches
         "fidelity_rad_rms": float(np.sqrt(np.mean(np.square(errs)))) if errs else None,
-        "latency_ms": {
-            "p50": float(np.percentile(lat_ms, 50)),
-            "p99": float(np.percentile(lat_ms, 99)),
-        },
+        "latency_ms": latency_summary(lat_ms),
         "latency_samples": len(lat),
         "unaligned_windows": sum(st.unaligned for st in stats),
         "up_kBps_per_client": float(np.mean([lk.bytes_out for lk in links])) / seconds / 1e3,

@@ -81,3 +81,14 @@ def test_a_window_whose_pose_is_held_gives_no_latency() -> None:
     snaps = [(a, snap, held if snap.tick - 50 < 1500 else q) for a, snap, q in snaps]
     inside = region(bot, snaps)
     assert inside and not any(inside)
+
+
+def test_a_run_without_latency_samples_reports_none_that_reads_back_equal() -> None:
+    """A NaN made room.json differ from the report it was written from (NaN != NaN)."""
+    import json
+
+    empty = {"latency_ms": room.latency_summary(np.array([]))}
+    assert empty == {"latency_ms": {"p50": None, "p99": None}}
+    assert json.loads(json.dumps(empty)) == empty
+    full = room.latency_summary(np.arange(1.0, 101.0))
+    assert full["p50"] == 50.5 and full["p99"] is not None and full["p99"] > 99.0

@@ -15,11 +15,10 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
 
 
 @pytest.mark.xfail(
-    reason="not yet seen passing twice: at load 4 to 7 on 2 cores (bots building their "
-    "tracking models before they connect) its runs end in 35-50 s, with latency samples, but "
-    "fidelity came out None, 0.139 and 0.151 rad at 3 s (and 8.5e-5 once at 6 s): the "
-    "no-contact phases after the warm-up are few and some windows are misaligned; at load "
-    "40 the bots were refused 'no Hello within 10 s'",
+    reason="not yet seen passing: a run with no latency samples failed at once, since its "
+    "NaN latency made room.json differ from the report (NaN != NaN; now None). What is left "
+    "(2026-12-18, load 8 to 15 on 2 cores): the two live bots fall behind real time, their "
+    "snapshots find no aligned step (latency_samples 0) and fidelity comes out None",
     strict=False,
 )
 def test_the_room_benchmark_reports_what_crossed_the_wire_and_the_server(
