@@ -17,6 +17,10 @@ from pliant.client.bot import make_bots, run_bots
 from pliant.client.scenarios import scenario
 from pliant.client.vrm_upload import vrm_avatar
 from pliant.shared.avatar import build_avatar
+from pliant.shared.vrm.gltf import load_glb
+from pliant.shared.vrm.humanoid import read_humanoid
+from pliant.shared.vrm.mesh import rest_mesh
+from pliant.shared.vrm.reader import read_vrm
 
 # a whole loop of the paper's scenes must pass on a loaded machine: more than the default
 pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(1200)]
@@ -83,7 +87,85 @@ POSE_ERROR = """() => [...window.pliant.view.vrms.players.entries()].map(([pid, 
   return { pid, bones, worst, unframed };
 })"""
 
+#: For each VRM on the page: the furthest [m] any mapped humanoid bone is drawn (its raw
+#: node, which carries the meshes) from the simulated body it was posed from. A scale or a
+#: node transform not applied, a rest pose read otherwise than the reader reads it, or the
+#: model not put where the simulated hips are: each moves the joints off their bodies.
+JOINT_ERROR = """() => [...window.pliant.view.vrms.players.entries()].map(([pid, e]) => {
+  if (!e.vrm || !e.posed) return { pid, bones: 0, worst: null };
+  const Vector3 = e.holder.position.constructor; // three.js's, from the page
+  const p = e.posed.positions;
+  let worst = 0, bones = 0;
+  for (const [name, i] of e.posed.index) {
+    const node = e.vrm.humanoid.getRawBoneNode(name);
+    if (!node) continue;
+    const at = new Vector3();
+    node.getWorldPosition(at);
+    worst = Math.max(worst, at.distanceTo(new Vector3(p[3 * i], p[3 * i + 1], p[3 * i + 2])));
+    bones++;
+  }
+  return { pid, bones, worst };
+})"""
+
+#: For each VRM on the page: the extent [m] (x, y, z in Pliant's frame, z up) of every
+#: vertex it draws (skinning applied), with the model put in its rest pose for the
+#: measure (the humanoid's normalized pose reset) and then given its pose back.
+REST_EXTENT = """() => [...window.pliant.view.vrms.players.entries()].map(([pid, e]) => {
+  if (!e.vrm) return { pid, extent: null };
+  const Vector3 = e.holder.position.constructor;
+  const h = e.vrm.humanoid;
+  const saved = [];
+  for (const name of Object.keys(h.humanBones)) {
+    const node = h.getNormalizedBoneNode(name);
+    if (node) saved.push([node, node.quaternion.clone(), node.position.clone()]);
+  }
+  h.resetNormalizedPose();
+  h.update();
+  e.holder.updateMatrixWorld(true);
+  const lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
+  const v = new Vector3();
+  let vertices = 0;
+  e.vrm.scene.traverse((o) => {
+    if (!o.isMesh || !o.visible) return;
+    const n = o.geometry.getAttribute("position").count;
+    for (let i = 0; i < n; i++) {
+      o.getVertexPosition(i, v); // skinned: the bones' transforms applied
+      v.applyMatrix4(o.matrixWorld);
+      [v.x, v.y, v.z].forEach((c, k) => {
+        lo[k] = Math.min(lo[k], c);
+        hi[k] = Math.max(hi[k], c);
+      });
+    }
+    vertices += n;
+  });
+  for (const [node, q, x] of saved) { node.quaternion.copy(q); node.position.copy(x); }
+  h.update();
+  e.holder.updateMatrixWorld(true);
+  return { pid, vrm0: e.vrm0, vertices, extent: hi.map((x, k) => x - lo[k]) };
+})"""
+
 FRAMES = "() => window.pliant.state.frames"
+
+
+def file_extent(path: Path) -> list[float]:
+    """[m] the extent (x, y, z in Pliant's frame) of every mesh in the file at rest, read
+    here from the glTF itself (skinned meshes through their skin, the others through their
+    nodes' transforms): what the page must draw, whatever the meshes are."""
+    import numpy as np
+
+    glb = load_glb(path.read_bytes(), path.name)
+    hum = read_humanoid(glb)
+    skinned = rest_mesh(glb, hum.to_pliant, {n: b for b, n in hum.nodes.items()}, ["hips"])
+    parts = [skinned.vertices] if skinned is not None else []
+    for i, node in enumerate(glb.doc.nodes):
+        if node.mesh is None or node.skin is not None:
+            continue
+        for prim in glb.doc.meshes[node.mesh].primitives:
+            v = glb.read(prim.attributes.POSITION).astype(np.float64)
+            world = (glb.world[i] @ np.c_[v, np.ones(len(v))].T).T[:, :3]
+            parts.append(world @ hum.to_pliant.T)
+    pts = np.concatenate(parts)
+    return [float(x) for x in pts.max(axis=0) - pts.min(axis=0)]
 
 
 def differing_share(a: Path, b: Path) -> float:
@@ -117,6 +199,8 @@ def test_two_vrm_avatars_are_drawn_skinned_and_posed(
             timeout=WAIT_MS,  # the bots play the loop slowly on a loaded machine
         )
         pose = page.evaluate(POSE_ERROR)
+        joints = page.evaluate(JOINT_ERROR)
+        rest = page.evaluate(REST_EXTENT)
         page.evaluate(
             "() => { const v = window.pliant.view; v.camera.position.set(1.6, -1.9, 1.5);"
             " v.controls.target.set(0.2, 0, 0.9); v.controls.update(); }"
@@ -142,6 +226,22 @@ def test_two_vrm_avatars_are_drawn_skinned_and_posed(
     assert len(pose) == 2 and all(p["bones"] >= 15 for p in pose), pose
     assert max(p["worst"] for p in pose) < 1e-3, pose
     assert min(p["unframed"] for p in pose) > 0.5, pose  # the check tells frames apart
+    # every mapped bone drawn where its simulated body is
+    assert len(joints) == 2 and all(j["bones"] >= 15 for j in joints), joints
+    assert max(j["worst"] for j in joints) < 0.01, joints
+    # each model drawn at its file's size: at rest, the extent of what the page draws is
+    # the extent of the file's meshes, within 1 %, and Godette (skinned: her mesh is her
+    # body) is as tall as her skeleton. debug_robot's mesh is not a body but an axis
+    # gizmo of 0.25 m bars on each bone, eyes and toes included: 2.23 m from the foot
+    # gizmos (below the floor) to the eye gizmos, over a 1.74 m skeleton; so it is drawn.
+    by_version = {r["vrm0"]: r for r in rest}
+    for path, vrm0 in zip(FILES, (True, False), strict=True):
+        drawn, want = by_version[vrm0]["extent"], file_extent(path)
+        assert by_version[vrm0]["vertices"] > 0
+        for k in range(3):
+            assert abs(drawn[k] - want[k]) <= 0.01 * want[k], (path.name, drawn, want)
+    godette = read_vrm(str(FILES[0])).skeleton.height
+    assert abs(by_version[True]["extent"][2] - godette) <= 0.1 * godette, (rest, godette)
     assert counts["players"] == sorted(e["pid"] for e in later)
     for e in later:  # the model stands where its simulated hips are (the floor is z = 0)
         assert -3.0 < e["holder"][0] < 3.0 and abs(e["holder"][2]) < 0.5

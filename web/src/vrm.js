@@ -70,8 +70,9 @@ export function toModel(w, x, y, z, vrm0, out) {
  * @property {boolean} vrm0
  * @property {THREE.Vector3} hips0 the hips' rest position in the holder
  * @property {string | null} error
- * @property {{quaternions: Float64Array, index: Map<string, number>} | null} posed the
- *   simulated bodies' world rotations it was last posed from, by bone name (for tests)
+ * @property {{quaternions: Float64Array, positions: Float64Array, index: Map<string, number>} | null} posed
+ *   the simulated bodies' world rotations and positions it was last posed from, by bone
+ *   name (for tests)
  */
 
 export class VrmAvatars {
@@ -222,7 +223,7 @@ export class VrmAvatars {
       if (parent) local.premultiply(world(/** @type {number} */ (index.get(parent))).invert());
       node.quaternion.copy(toModel(local.w, local.x, local.y, local.z, entry.vrm0, this.q));
     }
-    entry.posed = { quaternions: q, index };
+    entry.posed = { quaternions: q, positions: p, index };
     // the holder puts the model's resting hips where the simulated hips are
     this.v.copy(entry.hips0).applyQuaternion(entry.holder.quaternion);
     entry.holder.position.set(p[3 * hips] - this.v.x, p[3 * hips + 1] - this.v.y, p[3 * hips + 2] - this.v.z);
