@@ -125,17 +125,20 @@ def _full(bucket: TokenBucket, now: float) -> bool:
     return bucket.tokens >= bucket.burst
 
 
-async def _body(request: Request, limit: int) -> bytes:
+async def _body(request: Request, limit: int, name: str) -> bytes:
+    """The upload's bytes; 413 naming the file `name` as soon as they pass `limit`."""
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit:
-        raise HTTPException(413, f"the file has {declared} bytes; at most {limit} are accepted")
+        raise HTTPException(
+            413, f"{name}: the file has {declared} bytes; at most {limit} are accepted"
+        )
     chunks: list[bytes] = []
     size = 0
     async for chunk in request.stream():
         size += len(chunk)
         if size > limit:
             raise HTTPException(
-                413, f"the file has more than {limit} bytes; that many are accepted"
+                413, f"{name}: the file has more than {limit} bytes; that many are accepted"
             )
         chunks.append(chunk)
     return b"".join(chunks)
@@ -184,7 +187,7 @@ def vrm_router(
     ) -> Response:
         address = request.client.host if request.client else "unknown"
         gate.check(address, clock(), x_admin_key, room, player_name, x_join_token)
-        data = await _body(request, store.max_bytes)
+        data = await _body(request, store.max_bytes, name[:64])
         try:
             sha, new = await asyncio.to_thread(store.put, data, name[:64])
         except VrmError as e:

@@ -5,7 +5,11 @@ and WebSocket."""
 from __future__ import annotations
 
 import hashlib
+import importlib.util
+import socket
 from pathlib import Path
+from types import ModuleType
+from urllib.parse import urlsplit
 
 import httpx
 import pytest
@@ -23,6 +27,19 @@ AVATARS = Path(__file__).resolve().parents[2] / ".." / "shared" / "avatars"
 GODETTE = AVATARS / "godette" / "Godette_vrm_v4.vrm"
 ROBOT = AVATARS / "debug_robot" / "debug_robot.vrm"
 KEYED = UploadAuth(admin_key="admin-key-for-tests")  # the conftest server's key
+
+
+def _bad_files() -> ModuleType:
+    """tests/shared/vrm/files.py: the bad files the reader's tests are refused with."""
+    path = Path(__file__).resolve().parents[1] / "shared" / "vrm" / "files.py"
+    spec = importlib.util.spec_from_file_location("vrm_bad_files", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+files = _bad_files()
 
 
 def test_a_vrm_is_kept_once_and_served_by_its_hash(
@@ -47,17 +64,57 @@ def test_a_vrm_is_kept_once_and_served_by_its_hash(
 def test_a_file_over_the_limit_is_refused_with_413(
     http: httpx.Client, admin: dict[str, str]
 ) -> None:
-    r = http.put("/vrm", content=b"glTF" + bytes(MAX_VRM_BYTES), headers=admin)
+    r = http.put(
+        "/vrm", content=b"glTF" + bytes(MAX_VRM_BYTES), params={"name": "big.vrm"}, headers=admin
+    )
     assert r.status_code == 413
-    assert str(MAX_VRM_BYTES) in r.json()["detail"]
+    assert r.json()["detail"].startswith("big.vrm:") and str(MAX_VRM_BYTES) in r.json()["detail"]
+
+
+def test_a_file_of_a_gigabyte_is_refused_before_its_body_is_sent(
+    server: BackgroundServer, admin: dict[str, str]
+) -> None:
+    """An upload that declares 1 GiB and waits for "100 Continue" (as `pliant client`
+    does) is answered 413, naming the file, without a byte of the body sent."""
+    url = urlsplit(server.url)
+    head = (
+        f"PUT /vrm?name=huge.vrm HTTP/1.1\r\nHost: {url.netloc}\r\n"
+        f"X-Admin-Key: {admin['X-Admin-Key']}\r\nContent-Length: {2**30}\r\n"
+        "Expect: 100-continue\r\nConnection: close\r\n\r\n"
+    )
+    reply = b""
+    with socket.create_connection((url.hostname, url.port), timeout=30.0) as s:
+        s.sendall(head.encode())
+        while chunk := s.recv(65536):
+            reply += chunk
+    status, _, body = reply.partition(b"\r\n\r\n")
+    assert status.startswith(b"HTTP/1.1 413"), reply[:200]
+    assert b'"huge.vrm: the file has 1073741824 bytes' in body, body
 
 
 @pytest.mark.parametrize(
     ("body", "fragment"),
     [
         (GODETTE.read_bytes()[:40_000], "truncated"),
+        (files.truncated(ROBOT), "truncated"),
         (b'{"asset": {"version": "2.0"}}', "not a glTF binary"),
         (b"", "not a glTF binary"),
+        (files.without_vrm(GODETTE), "without a VRM extension"),
+        (files.without_vrm(ROBOT), "without a VRM extension"),
+        (files.without_bone(GODETTE, "leftHand"), "lacks required bones: leftHand"),
+        (files.without_bone(ROBOT, "hips"), "lacks required bones: hips"),
+        (files.with_vertices(ROBOT, 1_000_000), "1000072 vertices; at most"),
+    ],
+    ids=[
+        "truncated-0.x",
+        "truncated-1.0",
+        "json",
+        "empty",
+        "no-vrm-0.x",
+        "no-vrm-1.0",
+        "no-bone-0.x",
+        "no-bone-1.0",
+        "million-vertices",
     ],
 )
 def test_a_broken_file_is_refused_with_400_saying_why(
