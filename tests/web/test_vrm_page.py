@@ -4,11 +4,16 @@ simulation, in headless Chromium against a real server with two real bots."""
 from __future__ import annotations
 
 import asyncio
+import hashlib
+import importlib.util
 import os
+import re
 import shutil
 import threading
 from collections.abc import Iterator
 from pathlib import Path
+from types import ModuleType
+from typing import Any
 
 import pytest
 
@@ -17,6 +22,7 @@ from pliant.client.bot import make_bots, run_bots
 from pliant.client.scenarios import scenario
 from pliant.client.vrm_upload import vrm_avatar
 from pliant.shared.avatar import build_avatar
+from pliant.shared.vrm import MAX_VRM_BYTES
 from pliant.shared.vrm.gltf import load_glb
 from pliant.shared.vrm.humanoid import read_humanoid
 from pliant.shared.vrm.mesh import rest_mesh
@@ -109,18 +115,22 @@ JOINT_ERROR = """() => [...window.pliant.view.vrms.players.entries()].map(([pid,
 
 #: For each VRM on the page: the extent [m] (x, y, z in Pliant's frame, z up) of every
 #: vertex it draws (skinning applied), with the model put in its rest pose for the
-#: measure (the humanoid's normalized pose reset) and then given its pose back.
+#: measure (the humanoid's normalized pose and the spring bones reset) and then given its
+#: pose back.
 REST_EXTENT = """() => [...window.pliant.view.vrms.players.entries()].map(([pid, e]) => {
   if (!e.vrm) return { pid, extent: null };
   const Vector3 = e.holder.position.constructor;
   const h = e.vrm.humanoid;
-  const saved = [];
+  const saved = []; // every node's pose, given back after the measure
+  e.vrm.scene.traverse((o) => saved.push([o, o.quaternion.clone(), o.position.clone()]));
   for (const name of Object.keys(h.humanBones)) {
     const node = h.getNormalizedBoneNode(name);
     if (node) saved.push([node, node.quaternion.clone(), node.position.clone()]);
   }
   h.resetNormalizedPose();
   h.update();
+  e.holder.updateMatrixWorld(true);
+  e.vrm.springBoneManager?.reset(); // the hair and skirt at rest too
   e.holder.updateMatrixWorld(true);
   const lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
   const v = new Vector3();
@@ -247,3 +257,71 @@ def test_two_vrm_avatars_are_drawn_skinned_and_posed(
         assert -3.0 < e["holder"][0] < 3.0 and abs(e["holder"][2]) < 0.5
     assert shot.stat().st_size > 10_000
     assert differing_share(shot, capsules) > 0.01  # skins, not capsules
+
+
+def _bad_files() -> ModuleType:
+    """tests/shared/vrm/files.py: the bad files the reader's tests are refused with."""
+    path = Path(__file__).resolve().parents[1] / "shared" / "vrm" / "files.py"
+    spec = importlib.util.spec_from_file_location("vrm_bad_files", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+ENTRIES = """() => Object.fromEntries([...window.pliant.view.vrms.players.entries()].map(
+  ([pid, e]) => [pid, { loaded: !!e.vrm, error: e.error }]))"""
+
+
+def test_bad_vrm_files_are_refused_on_the_page_which_keeps_drawing(
+    hugging: ServerProcess, chromium_page
+) -> None:
+    """The room's listing is given five more players, whose files are the issue's bad
+    ones (served in place of the server's, which stores only good files): each is refused
+    with a message naming the file and what is wrong, the page throws nothing and goes on
+    drawing, and the two real players stay skinned."""
+    files = _bad_files()
+    godette, robot = FILES
+    bad: dict[str, tuple[bytes, str]] = {
+        "truncated": (files.truncated(robot), "truncated"),
+        "no-vrm": (files.without_vrm(godette), "without a VRM extension"),
+        "no-bone": (files.without_bone(robot, "leftHand"), "lacks required bones: leftHand"),
+        "dense": (files.with_vertices(robot, 1_000_000), "1000072 vertices; at most 500000"),
+        # a 1 GB file is refused by its length the same way, before a byte is read
+        "huge": (b"glTF" + bytes(MAX_VRM_BYTES), f"{MAX_VRM_BYTES + 4} bytes; at most"),
+    }
+    by_sha = {hashlib.sha256(data).hexdigest(): data for data, _ in bad.values()}
+    fake = {
+        str(9001 + k): hashlib.sha256(data).hexdigest() for k, (data, _) in enumerate(bad.values())
+    }
+
+    def listing(route: Any) -> None:
+        real = route.fetch()
+        route.fulfill(response=real, json={**real.json(), **fake})
+
+    def serve(route: Any) -> None:
+        sha = route.request.url.rsplit("/", 1)[-1]
+        if sha in by_sha:
+            route.fulfill(body=by_sha[sha], content_type="model/gltf-binary")
+        else:
+            route.continue_()
+
+    with chromium_page({"width": 800, "height": 600}) as (page, errors):
+        page.route(re.compile(r"/rooms/vrmhug/vrm$"), listing)
+        page.route(re.compile(r"/vrm/[0-9a-f]{64}$"), serve)
+        page.goto(f"{hugging.url}/?room=vrmhug", timeout=120_000)
+        page.wait_for_function(
+            "() => window.pliant && window.pliant.view.vrms.loaded == 2"
+            f" && window.pliant.view.vrms.errors.length >= {len(bad)}",
+            timeout=WAIT_MS,
+        )
+        frames = page.evaluate(FRAMES)
+        page.wait_for_function(f"() => window.pliant.state.frames > {frames + 3}")
+        entries = page.evaluate(ENTRIES)
+    assert not errors, errors
+    for pid, (kind, (_, fragment)) in zip(fake, bad.items(), strict=True):
+        error = entries[pid]["error"]
+        assert not entries[pid]["loaded"] and error is not None, (kind, entries[pid])
+        assert error.startswith(f"VRM file {fake[pid][:12]}:") and fragment in error, (kind, error)
+    real = [e for pid, e in entries.items() if pid not in fake]
+    assert len(real) == 2 and all(e["loaded"] and e["error"] is None for e in real), entries

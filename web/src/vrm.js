@@ -13,6 +13,7 @@
 import * as THREE from "three";
 import { GLTFLoader } from "three/examples/jsm/loaders/GLTFLoader.js";
 import { VRMLoaderPlugin, VRMUtils } from "@pixiv/three-vrm";
+import { MAX_VRM_BYTES, vrmProblem } from "./vrm_check.js";
 
 /** Pliant's bones and their parents (shared/skeleton.py BONE_PARENTS). */
 export const BONE_PARENTS = {
@@ -141,10 +142,16 @@ export class VrmAvatars {
       posed: null,
     };
     this.players.set(pid, entry);
+    const name = `VRM file ${sha.slice(0, 12)}`; // how errors name it
     let file = this.files.get(sha);
     if (!file) {
       file = fetch(`/vrm/${sha}`).then((r) => {
-        if (!r.ok) throw new Error(`GET /vrm/${sha.slice(0, 12)}: HTTP ${r.status}`);
+        if (!r.ok) throw new Error(`${name}: GET /vrm/${sha.slice(0, 12)}: HTTP ${r.status}`);
+        const declared = Number(r.headers.get("content-length"));
+        if (declared > MAX_VRM_BYTES) {
+          r.body?.cancel();
+          throw new Error(`${name}: ${declared} bytes; at most ${MAX_VRM_BYTES} are accepted`);
+        }
         return r.arrayBuffer();
       });
       this.files.set(sha, file);
@@ -152,10 +159,16 @@ export class VrmAvatars {
     const loader = new GLTFLoader();
     loader.register((parser) => new VRMLoaderPlugin(parser));
     file
-      .then((buffer) => loader.parseAsync(buffer, ""))
+      .then((buffer) => {
+        const problem = vrmProblem(buffer);
+        if (problem) throw new Error(`${name}: ${problem}`);
+        return loader.parseAsync(buffer, "").catch((/** @type {Error} */ e) => {
+          throw new Error(`${name}: three-vrm cannot read it: ${e.message}`);
+        });
+      })
       .then((gltf) => {
         const vrm = gltf.userData.vrm;
-        if (!vrm?.humanoid) throw new Error("no VRM humanoid in the file");
+        if (!vrm?.humanoid) throw new Error(`${name}: no VRM humanoid in the file`);
         if (this.players.get(pid) !== entry) return; // dropped meanwhile
         entry.vrm0 = vrm.meta?.metaVersion === "0";
         VRMUtils.rotateVRM0(vrm);
