@@ -8,7 +8,6 @@ import hashlib
 import importlib.util
 import os
 import re
-import shutil
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -34,8 +33,12 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(1200)]
 STATIC = Path(__file__).resolve().parents[2] / "server" / "static" / "app.js"
 AVATARS = Path(__file__).resolve().parents[2] / ".." / "shared" / "avatars"
 FILES = (AVATARS / "godette" / "Godette_vrm_v4.vrm", AVATARS / "debug_robot" / "debug_robot.vrm")
-#: where to keep the screenshot too (the README's picture), if set
+#: where to keep a screenshot of the loop's hug too (the README's picture), if set
 SAVE = os.environ.get("PLIANT_VRM_SCREENSHOT")
+#: the hug of the paper loop: some avatar has both forearms bent (more than 74 degrees)
+HUG = """() => [...window.pliant.view.vrms.players.values()].some((e) => e.vrm &&
+  ['leftLowerArm', 'rightLowerArm'].every((b) =>
+    Math.abs(e.vrm.humanoid.getNormalizedBoneNode(b).quaternion.w) < 0.8))"""
 WAIT_MS = 600_000  # events on a loaded 2-core machine: generous, never a fixed sleep
 
 BONES = """() => [...window.pliant.view.vrms.players.entries()].map(([pid, e]) => ({
@@ -221,14 +224,22 @@ def test_two_vrm_avatars_are_drawn_skinned_and_posed(
         counts = page.evaluate("() => window.pliant.view.counts()")
         shot = tmp_path / "vrm_hug.png"
         page.screenshot(path=str(shot))
-        if SAVE:
-            shutil.copy(shot, SAVE)
         # the same room drawn as capsule mannequins: the skinned picture is another one
         page.evaluate("() => { window.pliant.view.vrms.enabled = false; }")
         frames = page.evaluate(FRAMES)
         page.wait_for_function(f"() => window.pliant.state.frames > {frames + 3}")
         capsules = tmp_path / "capsules.png"
         page.screenshot(path=str(capsules))
+        if SAVE:  # the README's picture: the two skinned, from the side, at the hug
+            page.evaluate(
+                "() => { const v = window.pliant.view; v.vrms.enabled = true;"
+                " v.camera.position.set(-0.6, -3.4, 1.6); v.controls.target.set(0.45, 0, 0.95);"
+                " v.controls.update(); }"
+            )
+            page.wait_for_function(HUG, timeout=WAIT_MS, polling=50)
+            frames = page.evaluate(FRAMES)
+            page.wait_for_function(f"() => window.pliant.state.frames > {frames + 2}")
+            page.screenshot(path=SAVE, clip={"x": 215, "y": 40, "width": 635, "height": 640})
     assert not errors, errors
     assert sorted(e["vrm0"] for e in first) == [False, True]  # Godette 0.x, robot 1.0
     assert all(e["loaded"] and e["error"] is None for e in later)
