@@ -48,15 +48,24 @@ def send_snapshot(hub: Hub, snap: Snapshot) -> None:
     A connection gets snapshots of ticks after its Welcome only (an older one may
     predate its own avatar), and its first one is `full`: all avatars key-coded. Each
     player's connection gets the other avatars as coarse as their distance from its
-    own avatar allows (`snapshot_interest.view`); a spectator's, all at full steps.
+    own avatar allows (`snapshot_interest.view`); a spectator's, all at full steps. A
+    connection still writing older frames is skipped (`Session.behind`): under overload
+    it gets the newest snapshot late, never a queue of old ones.
     Connections that see the snapshot alike share its encoding, and an avatar coded
     alike for two streams is coded once."""
     roots = np.array([b.positions[0] for b in snap.bodies]).reshape(-1, 3)  # (A, 3)
     index = {int(b.player_id): i for i, b in enumerate(snap.bodies)}
     groups: dict[tuple[bool, tuple[int, ...]], list[Session]] = {}
     views: dict[Session, dict[int, int]] = {}
+    skipped = 0
     for s in hub.sessions:
         if not s.ready or s.welcome_tick is None or snap.tick <= s.welcome_tick:
+            continue
+        if s.behind():  # still writing older frames: it gets the newest one later
+            s.skipped()
+            skipped += 1
+            if s in hub.views:
+                views[s] = hub.views[s]
             continue
         mine = None if s.player is None or s.spectator else index.get(s.player.player_id)
         last = hub.views.get(s, {})
@@ -78,6 +87,9 @@ def send_snapshot(hub: Hub, snap: Snapshot) -> None:
     for group in groups.values():
         for s in group:
             s.snapshots_sent += 1
+    if skipped:
+        with hub.room.metrics.lock:
+            hub.room.metrics.snapshots_skipped += skipped
     for s in list(hub.sessions):
         s.flush_nowait()
 

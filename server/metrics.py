@@ -63,6 +63,7 @@ class RoomMetrics:
     physics_failures: int = 0  # times the physics thread raised (the room is then closed)
     joins_dropped: int = 0  # joins dropped because their connection had gone
     joins_busy: int = 0  # joins refused with room_busy (the join queue was full)
+    snapshots_skipped: int = 0  # snapshots not sent to a connection still writing older ones
     reset_reasons: dict[str, int] = field(default_factory=dict)  # resets by reason
     failures: int = 0  # failures of the room's broadcast loop (each logged, see reports.py)
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
@@ -152,6 +153,12 @@ def render(rooms: Iterable[tuple[str, RoomMetrics]], gc: GcPauses | None = None)
             "joins_dropped",
         ),
         ("pliant_joins_busy_total", "counter", "Joins refused with room_busy.", "joins_busy"),
+        (
+            "pliant_snapshots_skipped_total",
+            "counter",
+            "Snapshots not sent to a connection that had not yet taken the ones before.",
+            "snapshots_skipped",
+        ),
     )
     for metric, kind, help_, attr in simple:
         family(metric, kind, help_)

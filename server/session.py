@@ -13,6 +13,7 @@ import contextlib
 import hmac
 import json
 import logging
+import socket
 import threading
 from collections.abc import Callable, MutableMapping
 from typing import TYPE_CHECKING, Any
@@ -50,13 +51,31 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("pliant.session")
 
-MAX_QUEUED_FRAMES = 240  # about 4 s of snapshots: a client this far behind is dropped
+# A connection whose writer still holds this many frames while its socket takes no more
+# gets no new snapshot: the next one it gets is the newest, late, never a queue of old
+# ones (its stream stays decodable: each connection's snapshots are delta-coded against
+# what it was last sent).
+BEHIND_FRAMES = 2
+SLOW_READER_S = 4.0  # [s] a connection behind this long without a break is dropped
+MAX_QUEUED_FRAMES = 240  # whatever else piles up (Errors, Pongs): past this, dropped too
+SEND_BUFFER_BYTES = 64 * 1024  # the kernel's send buffer per connection (not auto-tuned)
 HELLO_TIMEOUT_S = 10.0  # a connection that says nothing for this long is closed
 TRANSPORT_KEY = "pliant.transport"  # where app.TransportOf puts a connection's transport
 HANG_UP_S = 1.0  # [s] from a policy close frame to closing the socket
 CLOSE_POLICY = 1008  # the close code of a connection cut for its conduct (limits, errors)
 READ_PACE = 2.0  # a connection's frames are read at most this many times its frame limit
 NO_RESUME = "no avatar waits under that resume_id for this player name and token"
+
+
+def _bound_send_buffer(ws: WebSocket) -> None:
+    """Fix the kernel's send buffer of the connection at SEND_BUFFER_BYTES: auto-tuned, it
+    grows to megabytes, seconds of snapshots that a slow reader would get late (our own
+    queue stays short: `Session.behind`)."""
+    transport = ws.scope.get(TRANSPORT_KEY)
+    sock = transport.get_extra_info("socket") if isinstance(transport, asyncio.Transport) else None
+    if sock is not None:
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
 
 
 def _build_checked(desc: AvatarDescription) -> AvatarModel:
@@ -126,6 +145,8 @@ class Session:
         self.spectator = False
         self.welcome_tick: int | None = None  # snapshots of ticks after this one are ours
         self.snapshots_sent = 0
+        self.snapshots_skipped = 0
+        self._behind_since: float | None = None  # when the current run of skips began
         self.token: str | None = None  # the join token this connection was admitted with
         self.address = ""  # the peer's address, for logs
         self._said_bye = False
@@ -138,6 +159,7 @@ class Session:
         self._writer: asyncio.Task[None] | None = None
         self._closer: asyncio.Task[None] | None = None
         self.liveness = Liveness(ws.receive)  # reads ahead during a join: is the peer there?
+        _bound_send_buffer(ws)
 
     @property
     def ready(self) -> bool:
@@ -149,6 +171,31 @@ class Session:
 
     # --- sending ------------------------------------------------------------
 
+    def behind(self) -> bool:
+        """Is this connection still writing older frames? Then the hub skips this
+        snapshot for it (`skipped`), and one behind for SLOW_READER_S is dropped."""
+        if self._queue.qsize() < BEHIND_FRAMES or not self._socket_full():
+            self._behind_since = None
+            return False
+        return True
+
+    def _socket_full(self) -> bool:
+        """Does the transport hold bytes the kernel has not taken? (Frames merely waiting
+        for the writer's turn on a busy loop are no sign of a slow reader.)"""
+        transport = self.ws.scope.get(TRANSPORT_KEY)
+        if not isinstance(transport, asyncio.Transport):
+            return True  # unknown: the queue alone says
+        return transport.get_write_buffer_size() > 0
+
+    def skipped(self) -> None:
+        """The hub did not send this connection a snapshot: it is behind."""
+        self.snapshots_skipped += 1
+        now = self.clock()
+        if self._behind_since is None:
+            self._behind_since = now
+        elif now - self._behind_since > SLOW_READER_S and self.conn.state is not State.CLOSED:
+            self._cut("the client does not keep up with the snapshots")
+
     def flush_nowait(self) -> None:
         """Move what the connection queued to the writer; drop a client that cannot keep up."""
         frames = self.conn.data_to_send()
@@ -158,13 +205,17 @@ class Session:
         for f in frames:
             self._queue.put_nowait(f)
         if self._queue.qsize() > MAX_QUEUED_FRAMES and self.conn.state is not State.CLOSED:
-            self.conn.close("the client does not keep up with the snapshots", 1008)
-            for f in self.conn.data_to_send():
-                self._queue.put_nowait(f)
-            # the reader waits on the socket: closing it ends the session
-            self._closer = asyncio.create_task(self._close_socket(1008))
+            self._cut("the client does not keep up with what it is sent")
         if self._writer is None:
             self._writer = asyncio.create_task(self._write())
+
+    def _cut(self, reason: str) -> None:
+        """Bye(reason) with a policy close: the client cannot keep up."""
+        self.conn.close(reason, CLOSE_POLICY)
+        for f in self.conn.data_to_send():
+            self._queue.put_nowait(f)
+        # the reader waits on the socket: closing it ends the session
+        self._closer = asyncio.create_task(self._close_socket(CLOSE_POLICY))
 
     async def _write(self) -> None:
         while True:

@@ -3,8 +3,12 @@ as their distance allows, a spectator everything at full steps, over real websoc
 
 from __future__ import annotations
 
+import socket
 from typing import Any
 
+import numpy as np
+
+from pliant.shared.errors import ProtocolError
 from pliant.shared.protocol import Hello, Snapshot
 
 
@@ -45,3 +49,63 @@ def test_far_avatars_come_coarse_to_players_and_full_to_spectators(
         wire.run(scenario())
     finally:
         http.delete("/rooms/far", headers=admin)
+
+
+def test_a_reader_that_stalls_gets_the_newest_snapshot_late_not_a_queue(
+    server, http, admin, hello, wire
+) -> None:
+    """A spectator stops reading while a player moves in the room. Once the socket's
+    buffers are full the server skips its snapshots instead of queueing them (its queue
+    stays at most BEHIND_FRAMES deep); when it reads again, its stream still decodes
+    (each connection's deltas are against what it was sent) and it is at the room's
+    newest tick after a gap, not replaying the ticks it missed."""
+    from pliant.server.session import BEHIND_FRAMES, TRANSPORT_KEY
+
+    r = http.post("/rooms", json={"name": "stall", "scene": "empty"}, headers=admin)
+    assert r.status_code == 201, r.text
+    hub = server.server.hubs["stall"]
+
+    async def scenario() -> None:
+        actor = await wire.Peer.open(server.ws_url("stall"))
+        await actor.join(hello("ada"))
+        slow = await wire.Peer.open(server.ws_url("stall"))
+        await slow.join(Hello("slow", mode="spectator"))
+        await slow.next(Snapshot)
+        (session,) = [s for s in hub.sessions if s.spectator]
+        # the thinnest boundary: this connection's buffers made small, so that they fill
+        # in a moment instead of after a minute of snapshots
+        transport = session.ws.scope[TRANSPORT_KEY]
+        transport.set_write_buffer_limits(high=512)
+        transport.get_extra_info("socket").setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
+        slow.ws.transport.get_extra_info("socket").setsockopt(
+            socket.SOL_SOCKET, socket.SO_RCVBUF, 4096
+        )
+        slow.ws.transport.pause_reading()
+        deepest = 0
+
+        def skipping() -> bool:
+            nonlocal deepest
+            deepest = max(deepest, session._queue.qsize())
+            return session.snapshots_skipped >= 30
+
+        await wire.until(skipping, timeout=20.0, what="the server to skip snapshots")
+        # a few frames more than BEHIND_FRAMES may wait for the writer's turn on a busy
+        # loop; before, a stalled reader's queue grew to 240 frames (4 s) before its cut
+        assert deepest <= BEHIND_FRAMES + 28, deepest
+        newest = hub.room.tick
+        slow.drain()
+        slow.ws.transport.resume_reading()
+        ticks = []
+        while not ticks or ticks[-1] < newest:
+            snap = await slow.next(Snapshot, ProtocolError, timeout=10.0)
+            assert isinstance(snap, Snapshot), snap  # the stream still decodes
+            ticks.append(snap.tick)
+        # what was buffered before the skips began, then a jump: no tick in between
+        steps = np.diff(ticks)
+        assert steps.max() > 10 * np.median(steps), ticks
+        assert not session.closed  # behind for less than SLOW_READER_S: kept
+
+    try:
+        wire.run(scenario())
+    finally:
+        http.delete("/rooms/stall", headers=admin)
