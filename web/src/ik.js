@@ -6,15 +6,19 @@
 //   yaw, upright; they go down only when the eyes drop more than CROUCH_SLACK below
 //   standing height;
 // - spine, neck, head and both arms follow the head (position and orientation) and the
-//   two hands (position, a little orientation) by `iterations` DLS steps a frame,
-//       dq = W J^T (J W J^T + lambda^2 I)^-1 e,
-//   with a light pull toward the standing pose, clamped to the joint ranges.
+//   two palms (position, a little orientation) by `iterations` damped least-squares steps
+//   a frame, with a light pull toward the standing pose in the tasks' null space, and a
+//   joint that reaches a limit held there while the others make up for it
+//   (nullSpaceStep, the clamping loop in solve).
 // Device poses are in the avatar's own frame (+X forward, +Y left, +Z up, metres;
-// quaternions w, x, y, z): xr_mapping.js turns WebXR poses into it.
+// quaternions w, x, y, z): xr_mapping.js turns WebXR poses into it. A hand's pose is the
+// palm's (the grip's, the Python `left_palm` site) and the hand bone's orientation.
 
 /** The eyes relative to the head joint [m] (the Python ThreePointIK's eye_offset). */
 export const EYE_OFFSET = [0.08, 0.0, 0.1];
 export const CROUCH_SLACK = 0.12; // [m]
+/** The grip's distance from the wrist, a fraction of the hand bone (the Python palm_fraction). */
+export const PALM_FRACTION = 0.35;
 const LEG_BONES = ["UpperLeg", "LowerLeg", "Foot", "Toes"];
 const ROOT = ["hips_tx", "hips_ty", "hips_tz", "hips_rz", "hips_ry", "hips_rx"];
 const W_HEAD_POS = 3.0;
@@ -23,13 +27,15 @@ const W_HAND_POS = 1.0;
 const W_HAND_ROT = 0.1;
 const LAMBDA = 0.05;
 const POSTURE = 0.02; // share of the way back to the standing pose per iteration
+const NULL_EPS = 1e-6; // regularises the null-space projection at singular poses
+const MAX_CLAMPS = 3; // passes of the clamping loop per iteration
 
 /**
  * @typedef {object} ThreePointSample device poses in the avatar's frame
  * @property {number[]} headPos (3) [m] the eyes
  * @property {number[]} headQuat (4) (w, x, y, z)
- * @property {number[]} leftPos (3) [m] the left grip
- * @property {number[]} leftQuat (4)
+ * @property {number[]} leftPos (3) [m] the left palm (the controller's grip)
+ * @property {number[]} leftQuat (4) the left hand bone's orientation
  * @property {number[]} rightPos (3) [m]
  * @property {number[]} rightQuat (4)
  */
@@ -50,6 +56,22 @@ export function standingQpos(rest, names) {
     if (elbow >= 0) q[elbow] = -sign * 30 * deg;
   }
   return q;
+}
+
+/**
+ * Where each palm sits on its hand body [m], in the hand's frame: PALM_FRACTION of the hand
+ * bone's tail (the Python site_model's `left_palm`), from the Hello's avatar description;
+ * the wrist where the description has no such bone.
+ * @param {any} description the avatar description ({bones: [{name, tail}, ...]})
+ * @returns {{left: number[], right: number[]}}
+ */
+export function palmOffsets(description) {
+  const bones = Array.isArray(description?.bones) ? description.bones : [];
+  const at = (/** @type {string} */ name) => {
+    const tail = bones.find((/** @type {any} */ b) => b?.name === name)?.tail;
+    return Array.isArray(tail) && tail.length === 3 ? tail.map((x) => PALM_FRACTION * Number(x)) : [0, 0, 0];
+  };
+  return { left: at("leftHand"), right: at("rightHand") };
 }
 
 /**
@@ -113,6 +135,48 @@ function solve(a, b, m) {
   return b;
 }
 
+/**
+ * One DLS step on weighted rows, over the free columns only (the others stay put):
+ *     dq = WJ^T (G + lambda^2 I)^-1 W e  +  d0 - WJ^T (G + eps I)^-1 WJ d0,   G = WJ WJ^T,
+ * the damped task step plus the pull d0 toward the standing pose projected onto the tasks'
+ * null space (undamped but for eps), so that the pull moves no task: added after a damped
+ * step it biased the palms by a centimetre.
+ * @param {Float64Array} wj (m x k, row-major) the weighted Jacobian
+ * @param {Float64Array} we (m) the weighted task errors
+ * @param {Float64Array} d0 (k) the posture pull
+ * @param {Uint8Array} free (k) 1 where the column may move
+ * @param {number} m rows
+ * @param {number} k columns
+ * @returns {Float64Array} (k) dq
+ */
+function nullSpaceStep(wj, we, d0, free, m, k) {
+  const g = new Float64Array(m * m);
+  const jd0 = new Float64Array(m);
+  for (let i = 0; i < m; i++) {
+    for (let j = 0; j <= i; j++) {
+      let sum = 0;
+      for (let c = 0; c < k; c++) if (free[c]) sum += wj[i * k + c] * wj[j * k + c];
+      g[i * m + j] = g[j * m + i] = sum;
+    }
+    for (let c = 0; c < k; c++) if (free[c]) jd0[i] += wj[i * k + c] * d0[c];
+  }
+  const a = Float64Array.from(g);
+  for (let i = 0; i < m; i++) {
+    a[i * m + i] += LAMBDA * LAMBDA;
+    g[i * m + i] += NULL_EPS;
+  }
+  const y = solve(a, Float64Array.from(we), m);
+  const z = solve(g, jd0, m);
+  const dq = new Float64Array(k);
+  for (let c = 0; c < k; c++) {
+    if (!free[c]) continue;
+    let v = d0[c];
+    for (let i = 0; i < m; i++) v += wj[i * k + c] * (y[i] - z[i]);
+    dq[c] = v;
+  }
+  return dq;
+}
+
 export class ThreePointIK {
   /**
    * @param {any} mujoco the loaded module
@@ -120,6 +184,8 @@ export class ThreePointIK {
    * @param {string[]} jointNames the Welcome's joint_names (one DoF each)
    * @param {object} [options]
    * @param {number} [options.iterations] DLS steps per solve
+   * @param {{left: number[], right: number[]}} [options.palms] the palms on the hand bodies
+   *   [m] (palmOffsets); default the wrists
    */
   constructor(mujoco, mjcf, jointNames, options = {}) {
     this.mj = mujoco;
@@ -131,6 +197,8 @@ export class ThreePointIK {
     const body = (/** @type {string} */ n) => mujoco.mj_name2id(this.model, mujoco.mjtObj.mjOBJ_BODY.value, n);
     this.bodies = { hips: body("hips"), head: body("head"), left: body("leftHand"), right: body("rightHand") };
     this.shoulders = [body("leftUpperArm"), body("rightUpperArm")];
+    const palms = options.palms ?? { left: [0, 0, 0], right: [0, 0, 0] };
+    this.palms = [palms.left, palms.right];
     this.rest = Float64Array.from(this.data.qpos);
     this.standing = standingQpos(this.rest, jointNames);
     this.root = ROOT.map((n) => jointNames.indexOf(n));
@@ -162,7 +230,7 @@ export class ThreePointIK {
     this.standingSample = this.sample();
     this.forward(this.rest);
     this.reach = [this.bodies.left, this.bodies.right].map((b, k) => {
-      const p = this.xpos(b);
+      const p = this.palm(k);
       const s = this.xpos(this.shoulders[k]);
       return Math.hypot(p[0] - s[0], p[1] - s[1], p[2] - s[2]);
     });
@@ -194,16 +262,32 @@ export class ThreePointIK {
     return Array.from(this.data.xmat.slice(9 * b, 9 * b + 9));
   }
 
-  /** The eyes' world position [m] at the current pose. */
-  eye() {
-    const p = this.xpos(this.bodies.head);
-    const r = this.xmat(this.bodies.head);
-    const o = EYE_OFFSET;
+  /**
+   * A point fixed on body b, given in b's frame, in the world [m] at the current pose.
+   * @param {number} b
+   * @param {ArrayLike<number>} o (3)
+   */
+  point(b, o) {
+    const p = this.xpos(b);
+    const r = this.xmat(b);
     return [0, 1, 2].map((i) => p[i] + r[3 * i] * o[0] + r[3 * i + 1] * o[1] + r[3 * i + 2] * o[2]);
   }
 
+  /** The eyes' world position [m] at the current pose. */
+  eye() {
+    return this.point(this.bodies.head, EYE_OFFSET);
+  }
+
   /**
-   * The device sample the current pose produces (eyes, wrists); orientations as the bones'.
+   * A palm's world position [m] at the current pose.
+   * @param {number} k 0 left, 1 right
+   */
+  palm(k) {
+    return this.point(k === 0 ? this.bodies.left : this.bodies.right, this.palms[k]);
+  }
+
+  /**
+   * The device sample the current pose produces (eyes, palms); orientations as the bones'.
    * @returns {ThreePointSample}
    */
   sample() {
@@ -211,9 +295,9 @@ export class ThreePointIK {
     return {
       headPos: this.eye(),
       headQuat: quat(this.bodies.head),
-      leftPos: this.xpos(this.bodies.left),
+      leftPos: this.palm(0),
       leftQuat: quat(this.bodies.left),
-      rightPos: this.xpos(this.bodies.right),
+      rightPos: this.palm(1),
       rightQuat: quat(this.bodies.right),
     };
   }
@@ -261,6 +345,8 @@ export class ThreePointIK {
     const J = new Float64Array(m * k);
     const e = new Float64Array(m);
     const w = new Float64Array(m);
+    const d0 = new Float64Array(k);
+    const free = new Uint8Array(k);
     for (let it = 0; it < this.iterations; it++) {
       this.forward(q);
       let row = 0;
@@ -306,26 +392,39 @@ export class ThreePointIK {
       const d3 = (/** @type {number[]} */ a, /** @type {number[]} */ b) => [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
       task(head, eye, d3(s.headPos, eye), rotationError(this.xmat(head), headRot), W_HEAD_POS, W_HEAD_ROT);
       [this.bodies.left, this.bodies.right].forEach((b, h) => {
-        const p = this.xpos(b);
+        const p = this.palm(h);
         task(b, p, d3(targets[h], p), rotationError(this.xmat(b), handRot[h]), W_HAND_POS, W_HAND_ROT);
       });
-      // dq = J^T (J J^T + lambda^2 I)^-1 e on weighted rows
-      const A = new Float64Array(m * m);
+      for (let c = 0; c < k; c++) d0[c] = POSTURE * (this.standing[cols[c]] - q[cols[c]]);
       for (let i = 0; i < m; i++) {
-        for (let j = 0; j <= i; j++) {
-          let sum = 0;
-          for (let c = 0; c < k; c++) sum += J[i * k + c] * J[j * k + c];
-          A[i * m + j] = A[j * m + i] = sum * w[i] * w[j];
-        }
-        A[i * m + i] += LAMBDA * LAMBDA;
+        for (let c = 0; c < k; c++) J[i * k + c] *= w[i];
+        e[i] *= w[i];
       }
-      const y = solve(A, e.map((v, i) => v * w[i]), m);
-      for (let c = 0; c < k; c++) {
-        let dq = 0;
-        for (let i = 0; i < m; i++) dq += J[i * k + c] * w[i] * y[i];
-        const j = cols[c];
-        q[j] += dq + POSTURE * (this.standing[j] - q[j]);
-        q[j] = Math.min(this.hi[j], Math.max(this.lo[j], q[j]));
+      // the clamping loop: a joint the step would take past a limit stops there, and the
+      // others are solved again for what it left undone (clamping after the step left the
+      // palms 6-8 mm off their targets, against the limits of the shoulder and wrist)
+      free.fill(1);
+      for (let pass = 0; pass <= MAX_CLAMPS; pass++) {
+        const dq = nullSpaceStep(J, e, d0, free, m, k);
+        let clamped = false;
+        for (let c = 0; c < k; c++) {
+          if (!free[c]) continue;
+          const j = cols[c];
+          const to = Math.min(this.hi[j], Math.max(this.lo[j], q[j] + dq[c]));
+          if (to !== q[j] + dq[c] && pass < MAX_CLAMPS) {
+            free[c] = 0;
+            d0[c] = 0;
+            for (let i = 0; i < m; i++) e[i] -= J[i * k + c] * (to - q[j]);
+            q[j] = to;
+            clamped = true;
+          }
+        }
+        if (clamped) continue;
+        for (let c = 0; c < k; c++) {
+          const j = cols[c];
+          if (free[c]) q[j] = Math.min(this.hi[j], Math.max(this.lo[j], q[j] + dq[c]));
+        }
+        break;
       }
     }
     this.forward(q);
@@ -333,7 +432,7 @@ export class ThreePointIK {
   }
 
   /**
-   * A hand target out of reach is pulled in along the line from the shoulder.
+   * A palm target out of reach is pulled in along the line from the shoulder.
    * @param {number[]} p
    * @param {number} k 0 left, 1 right
    */

@@ -19,8 +19,8 @@ import { EYE_OFFSET } from "./ik.js";
 import { ServerClock, SnapshotBuffer } from "./interp.js";
 import { breaksStream, describe } from "./refusals.js";
 import { RoomView } from "./scene.js";
-import { kStiffFromTrigger, pulse, readFrame, startSession, vrSupported } from "./xr_input.js";
-import { applyCalibration, calibrate, yawOf } from "./xr_mapping.js";
+import { calibratedSample, kStiffFromTrigger, pulse, readFrame, startSession, vrSupported } from "./xr_input.js";
+import { yawOf } from "./xr_mapping.js";
 
 const params = new URLSearchParams(location.search);
 const room = params.get("room") || "demo";
@@ -253,17 +253,18 @@ function currentSample(frame) {
   if (frame && xrSession) {
     const r = readFrame(frame, view.renderer.xr.getReferenceSpace());
     if (!r) return null;
-    if (!calibration) {
-      calibration = calibrate(r.headPos, r.headQuat, standing.headPos);
-      state.calibrated = true;
+    let out;
+    try {
+      out = calibratedSample(r, calibration, standing);
+    } catch (err) {
+      if (!(err instanceof RangeError)) throw err;
+      say(err.message); // no calibration yet from a crouching performer: said, not thrown
+      return null;
     }
+    calibration = out.calibration;
+    state.calibrated = true;
     kStiff = kStiffFromTrigger(r.trigger);
-    const c = calibration;
-    const head = applyCalibration(c, r.headPos, r.headQuat);
-    const st = standing;
-    const left = r.left ? applyCalibration(c, r.left.pos, r.left.quat) : { pos: st.leftPos, quat: st.leftQuat };
-    const right = r.right ? applyCalibration(c, r.right.pos, r.right.quat) : { pos: st.rightPos, quat: st.rightQuat };
-    return { headPos: head.pos, headQuat: head.quat, leftPos: left.pos, leftQuat: left.quat, rightPos: right.pos, rightQuat: right.quat };
+    return out.sample;
   }
   if (!desktop) return null;
   const s = desktop.sample(Math.min(0.1, clientNow() - lastT));

@@ -30,7 +30,7 @@
 import loadMujoco from "@mujoco/mujoco";
 
 import { Connection } from "./connection.js";
-import { ThreePointIK } from "./ik.js";
+import { ThreePointIK, palmOffsets } from "./ik.js";
 import { Performer, RTF_MIN } from "./performer.js";
 import { CODE_TEXTS, breaksStream } from "./refusals.js";
 import { BrowserTracker, portableMjcf } from "./tracker.js";
@@ -67,6 +67,8 @@ let thinReason = "";
 let measuredRtf = null;
 /** @type {string | null} */
 let resumeId = null;
+/** @type {any} the Hello's avatar description (where the palms sit on the hands) */
+let avatar = null;
 let nextStep = 0;
 let received = 0; // server messages
 let ikMs = 0; // the last IK solve's wall time
@@ -134,6 +136,7 @@ async function load(wasm) {
  */
 function join(url, hello) {
   connection?.stop();
+  avatar = hello.avatar ?? null;
   send = (f) => connection?.send(f);
   connection = new Connection(url, {
     hello: () => ({ ...hello, mode: mujoco && !forceThin ? "full" : "thin", resume_id: resumeId }),
@@ -212,7 +215,7 @@ async function start(w, full, measure) {
   const mjcf = portableMjcf(w.avatar_mjcf);
   if (mujoco && (!ik || ikMjcf !== mjcf)) {
     ik?.delete();
-    ik = new ThreePointIK(mujoco, mjcf, w.joint_names);
+    ik = new ThreePointIK(mujoco, mjcf, w.joint_names, { palms: palmOffsets(avatar) });
     ikMjcf = mjcf;
   }
   const begin = ik ? ik.q : new Float64Array(w.joint_names.length);

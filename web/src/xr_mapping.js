@@ -55,6 +55,31 @@ export function xrToAvatarQuat(o) {
 }
 
 /**
+ * The grip's orientation in each hand bone's frame. The avatar's hand bones are world
+ * aligned at the T pose: palm down, thumb forward (+X), fingers out along +Y (left) or -Y
+ * (right). WebXR's grip space has -Z along a held rod toward the thumb and +X out of the
+ * back of the right hand (the palm of the left), +Y implied. Fingers curled round a rod,
+ * palm down, thumb forward: the right grip's axes are (+Z, +Y, -X) of the hand bone, a
+ * turn of -90 deg about Y; the left's (-Z, -Y, -X), a half turn about (1, 0, -1).
+ */
+const GRIP_IN_HAND = {
+  left: [0, Math.SQRT1_2, 0, -Math.SQRT1_2],
+  right: [Math.SQRT1_2, 0, -Math.SQRT1_2, 0],
+};
+
+/**
+ * A controller's grip orientation (WebXR x, y, z, w) as its hand bone's orientation in the
+ * avatar's axes (w, x, y, z): C q G^-1, G the grip in the hand's frame. Without it a grip
+ * held level and forward read as the T pose's sideways hand, and the hand's orientation
+ * task pulled the palm 6-9 cm off its position target.
+ * @param {"left" | "right"} hand
+ * @param {{x: number, y: number, z: number, w: number}} o
+ */
+export function gripToHandQuat(hand, o) {
+  return quatMul(quatMul(C_QUAT, [o.w, o.x, o.y, o.z]), conj(GRIP_IN_HAND[hand]));
+}
+
+/**
  * The yaw [rad] of an avatar-frame orientation (w, x, y, z): where its +X (forward) points,
  * robust to looking down (forward plus up, as ik.js does).
  * @param {ArrayLike<number>} q

@@ -11,7 +11,8 @@ import { Performer } from "../src/performer.js";
 import { UpstreamHistory, decode } from "../src/protocol.js";
 import { CODE_TEXTS, breaksStream, describe } from "../src/refusals.js";
 import { kStiffFromTrigger } from "../src/xr_input.js";
-import { applyCalibration, calibrate, quatMul, xrToAvatarPos, xrToAvatarQuat, yawOf } from "../src/xr_mapping.js";
+import { quatToMat } from "../src/ik.js";
+import { applyCalibration, calibrate, gripToHandQuat, quatMul, xrToAvatarPos, xrToAvatarQuat, yawOf } from "../src/xr_mapping.js";
 
 const close = (/** @type {number} */ a, /** @type {number} */ b, eps = 1e-9) =>
   assert.ok(Math.abs(a - b) <= eps, `${a} != ${b}`);
@@ -43,6 +44,28 @@ test("the calibration puts the standing head on the avatar's eyes, scaled and tu
   close(hand.pos[1], 0);
   assert.throws(() => calibrate([0, 0, 0.2], q, eye), /stand up straight/);
   assert.deepEqual(quatMul([1, 0, 0, 0], [0, 1, 0, 0]), [0, 1, 0, 0]);
+});
+
+test("a grip held like a torch at the side turns the hand bone fingers down, back of the hand out", () => {
+  // WebXR's grip at identity: the held rod (toward the thumb) along -Z, forward; the back of
+  // the right hand toward +X (right), of the left toward -X. The hand bones' T-pose axes:
+  // fingers out along -Y (right) or +Y (left), the back of the hand +Z.
+  const column = (/** @type {number[]} */ r, /** @type {number} */ j) => [r[j], r[3 + j], r[6 + j]];
+  const level = { x: 0, y: 0, z: 0, w: 1 };
+  const right = quatToMat(gripToHandQuat("right", level));
+  const left = quatToMat(gripToHandQuat("left", level));
+  column(right, 1).forEach((v, i) => close(-v, [0, 0, -1][i], 1e-12)); // fingers down
+  column(left, 1).forEach((v, i) => close(v, [0, 0, -1][i], 1e-12));
+  column(right, 2).forEach((v, i) => close(v, [0, -1, 0][i], 1e-12)); // backs outward
+  column(left, 2).forEach((v, i) => close(v, [0, 1, 0][i], 1e-12));
+  // the T pose's own hands, palm-down fists with the thumbs forward, are the bones'
+  // identity: the right grip's back (X) up, its rod (-Z) forward, a quarter turn about +Z
+  // in XR's axes; the left's back (-X) up, a quarter turn about -Z
+  const s = Math.SQRT1_2;
+  const tRight = gripToHandQuat("right", { x: 0, y: 0, z: s, w: s });
+  const tLeft = gripToHandQuat("left", { x: 0, y: 0, z: -s, w: s });
+  close(Math.abs(tRight[0]), 1, 1e-12);
+  close(Math.abs(tLeft[0]), 1, 1e-12);
 });
 
 test("the trigger maps onto k_stiff 1 at rest, 9 pressed, clamped", () => {

@@ -7,11 +7,18 @@
 //    "target_velocity", "steps"}
 //       -> {"torques": [[...], ...], "q": [[...], ...]}  (BrowserTracker from (q, v))
 //   {"op": "rtf", "mjcf", "kp", "kv", "steps"} -> {"us_per_step", "rtf"}
+//   {"op": "ik", "mjcf", "joint_names", "avatar", "samples": [sample | xr, ...], "solves"}
+//       -> {"results": [{"q", "sample", "eye", "palms", "wrists", "shoulders"}, ...]}  (ThreePointIK, warm-started
+//       across the samples, `solves` solves each; a sample is ik.js's ThreePointSample, an
+//       `xr` one is WebXR poses {head, left, right: {position, orientation}}, the grips,
+//       mapped as the page maps them and calibrated on the first)
 
 import loadMujoco from "@mujoco/mujoco";
 
+import { ThreePointIK, palmOffsets } from "../src/ik.js";
 import { UpstreamHistory, encodeUpstream } from "../src/protocol.js";
 import { BrowserTracker } from "../src/tracker.js";
+import { sampleFromXr } from "../src/xr_input.js";
 
 const chunks = [];
 for await (const chunk of process.stdin) chunks.push(chunk);
@@ -35,6 +42,26 @@ async function answer(r) {
       return { error: String(exc instanceof Error ? exc.message : exc) };
     }
     return { nq: m.nq, nv: m.nv, nu: m.nu, integrator: m.opt.integrator, version: mj.mj_versionString() };
+  }
+  if (r.op === "ik") {
+    const ik = new ThreePointIK(mj, r.mjcf, r.joint_names, { palms: palmOffsets(r.avatar) });
+    /** @type {any} */
+    let calibration = null;
+    const results = r.samples.map((/** @type {any} */ s) => {
+      let sample = s;
+      if (s.xr) {
+        const out = sampleFromXr(s.xr, calibration, ik.standingSample);
+        calibration = out.calibration;
+        sample = out.sample;
+      }
+      let q = ik.q;
+      for (let i = 0; i < r.solves; i++) q = ik.solve(sample);
+      const b = ik.bodies;
+      const shoulders = ik.shoulders.map((/** @type {number} */ k) => ik.xpos(k));
+      return { q: [...q], sample, eye: ik.eye(), palms: [ik.palm(0), ik.palm(1)], wrists: [ik.xpos(b.left), ik.xpos(b.right)], shoulders };
+    });
+    ik.delete();
+    return { results };
   }
   const tracker = new BrowserTracker(mj, r.mjcf, r.kp, r.kv, {
     useTargetVelocity: r.target_velocity != null,
