@@ -93,6 +93,10 @@ export class BrowserTracker {
     this.kvMain = new Float64Array(this.nv);
     this.setKStiff(1);
     this.stepIndex = 0;
+    this.velStage = mujoco.mjtStage.mjSTAGE_VEL.value;
+    this.v = new Float64Array(this.nv);
+    this.qNext = new Float64Array(this.nv);
+    this.vNext = new Float64Array(this.nv);
   }
 
   /** @param {number} k the main gains' multiplier in [1, 9] */
@@ -122,7 +126,8 @@ export class BrowserTracker {
 
   /**
    * The feedforward torque of one tracking step from (q, v) to v_next (the Python
-   * FeedforwardSolver.torque).
+   * FeedforwardSolver.torque), by a full mj_inverse on the solver's own data (`step`
+   * gets the same torque for less).
    * @param {ArrayLike<number>} q (nv) [rad | m]
    * @param {ArrayLike<number>} v (nv) [rad/s | m/s]
    * @param {ArrayLike<number>} vNext (nv)
@@ -156,17 +161,39 @@ export class BrowserTracker {
    * @returns {TrackingRecord}
    */
   step(target, kStiff = 1, targetVelocity = null) {
-    const { mj, model, data: d, nv } = this;
+    const { mj, model, data: d, nv, h } = this;
     const q = Float64Array.from(d.qpos);
-    const v = Float64Array.from(d.qvel);
+    const v = this.v;
+    v.set(d.qvel);
     d.ctrl.set(target);
     const applied = d.qfrc_applied;
     for (let i = 0; i < nv; i++) {
       applied[i] = this.useTargetVelocity && targetVelocity ? this.kvTrack[i] * targetVelocity[i] : 0;
     }
     mj.mj_step(model, d);
-    const vNext = Float64Array.from(d.qvel);
-    const torque = this.torque(q, v, vNext, target, kStiff);
+    const qNext = this.qNext;
+    const vNext = this.vNext;
+    qNext.set(d.qpos);
+    vNext.set(d.qvel);
+    // The torque, on this same data: mj_step left its position and velocity stages (the
+    // kinematics, mass matrix, limits, bias and passive forces) at (q, v), and they do not
+    // depend on the gains, so the inverse at (q, v) skips them and runs only its
+    // acceleration stage, with the solver model's main gains and invdiscrete. This saves
+    // the second forward pass that mj_inverse on the solver's own data repeated (equal
+    // torques: tests/web/test_golden_js.py; this.torque is that longer path).
+    d.qpos.set(q);
+    d.qvel.set(v);
+    const qacc = d.qacc;
+    for (let i = 0; i < nv; i++) qacc[i] = (vNext[i] - v[i]) / h;
+    this.setKStiff(kStiff);
+    mj.mj_inverseSkip(this.solverModel, d, this.velStage, 1);
+    const inv = d.qfrc_inverse;
+    const torque = new Float64Array(nv);
+    for (let i = 0; i < nv; i++) {
+      torque[i] = inv[i] - (this.kpMain[i] * (target[i] - q[i]) - this.kvMain[i] * v[i]);
+    }
+    d.qpos.set(qNext);
+    d.qvel.set(vNext);
     return { step: this.stepIndex++, q, torque };
   }
 
