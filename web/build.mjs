@@ -1,6 +1,7 @@
 // npm run build: bundles src/main.js (the spectator page) into ../server/static/app.js and
 // src/perform.js (the performer page) into ../server/static/perform.js (its Web Worker,
-// src/performer_worker.js, into performer_worker.js), src/bench.js (the
+// src/performer_worker.js, into performer_worker.js; the spectator's, src/spectator_worker.js,
+// into spectator_worker.js), src/bench.js (the
 // browser benchmark's page) into bench.js (minified, no source maps), and copies the pages,
 // their styles and MuJoCo's WebAssembly next to them.
 import { copyFileSync, mkdirSync } from "node:fs";
@@ -18,6 +19,7 @@ for (const [entry, bundle, format] of [
   ["src/perform.js", "perform.js", "esm"], // a module: MuJoCo's loader reads import.meta
   ["src/bench.js", "bench.js", "esm"], // `pliant bench browser`'s page
   ["src/performer_worker.js", "performer_worker.js", "esm"], // the performer's IK and tracker
+  ["src/spectator_worker.js", "spectator_worker.js", "esm"], // the spectator page's socket
 ]) {
   await build({
     entryPoints: [here(entry)],

@@ -1,9 +1,11 @@
 // The spectator page: /?room=<room> (default "demo"; a token room also needs &name=<player
 // name>&token=<its join token>). Connects to ws(s)://<host>/ws/<room>
 // as a spectator, draws the room from GET /rooms/<room>/geometry and the snapshots,
-// `delay` ms (default 100) behind the newest one. window.pliant.state is for tests.
+// `delay` ms (default 100) behind the newest one. The socket lives in a Web Worker
+// (spectator_worker.js), so that a slow frame delays neither the Pings nor the reading of
+// the snapshots. window.pliant.state is for tests.
 
-import { Connection, clientNow } from "./connection.js";
+import { clientNow } from "./connection.js";
 import { GeometrySource } from "./geometry.js";
 import { ServerClock, SnapshotBuffer } from "./interp.js";
 import { RateMeter, renderOverlay } from "./overlay.js";
@@ -26,8 +28,10 @@ import { RoomView } from "./scene.js";
  * @property {number} placeholders placeholder spheres of avatars the geometry lacks
  * @property {number} snapshotRate [1/s] measured over 2 s
  * @property {number} tickRate [1/s] simulation ticks per second of client time, over 5 s
- * @property {number | null} rtt [ms] of the last Pong
+ * @property {number | null} rtt [ms] of the last Pong (measured in the worker)
  * @property {number | null} rttMin [ms] smallest this connection
+ * @property {{at: number, rtt: number}[]} pongs the last 30 Pongs: arrival in the worker
+ *   [s] (clientNow's clock) and round trip [ms]
  * @property {number} contacts contact events received
  * @property {boolean} geometryLoaded
  * @property {number} geometryFetches
@@ -63,6 +67,7 @@ const state = {
   tickRate: 0,
   rtt: null,
   rttMin: null,
+  pongs: [],
   contacts: 0,
   geometryLoaded: false,
   geometryFetches: 0,
@@ -96,9 +101,12 @@ const geometry = new GeometrySource(
   { onError: (err) => fail(`geometry: ${err.message}`) },
 );
 
-/** @param {import("./protocol.js").Message} msg */
-function onMessage(msg) {
-  const now = clientNow();
+/**
+ * @param {import("./protocol.js").Message} msg
+ * @param {number} now [s] its arrival in the worker, on this page's clock
+ * @param {number | null} rtt [ms] a Pong's round trip, measured in the worker
+ */
+function onMessage(msg, now, rtt) {
   switch (msg.t) {
     case "Snapshot": {
       state.snapshots++;
@@ -114,9 +122,11 @@ function onMessage(msg) {
       break;
     }
     case "Pong": {
-      const rtt = (now - msg.client_time) * 1000;
+      if (rtt === null) break;
       state.rtt = rtt;
       state.rttMin = state.rttMin === null ? rtt : Math.min(state.rttMin, rtt);
+      state.pongs.push({ at: now, rtt });
+      if (state.pongs.length > 30) state.pongs.shift();
       break;
     }
     case "Welcome":
@@ -126,6 +136,7 @@ function onMessage(msg) {
       fail(`server: ${msg.code}: ${msg.message}`);
       break;
     case "Refuse":
+      refused = true;
       fail(`refused: ${msg.code}: ${msg.message}`);
       break;
     case "Bye":
@@ -136,29 +147,37 @@ function onMessage(msg) {
   }
 }
 
-const connection = new Connection(wsUrl, {
-  playerName: params.get("name") || "spectator",
-  token: params.get("token"), // token rooms: /?room=vip&name=ada&token=...
-  handlers: {
-    onState: (s, detail) => {
-      state.connection = s;
-      state.connected = s === "open" || s === "welcome";
-      if (s === "connecting") {
-        state.connects++;
-        state.welcomed = false;
-        state.rtt = null;
-        state.rttMin = null;
-        buffer.clear(); // a new stream: old poses and clock no longer apply
-        clock.reset();
-        snapshotMeter.clear();
-        tickMeter.clear();
-      }
-      if (s === "closed" && detail) state.lastError = detail;
-    },
-    onMessage,
-    onError: (err) => fail(err.message),
-  },
-});
+let refused = false; // on this connection: its close then says nothing new
+
+/** @param {string} s @param {string | undefined} detail */
+function onState(s, detail) {
+  state.connection = s;
+  state.connected = s === "open" || s === "welcome";
+  if (s === "connecting") {
+    refused = false;
+    state.connects++;
+    state.welcomed = false;
+    state.rtt = null;
+    state.rttMin = null;
+    buffer.clear(); // a new stream: old poses and clock no longer apply
+    clock.reset();
+    snapshotMeter.clear();
+    tickMeter.clear();
+  }
+  // the close that follows a Refuse keeps the refusal as the last error (the worker hands
+  // both over at once: the refusal was there for a moment only)
+  if (s === "closed" && detail && !refused) state.lastError = detail;
+}
+
+// the socket (spectator_worker.js)
+const worker = new Worker("/static/spectator_worker.js", { type: "module" });
+worker.onmessage = (e) => {
+  const m = e.data;
+  if (m.t === "net") onState(m.state, m.detail);
+  else if (m.t === "msg") onMessage(m.msg, m.at - performance.timeOrigin / 1000, m.rtt);
+  else if (m.t === "error") fail(m.message);
+};
+worker.onerror = (e) => fail(`the page's socket worker failed: ${e.message}`);
 
 function frame() {
   const now = clientNow();
@@ -188,10 +207,15 @@ function refreshOverlay() {
 
 /** @type {HTMLAnchorElement} */ (document.getElementById("perform-link")).href =
   `/perform?room=${encodeURIComponent(room)}`;
-/** @type {any} */ (window).pliant = { state, view, connection };
+/** @type {any} */ (window).pliant = { state, view, worker };
 geometry.refresh();
-connection.start();
+worker.postMessage({
+  t: "start",
+  url: wsUrl,
+  playerName: params.get("name") || "spectator",
+  token: params.get("token"), // token rooms: /?room=vip&name=ada&token=...
+});
 setInterval(refreshOverlay, 250);
 refreshOverlay();
 requestAnimationFrame(frame);
-addEventListener("pagehide", () => connection.stop());
+addEventListener("pagehide", () => worker.postMessage({ t: "stop" }));
