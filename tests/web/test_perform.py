@@ -66,34 +66,48 @@ def body(page: Any, name: str) -> list[float]:
 
 def settled(page: Any, name: str, near: list[float] | None, far_m: float) -> list[float]:
     """Wait until the body has moved `far_m` from `near` and then holds still (within 5 mm
-    over 100 snapshots); -> where it holds."""
-    page.wait_for_function(
-        """([n, near, far]) => {
-          const s = window.pliant.state; const i = s.bodyNames.indexOf(n);
-          if (!s.myBodies) return false;
-          const p = s.myBodies.slice(3 * i, 3 * i + 3);
-          const w = (window.__watch ??= {n: 0, p, count: 0});
-          const d = (a, b) => Math.hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]);
-          if (near && d(p, near) < far) return false;
-          if (s.snapshots === w.n) return false;
-          w.n = s.snapshots;
-          if (d(p, w.p) > 0.005) { w.p = p; w.count = 0; } else w.count++;
-          if (w.count >= 100) { delete window.__watch; return true; }
-          return false;
-        }""",
-        arg=[name, near, far_m],
-        timeout=WAIT_MS,
-        polling=50,
-    )
+    over 100 snapshots); -> where it holds. A timeout fails with the body's last positions
+    and the page's state."""
+    from playwright.sync_api import TimeoutError as PageTimeout
+
+    try:
+        page.wait_for_function(
+            """([n, near, far]) => {
+              const s = window.pliant.state; const i = s.bodyNames.indexOf(n);
+              if (!s.myBodies) return false;
+              const p = s.myBodies.slice(3 * i, 3 * i + 3);
+              const w = (window.__watch ??= {n: 0, p, count: 0, trace: []});
+              const d = (a, b) => Math.hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]);
+              if (near && d(p, near) < far) return false;
+              if (s.snapshots === w.n) return false;
+              w.n = s.snapshots;
+              w.trace.push(p);
+              if (w.trace.length > 20) w.trace.shift();
+              if (d(p, w.p) > 0.005) { w.p = p; w.count = 0; } else w.count++;
+              if (w.count >= 100) { delete window.__watch; return true; }
+              return false;
+            }""",
+            arg=[name, near, far_m],
+            timeout=WAIT_MS,
+            polling=50,
+        )
+    except PageTimeout:
+        seen = page.evaluate(
+            "() => { const s = window.pliant.state; return {trace: window.__watch?.trace,"
+            " mode: s.mode, rtf: s.rtf, connection: s.connection, snapshots: s.snapshots,"
+            " batches: s.batches, resumes: s.resumes, message: s.message}; }"
+        )
+        pytest.fail(f"{name} did not settle (from {near}, {far_m} m): {seen}")
     return body(page, name)
 
 
 @pytest.mark.skip(
     reason=(
-        "unfinished (issue 10): not yet seen passing. At load 3 it got to the hand check "
-        "in 22 s (full mode, the bot beside it) and the hand moved 0.338 m (+0.285 forward, "
-        "IK errors of 4-9 cm at both ends), outside 0.30 +- 0.03; at load 30-40 the room "
-        "falls to 0.3x real time once the page streams and the waits time out"
+        "unfinished (issue 10): seen passing once (19:27 UTC, load 5-9: hand, trigger, "
+        "haptic, resume), not yet 3 in a row. The IK overshoot (0.338 m for 0.30) is fixed "
+        "(tests/web/test_perform_ik.py). At load 11-26 it failed 3 times at the first "
+        "settle: the page went thin (its tracker measured too slow), the server dropped "
+        "its frames as rate_limited, and the room's avatar stayed at its rest pose"
     )
 )
 @pytest.mark.timeout(1800)  # a chain of events, each awaited, on a machine that may be loaded
@@ -163,6 +177,18 @@ def test_a_headset_performs_in_a_real_room(stage: ServerProcess, tmp_path: Path)
             page.wait_for_function(
                 "() => window.pliant.state.haptics.some((h) => h.hand === 'left' && h.requested)",
                 timeout=WAIT_MS,
+            )
+            # the view for the README: the head turned toward the bot and down to the hand
+            # (the view is the simulated head's: wait for 150 snapshots after the turn)
+            page.evaluate(
+                "() => { const y = 0.35, p = -0.22;"  # half-angles [rad]: 40 deg left, 25 down
+                " window.__quest.quaternion.set("
+                "Math.cos(y) * Math.sin(p), Math.sin(y) * Math.cos(p),"
+                " -Math.sin(y) * Math.sin(p), Math.cos(y) * Math.cos(p)); }"
+            )
+            seen = page.evaluate("() => window.pliant.state.snapshots")
+            page.wait_for_function(
+                f"() => window.pliant.state.snapshots > {seen + 150}", timeout=WAIT_MS
             )
             shot = ROOT / "docs" / "img" / "perform.png"
             page.screenshot(path=str(tmp_path / "perform.png"))

@@ -289,7 +289,10 @@ function placeView(/** @type {any} */ room, /** @type {import("./ik.js").ThreePo
     const yaw = yawOf(hq) - yawOf(input.headQuat) - (calibration ? calibration.yaw : 0);
     const c = new THREE.Quaternion().setFromRotationMatrix(new THREE.Matrix4().set(0, 0, -1, 0, -1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 1));
     const r = new THREE.Quaternion().setFromAxisAngle(new THREE.Vector3(0, 0, 1), yaw).multiply(c);
-    const xrEye = view.renderer.xr.getCamera().position.clone().applyMatrix4(rig.matrixWorld.clone().invert());
+    // the eyes in XR's local-floor space: the camera's pose relative to the rig, as
+    // three.js set it at the last render (a world position here fed the rig's own
+    // offset back into it, and the view drifted off by metres a second)
+    const xrEye = view.camera.position.clone();
     const want = eye.clone().sub(xrEye.clone().applyQuaternion(r));
     const k = comfort.checked ? Math.min(1, dt / COMFORT_TAU_S) : 1;
     rig.quaternion.copy(r);
