@@ -12,13 +12,18 @@ which runs the page's own modules in Debian's Chromium:
 - fidelity_rad_rms: the room's main simulation (server/simulation.py), driven by the
   page's records, against the page's tracking simulation, over `seconds` with a bot standing
   1.5 m beside it, out of reach (hinge DoFs, <= 2e-3);
-- frame_script_ms_p95: main-thread script time of one performer frame with 32 avatars
-  drawn, the IK, tracker steps and Upstream encoding in the worker as the page has them
-  (<= 6, a 90 Hz headset frame's JS share); `frame_script_ms_p95_main_thread` with them on
-  the main thread (the page before the worker), the two interleaved in one run; and
-  `frame_render_ms_p95` / `render_share`: of the worker frames' script time, what three.js's
-  render call took (swiftshader, software GL, in headless Chromium: its draw calls run on
-  the CPU inside that call);
+- frame_script_ms_p95: the page's own main-thread script per performer frame with 32
+  avatars drawn (<= 6, a 90 Hz headset frame's JS share): the device sample sent to the
+  worker, the snapshots' interpolation and the scene's update for the 32 avatars; the IK,
+  tracker steps and Upstream encoding run in the worker, as the page has them. It leaves
+  out one call, three.js's `renderer.render`, which is named apart:
+  `frame_render_ms_p95`, the render call (three.js's own culling and state setting, and
+  WebGL through swiftshader, software GL in headless Chromium here, whose draw calls run
+  on the CPU inside that call: on a headset its GPU does that part), and
+  `frame_total_ms_p95`, the whole frame, both; `render_share` the
+  render call's share of the frames' total. `frame_script_ms_p95_main_thread` and
+  `frame_total_ms_p95_main_thread`: the same with the IK and tracker on the main thread
+  (the page before the worker), interleaved with the worker runs;
 - upstream_kB_s: what the performer's Upstream frames cost, per second of wall time.
 
 The motion is the Python client's `threepoint:wave` (head and hands through IK).
@@ -178,9 +183,11 @@ def run(
     report["torque_steps"] = m
     report["fidelity_rad_rms"] = main_follows(avatar, records, targets, velocities)
     for where, suffix in (("worker", ""), ("main", "_main_thread")):
-        script = np.array(timing[where]["scriptMs"])
-        report[f"frame_script_ms_p50{suffix}"] = float(np.percentile(script, 50))
-        report[f"frame_script_ms_p95{suffix}"] = float(np.percentile(script, 95))
+        total = np.array(timing[where]["scriptMs"])
+        own = total - np.array(timing[where]["renderMs"])
+        report[f"frame_script_ms_p50{suffix}"] = float(np.percentile(own, 50))
+        report[f"frame_script_ms_p95{suffix}"] = float(np.percentile(own, 95))
+        report[f"frame_total_ms_p95{suffix}"] = float(np.percentile(total, 95))
     render = np.array(timing["worker"]["renderMs"])
     report["frame_render_ms_p50"] = float(np.percentile(render, 50))
     report["frame_render_ms_p95"] = float(np.percentile(render, 95))

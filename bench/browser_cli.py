@@ -29,6 +29,7 @@ def _run(args: argparse.Namespace) -> int:
         "frame_script_ms_p50",
         "frame_script_ms_p95_main_thread",
         "frame_render_ms_p95",
+        "frame_total_ms_p95",
         "render_share",
         "upstream_kB_s",
         "met",
