@@ -103,11 +103,12 @@ def settled(page: Any, name: str, near: list[float] | None, far_m: float) -> lis
 
 @pytest.mark.skip(
     reason=(
-        "unfinished (issue 10): seen passing once (19:27 UTC, load 5-9: hand, trigger, "
-        "haptic, resume), not yet 3 in a row. The IK overshoot (0.338 m for 0.30) is fixed "
-        "(tests/web/test_perform_ik.py). At load 11-26 it failed 3 times at the first "
-        "settle: the page went thin (its tracker measured too slow), the server dropped "
-        "its frames as rate_limited, and the room's avatar stayed at its rest pose"
+        "unfinished (issue 10): seen passing once (load 5-9: hand, trigger, haptic, "
+        "resume), not 3 in a row. The IK overshoot (0.338 m for 0.30) is fixed "
+        "(tests/web/test_perform_ik.py). Failures since, 4 of 4: at load 11-26 the page "
+        "went thin and the server dropped its frames (rate_limited); at load 4-8, in full "
+        "mode (tracker 17x real time, 12k batches sent), the room's avatar stayed at its "
+        "rest pose after the bot joined and never followed the page's records"
     )
 )
 @pytest.mark.timeout(1800)  # a chain of events, each awaited, on a machine that may be loaded
