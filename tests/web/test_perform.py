@@ -108,8 +108,8 @@ def settled(page: Any, name: str, near: list[float] | None, far_m: float) -> lis
         "(tests/web/test_perform_ik.py). Failures since, 4 of 4: at load 11-26 the page "
         "went thin and the server dropped its frames (rate_limited); at load 4-8, in full "
         "mode (tracker 17x real time, 12k batches sent), from the bot's join on the page's "
-        "snapshots show its avatar at the exact rest pose (before it: at the IK's target), "
-        "whether the room resets it or the page's decoder fills in rest poses is open"
+        "snapshots show its avatar at the exact rest pose (before it: at the IK's target); "
+        "a Python spectator decodes the same: the server's side, not investigated"
     )
 )
 @pytest.mark.timeout(1800)  # a chain of events, each awaited, on a machine that may be loaded
