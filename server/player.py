@@ -22,6 +22,8 @@ class Player:
         connected: False after the connection dropped; the avatar then waits
             `resume_s` for a Hello with `resume_id`, held by PD alone.
         placed: whether the avatar has been put on its first record yet.
+        resync: its feedforward was cut off (its records starved: the body left the
+            client's tracking state); the next record played puts it back there (records.py).
         generation: how many times a new connection took the player over (a resume);
             a connection's end (Bye, drop) only counts while its generation is current.
     """
@@ -37,6 +39,7 @@ class Player:
     connected: bool = True
     disconnected_at: float | None = None
     placed: bool = False
+    resync: bool = False
     generation: int = 0
     status: PlayoutStatus | None = None
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)  # guards jitter

@@ -372,6 +372,27 @@ class MainSimulation:
             self.reset_reasons[key] = self.reset_reasons.get(key, 0) + 1
         return placed
 
+    def resync_avatar(self, player_id: int, qpos: Array, qvel: Array | None = None) -> bool:
+        """Put an avatar back on its client's state (qpos, qvel (nv,)), where that places
+        it: inside the room and not into another avatar (MAX_PLACE_OVERLAP); else leave
+        it as it is. Not a reset (nothing is counted).
+
+        A PLIANT avatar needs it after its feedforward was cut (a stall of its records: the
+        decay, then PD alone): the body is then off the client's tracking state, and the
+        torques that come back were computed for that state, not for this one; fed to a
+        body a good part of a radian away, in a fast move, they spin a light link past
+        MAX_SPEED (tests/server/test_records.py). -> whether it was put there."""
+        idx = self.index(player_id)
+        d = self.data
+        saved = d.qpos[idx.qpos].copy(), d.qvel[idx.dofs].copy(), d.qacc_warmstart[idx.dofs].copy()
+        if self.reset_avatar(player_id, qpos):
+            if qvel is not None:
+                d.qvel[idx.dofs] = qvel
+            return True
+        d.qpos[idx.qpos], d.qvel[idx.dofs], d.qacc_warmstart[idx.dofs] = saved
+        mujoco.mj_kinematics(self.room.model, d)
+        return False
+
     def _overlap(self, player_id: int) -> float:
         """How deep [m] the avatar's colliders reach into other avatars' at the current
         poses (runs the collision detection; the next step runs it again anyway)."""

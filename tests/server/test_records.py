@@ -19,7 +19,7 @@ from pliant.shared.avatar import TIMESTEP, AvatarModel
 from pliant.shared.config import Method
 from pliant.shared.protocol import JitterBuffer, PlayoutStatus, Upstream
 from pliant.shared.protocol.messages import PlayerId
-from pliant.shared.room.model import AvatarEntry
+from pliant.shared.room.model import AvatarEntry, Placement
 from pliant.shared.room.scene import Scene
 
 BATCH = 10
@@ -32,7 +32,7 @@ def punch() -> UpstreamStream:
 
 def play(
     avatar: AvatarModel, stream: UpstreamStream, stalls: Sequence[tuple[int, int]], ticks: int
-) -> tuple[MainSimulation, dict[PlayoutStatus, int]]:
+) -> tuple[MainSimulation, dict[PlayoutStatus, int], Player]:
     """Tick a room of one replaying player; `stalls`: (first tick, ticks) in which its
     batches are held back (a starved client), then pushed at once."""
     sim = MainSimulation(Scene(), TIMESTEP)
@@ -63,7 +63,7 @@ def play(
         assert player.status is not None
         statuses[player.status] = statuses.get(player.status, 0) + 1
         sim.step()
-    return sim, statuses
+    return sim, statuses, player
 
 
 def test_an_honest_client_that_stalls_is_held_then_decays_without_a_reset(
@@ -71,24 +71,61 @@ def test_an_honest_client_that_stalls_is_held_then_decays_without_a_reset(
 ) -> None:
     # stalls of 80 to 200 ms (into the decay) over a punch, wherever they fall
     stalls = [(300 + 260 * k, n) for k, n in enumerate((40, 60, 80, 100) * 3)]
-    sim, statuses = play(avatar, punch, stalls, 3500)
+    sim, statuses, _ = play(avatar, punch, stalls, 3500)
     assert statuses.get(PlayoutStatus.HOLDING, 0) > 0, statuses
     assert statuses.get(PlayoutStatus.DECAYING, 0) > 0, statuses
     assert sim.resets == {}, sim.reset_reasons
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 15, not fixed: a stall past the hold and the decay (240-320 ms: PD alone "
-    "meanwhile) leaves the avatar off the client's tracking state; about 150 ticks after "
-    "it, in the punch's fast end (2.1 s into the clip; the same with a stream of 3 loops, "
-    "so not the replay's wrap), the feedforward spins the light neck past MAX_SPEED "
-    "(too_fast). 2 of 84 single stalls of 240-600 ms at offsets spread over the loop",
-)
-@pytest.mark.parametrize("stall", [(824, 120), (771, 160)])
+@pytest.mark.parametrize("stall", [(824, 120), (771, 160), (891, 120), (700, 400)])
 def test_an_honest_client_that_stalls_past_the_decay_recovers_without_a_reset(
     avatar: AvatarModel, punch: UpstreamStream, stall: tuple[int, int]
 ) -> None:
-    sim, statuses = play(avatar, punch, [stall], sum(stall) + 600)
+    # 240-800 ms of PD alone: the body is far off the client's tracking state when the
+    # records come back. Before the resync, fed torques made for that state, the first
+    # three stalls spun a light link past MAX_SPEED in the punch's fast end (too_fast)
+    sim, statuses, _ = play(avatar, punch, [stall], sum(stall) + 600)
     assert statuses.get(PlayoutStatus.STARVED, 0) > 0, statuses
     assert sim.resets == {}, sim.reset_reasons
+
+
+def test_a_stall_past_the_decay_puts_the_avatar_back_on_the_clients_motion(
+    avatar: AvatarModel, punch: UpstreamStream
+) -> None:
+    # the body [rad] as far from the client's as a stall leaves it; after the records came
+    # back, as close to them as an avatar that never stalled (before the loop wraps, at
+    # step 1067, where the replayed targets jump and both are far off)
+    stalled = [_off(*play(avatar, punch, [(824, 200)], n), punch) for n in (1024, 1040, 1060)]
+    steady = [_off(*play(avatar, punch, [], n), punch) for n in (1040, 1060)]
+    assert stalled[0] > 0.3, stalled  # the stall's last tick: PD alone, the client moved on
+    assert stalled[1] < steady[0] + 0.05, (stalled, steady)  # the records came back at 1024
+    # the burst raised the buffer's lag, which grows by playing a record twice every 10
+    # ticks (each a torque applied once too often): 0.06 rad measured, 0.94 without the resync
+    assert stalled[2] < steady[1] + 0.1, (stalled, steady)
+
+
+def _off(
+    sim: MainSimulation, statuses: dict[PlayoutStatus, int], p: Player, s: UpstreamStream
+) -> float:
+    """How far [rad] the avatar's joints (the root's hinges and the limbs) are from the
+    client's target of the step the room played last."""
+    step = sim.tick - 1 - p.jitter.stats().lag
+    return float(np.abs(sim.qpos(1) - s.targets[step % s.length])[3:].max())
+
+
+def test_a_resync_never_puts_an_avatar_into_another(avatar: AvatarModel) -> None:
+    sim = MainSimulation(Scene(), TIMESTEP)
+    sim.add_avatar(AvatarEntry(1, avatar, Method.PLIANT))
+    sim.add_avatar(AvatarEntry(2, avatar, Method.PLIANT, Placement(3.0, 0.0, 0.0)))
+    before, vel = sim.qpos(1), np.ones(avatar.nv)
+    on_top = np.zeros(avatar.nv)
+    on_top[avatar.joint_names.index("hips_tx")] = 3.0
+    assert not sim.resync_avatar(1, on_top, vel)
+    np.testing.assert_array_equal(sim.qpos(1), before)
+    np.testing.assert_array_equal(sim.qvel(1), np.zeros(avatar.nv))
+    beside = on_top.copy()
+    beside[avatar.joint_names.index("hips_tx")] = 1.5
+    assert sim.resync_avatar(1, beside, vel)
+    np.testing.assert_array_equal(sim.qpos(1), beside)
+    np.testing.assert_array_equal(sim.qvel(1), vel)
+    assert sim.resets == {}  # a resync is no reset
