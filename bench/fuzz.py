@@ -4,11 +4,27 @@ A server process is started (or `--server` is used), with a room `fuzz`. A witne
 (`pliant.client.replay.ReplayBot`) joins and plays throughout; its fidelity (the mean angle
 between the room's relative body rotations and its records, [rad]) is measured before the
 attack and during it, and every snapshot it gets is checked for NaN and infinities.
-Attackers join as players (one valid Hello each), then send mutations (pliant.bench.mutate)
-of valid Upstream, Ping and Hello frames; when the server closes them (too many errors)
-they come back with their resume id. Report: messages by mutation, connections, what the
-server answered, crashes (the server process gone or /healthz failing), NaN seen by the
-witness, its fidelity before and during, the server's RSS before and after.
+
+Attackers (`--attackers`, each one connection at a time) send mutations (pliant.bench.mutate)
+of valid Upstream, Ping and Hello frames on a connection they joined with a valid Hello,
+under the server's frame rate limit (a token bucket, not a sleep per frame: on a busy
+machine each sleep wakes late, and a connection sent about 23 frames a second). The
+server closes such a connection after a few protocol errors (`Limits.max_errors`: 10
+within 10 s) or a frame over the size limit, so an attacker gets a few dozen mutations
+through per connection; it then drops the socket without waiting for a close
+handshake and comes back at once with its resume id (a resume is cheap for the server:
+no avatar is built, the room is not compiled). `hello_share` of the connections (2 % by
+default) open with a mutated Hello instead: the join path (avatar descriptions, tokens,
+resume ids) is attacked too, but a bounded part of the time, since a Hello that still
+parses may build an avatar and recompile the room (tens of milliseconds to a second),
+which would otherwise be all the attack measures. Why the first version sent about one
+message a second: two attackers, paced to wait for the close handshake the server does
+not answer (it stops reading a connection it cuts), so each connection cost over a second
+for its ten mutations.
+
+Report: messages by mutation and by frame kind, connections, what the server answered,
+crashes (the server process gone or /healthz failing), NaN seen by the witness, its
+fidelity before and during, the server's RSS before and after.
 """
 
 from __future__ import annotations
@@ -33,23 +49,40 @@ from pliant.client.replay import ReplayBot, UpstreamStream, record_stream
 from pliant.shared.avatar import AvatarDescription, build_avatar
 from pliant.shared.errors import ConfigError
 from pliant.shared.protocol import Hello, Ping, Upstream, Welcome, decode, encode
+from pliant.shared.protocol.limits import TokenBucket
 
 ROOM = "fuzz"
-PACE_S = 1.0 / 150.0  # [s] between an attacker's frames: under the frame rate limit
+#: An attacker's frames [1/s] and burst: under the server's frame limit (Limits: 200 a
+#: second, 50 at once), so that what is sent is parsed, not dropped as a flood.
+RATE_PER_S, BURST = 150.0, 30.0
 BEFORE_S = 4.0  # [s] of the witness's play before the attack (its fidelity "before")
 START_TIMEOUT_S = 180.0  # [s] a server process on a busy machine may take this long to start
+ATTACKERS = 6  # connections at once, each a player (its avatar is in the room)
+HELLO_SHARE = 0.02  # of the connections open with a mutated Hello
+REFUSED_PAUSE_S = 0.05  # [s] an attacker waits after a refused connection (the gate's rate)
+ANSWER_BYTES = 2048  # frames up to this size are decoded (Error, Bye, Pong): not snapshots
+#: What each frame of `_frames` is, for the report.
+FRAME_KINDS = ("Upstream", "Upstream", "Ping", "Hello")
 
 
 @dataclass
 class Tally:
-    sent: Counter[str] = field(default_factory=Counter)
+    sent: Counter[str] = field(default_factory=Counter)  # by mutation
+    kinds: Counter[str] = field(default_factory=Counter)  # by the frame mutated
     answers: Counter[str] = field(default_factory=Counter)
     connections: int = 0
     refused_joins: int = 0
+    answer_s: dict[str, list[float]] = field(default_factory=dict)  # [s] connect -> answer
+    held_s: list[float] = field(default_factory=list)  # [s] connections held after it
+    per_connection: list[int] = field(default_factory=list)  # mutations sent on each
 
     @property
     def total(self) -> int:
         return sum(self.sent.values())
+
+    def count(self, mutation: str, kind: str) -> None:
+        self.sent[mutation] += 1
+        self.kinds[kind] += 1
 
 
 def _frames(stream: UpstreamStream, name: str) -> list[bytes]:
@@ -62,52 +95,107 @@ def _frames(stream: UpstreamStream, name: str) -> list[bytes]:
     return [encode(up), encode(up), encode(Ping(1.0)), encode(hello)]
 
 
+def _drop(ws: Any) -> None:
+    """Cut the connection at once: no close handshake (an attacker owes the server none,
+    and the server does not answer one on a connection it cut for its errors)."""
+    transport = getattr(ws, "transport", None)
+    if transport is not None:
+        transport.abort()
+
+
 async def _attacker(
-    url: str, name: str, stream: UpstreamStream, budget: int, tally: Tally, seed: int
+    url: str,
+    name: str,
+    stream: UpstreamStream,
+    budget: int,
+    tally: Tally,
+    seed: int,
+    hello_share: float = HELLO_SHARE,
 ) -> None:
     rng = np.random.default_rng(seed)
     frames = _frames(stream, name)
     avatar_hash = build_avatar().hash
     resume: str | None = None
     while tally.total < budget:
-        hello = (
-            Hello(name, avatar_hash=avatar_hash, resume_id=resume)
-            if resume
-            else Hello(name, avatar=AvatarDescription().to_dict())
-        )
+        mutated_hello = bool(rng.random() < hello_share)
+        if mutated_hello:
+            mutation, opening = mutate(frames[3], rng)
+        elif resume:
+            opening = encode(Hello(name, avatar_hash=avatar_hash, resume_id=resume))
+        else:
+            opening = encode(Hello(name, avatar=AvatarDescription().to_dict()))
         tally.connections += 1
+        ws: Any = None
+        t_open = time.monotonic()
         try:
-            async with websockets.connect(url, max_size=2**22, open_timeout=60) as ws:
-                await ws.send(encode(hello))
+            async with websockets.connect(
+                url, max_size=2**22, open_timeout=60, close_timeout=0.1
+            ) as ws:
+                tally.answer_s.setdefault("websocket opened", []).append(time.monotonic() - t_open)
+                await ws.send(opening)
+                if mutated_hello:
+                    tally.count(mutation, "Hello (opening)")
                 answer = await asyncio.wait_for(ws.recv(), 120.0)
-                first = decode(answer) if isinstance(answer, bytes) else None
+                t_answer = time.monotonic()
+                how = "mutated Hello" if mutated_hello else "resume" if resume else "join"
+                tally.answer_s.setdefault(how, []).append(t_answer - t_open)
+                first = None
+                with contextlib.suppress(Exception):
+                    first = decode(answer) if isinstance(answer, bytes) else None
+                tally.answers["opening: " + type(first).__name__] += 1
                 if not isinstance(first, Welcome):
-                    tally.refused_joins += 1
-                    resume = None
+                    if not mutated_hello:
+                        tally.refused_joins += 1
+                        resume = None
                     continue
-                resume = first.resume_id
+                if not mutated_hello:
+                    resume = first.resume_id
 
                 async def read(ws: Any = ws) -> None:
                     async for frame in ws:
+                        if len(frame) > ANSWER_BYTES:  # a snapshot: decoding it costs the
+                            tally.answers["snapshot-sized frame"] += 1  # attack its pace
+                            continue
                         kind = "text" if isinstance(frame, str) else "delta-coded frame"
                         with contextlib.suppress(Exception):
                             kind = type(decode(frame)).__name__  # type: ignore[arg-type]
                         tally.answers[kind] += 1
+                        if kind == "Bye":
+                            return  # cut: the rest of what was sent is not read
 
                 reader = asyncio.create_task(read())
+                sent = tally.total
+                pace = TokenBucket(RATE_PER_S, BURST, time.monotonic())
                 try:
                     while tally.total < budget and not reader.done():
-                        kind, data = mutate(frames[int(rng.integers(len(frames)))], rng)
-                        tally.sent[kind] += 1
+                        if not pace.allow(1.0, time.monotonic()):
+                            # a late wake-up (a busy machine) is made up in a burst
+                            await asyncio.sleep((1.0 - pace.tokens) / pace.rate)
+                            continue
+                        which = int(rng.integers(len(frames)))
+                        mutation, data = mutate(frames[which], rng)
+                        tally.count(mutation, FRAME_KINDS[which])
                         await ws.send(data)
-                        await asyncio.sleep(PACE_S)
                 finally:
                     reader.cancel()
                     with contextlib.suppress(BaseException):
                         await reader
+                    _drop(ws)
+                    tally.held_s.append(time.monotonic() - t_answer)
+                    tally.per_connection.append(tally.total - sent)
         except (OSError, TimeoutError, websockets.WebSocketException) as e:
             tally.answers[f"closed: {type(e).__name__}"] += 1
-            await asyncio.sleep(0.05)
+            if ws is not None:
+                _drop(ws)
+            await asyncio.sleep(REFUSED_PAUSE_S)
+
+
+def _quantiles(xs: list[float]) -> dict[str, float] | None:
+    """Median, p90 and max of `xs`, or None if there are none."""
+    if not xs:
+        return None
+    p50, p90 = np.quantile(xs, [0.5, 0.9])
+    return {"p50": float(p50), "p90": float(p90), "max": float(max(xs)), "n": len(xs)}
 
 
 async def _rss(client: httpx.AsyncClient) -> float | None:
@@ -123,9 +211,10 @@ async def fuzz(
     server: str,
     messages: int,
     seed: int = 0,
-    attackers: int = 2,
+    attackers: int = ATTACKERS,
     before_s: float = BEFORE_S,
     seconds: float | None = None,
+    hello_share: float = HELLO_SHARE,
 ) -> dict[str, Any]:
     """Attack the server at `server` (http://HOST:PORT, room `fuzz` made if missing) with
     `messages` mutated frames, or for `seconds` [s] of attack if that comes first."""
@@ -154,7 +243,9 @@ async def fuzz(
         tally = Tally()
         t0 = time.monotonic()
         attacks = [
-            asyncio.create_task(_attacker(ws, f"attacker{i}", stream, messages, tally, seed + i))
+            asyncio.create_task(
+                _attacker(ws, f"attacker{i}", stream, messages, tally, seed + i, hello_share)
+            )
             for i in range(attackers)
         ]
         _, late = await asyncio.wait(attacks, timeout=seconds)
@@ -177,8 +268,14 @@ async def fuzz(
     return {
         "messages": tally.total,
         "by_mutation": dict(tally.sent),
+        "by_frame": dict(tally.kinds),
+        "attackers": attackers,
+        "hello_share": hello_share,
         "connections": tally.connections,
         "refused_joins": tally.refused_joins,
+        "answer_s": {how: _quantiles(xs) for how, xs in tally.answer_s.items()},
+        "held_s": _quantiles(tally.held_s),
+        "mutations_per_connection": _quantiles([float(n) for n in tally.per_connection]),
         "answers": dict(tally.answers),
         "attack_s": attack_s,
         "messages_per_s": tally.total / attack_s if attack_s > 0 else None,

@@ -79,3 +79,7 @@ def test_pliant_fuzz_stops_at_its_time_budget_and_reports_the_rate(tmp_path: Pat
     assert rep["stopped_by"] == "seconds" and 0 < rep["messages"] < 1_000_000_000
     assert 3.0 <= rep["attack_s"] < 60.0  # stopped at the budget, not by the messages
     assert rep["messages_per_s"] == pytest.approx(rep["messages"] / rep["attack_s"])
+    # every kind of frame is attacked, most on connections held for many mutations
+    assert {"Upstream", "Ping", "Hello"} <= set(rep["by_frame"]), rep["by_frame"]
+    assert sum(rep["by_frame"].values()) == rep["messages"]
+    assert rep["mutations_per_connection"]["max"] > 10, rep["mutations_per_connection"]
