@@ -20,8 +20,9 @@ from pliant.shared.protocol import (
     Welcome,
 )
 
-#: Frames read in a row, at most, before the link lets the rest of the loop run.
-YIELD_EVERY = 8
+#: [s] of reading frames in a row, at most, before the link lets the rest of the loop run
+#: (a time, not a count of frames: what a frame costs to decode depends on its size).
+READ_SLICE_S = 0.004
 
 
 class ConnectionRefused(PliantError):
@@ -37,9 +38,17 @@ class ServerGone(PliantError):
 class Link:
     """One connection to /ws/{room}: send messages, receive them through a queue."""
 
-    def __init__(self, url: str, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        url: str,
+        clock: Callable[[], float] = time.monotonic,
+        slice_clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        """clock: the protocol's (timestamps, timeouts) [s]; slice_clock: the time spent
+        reading, against READ_SLICE_S [s] (a real one: it measures the work of the loop)."""
         self.url = url
         self.clock = clock
+        self.slice_clock = slice_clock
         self.conn = ClientConnection(clock=clock)
         self.ws: Any = None
         self.inbox: asyncio.Queue[Message] = asyncio.Queue()
@@ -90,7 +99,7 @@ class Link:
                 raise ServerGone("the server closed the connection") from None
 
     async def _read(self) -> None:
-        frames = 0
+        started = self.slice_clock()
         try:
             async for frame in self.ws:
                 if isinstance(frame, str):
@@ -103,12 +112,13 @@ class Link:
                     break
                 # A frame already received is handed over without a wait, so a backlog
                 # (a busy machine) would be decoded in one go, holding the loop: whatever
-                # waits on it (a bot's Bye on SIGTERM) goes in every YIELD_EVERY frames
-                # (not every frame: a player behind real time, always ready to step,
-                # would then let one snapshot in per batch and read ever further behind).
-                frames += 1
-                if frames % YIELD_EVERY == 0:
+                # waits on it (a bot's Bye on SIGTERM) goes in after every READ_SLICE_S
+                # of reading (not after every frame: a player behind real time, always
+                # ready to step, would then let one snapshot in per batch and read ever
+                # further behind).
+                if self.slice_clock() - started >= READ_SLICE_S:
                     await asyncio.sleep(0)
+                    started = self.slice_clock()
         except websockets.ConnectionClosed:
             pass
         finally:

@@ -11,7 +11,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from pliant.client.net import YIELD_EVERY, ConnectionRefused, Link, ServerGone
+from pliant.client.net import READ_SLICE_S, ConnectionRefused, Link, ServerGone
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.protocol import Hello, Ping, Refuse, Upstream
 from pliant.shared.protocol.messages import PlayerId
@@ -100,7 +100,8 @@ def test_a_backlog_of_frames_lets_the_rest_of_the_loop_run_between_them(
 ) -> None:
     """A busy client finds many frames waiting at once; decoding them all in one go held
     its loop (a bot's Bye on SIGTERM came after the process had been ended). Another task
-    of the loop runs at least every YIELD_EVERY of them."""
+    of the loop runs after every READ_SLICE_S of reading: here each frame is made to
+    cost a quarter of it (the link's slice clock), so at least every 4 frames."""
     from websockets.asyncio.server import serve
 
     from pliant.shared.protocol import Pong, ServerConnection, Welcome
@@ -127,7 +128,11 @@ def test_a_backlog_of_frames_lets_the_rest_of_the_loop_run_between_them(
     async def main() -> list[int]:
         async with serve(handle, "127.0.0.1", 0) as server:
             port = next(iter(server.sockets)).getsockname()[1]
-            link = Link(f"ws://127.0.0.1:{port}/ws/test")
+            ticks = itertools.count()
+            link = Link(
+                f"ws://127.0.0.1:{port}/ws/test",
+                slice_clock=lambda: next(ticks) * READ_SLICE_S / 4,  # a frame: a quarter
+            )
             await link.connect(HELLO)
             seen: list[int] = []  # the inbox's size at each turn of the other task
             while link.inbox.qsize() < burst:
@@ -138,4 +143,4 @@ def test_a_backlog_of_frames_lets_the_rest_of_the_loop_run_between_them(
 
     seen = asyncio.run(main())
     steps = [b - a for a, b in itertools.pairwise(seen)] + [burst - seen[-1]]
-    assert max(steps) <= YIELD_EVERY + 1, f"frames handed over {max(steps)} at a time: {seen}"
+    assert max(steps) <= 4 + 1, f"frames handed over {max(steps)} at a time: {seen}"
