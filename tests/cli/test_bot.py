@@ -102,7 +102,8 @@ def test_sigterm_leaves_with_bye(tmp_path: Path) -> None:
     strict=False,
     reason="issue 15, partly fixed: with the link yielding every frame it passed 3 of 3 (main: "
     "0 of 3), but that broke tests/integration/test_bots.py [hit]; yielding every 8 frames "
-    "it failed 2 of about 7 runs (both avatars stayed)",
+    "it failed 2 of about 7 runs (both avatars stayed); yielding after 4 ms of reading it "
+    "passed 5 of 5 at load 2-9 but 1 of 4 at load 15-26, beside a fuzz run",
 )
 def test_a_starved_bot_still_leaves_with_bye(tmp_path: Path) -> None:
     """Run 10 ms of every 200 (as at load 30+ on 2 cores): before the bots' links yielded

@@ -248,11 +248,13 @@ def _run(
 # the product's failures (issue 15), not the harness's; the other runs passed.
 LATE_RECORDS_RESET = pytest.mark.xfail(
     strict=False,
-    reason="issue 15: an avatar whose late records resume is reset too_fast (3 runs in 6)",
+    reason="issue 15: an avatar whose late records resume is reset too_fast (3 runs in 6); "
+    "with the resync after a starved stall (server/records.py) it passed 3 of 4 at load 2-14",
 )
 STARVED_CONTROL = pytest.mark.xfail(
     strict=False,
-    reason="issue 15: a CPU-starved control is rate-limited or reset too_fast (1 run in 6)",
+    reason="issue 15: a CPU-starved control is rate-limited or reset too_fast (1 run in 6); "
+    "with the resync: loss passed 2 of 5, the outage 3 of 4, at load 2-14",
 )
 
 
