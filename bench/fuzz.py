@@ -18,9 +18,11 @@ default) open with a mutated Hello instead: the join path (avatar descriptions, 
 resume ids) is attacked too, but a bounded part of the time, since a Hello that still
 parses may build an avatar and recompile the room (tens of milliseconds to a second),
 which would otherwise be all the attack measures. Why the first version sent about one
-message a second: two attackers, paced to wait for the close handshake the server does
-not answer (it stops reading a connection it cuts), so each connection cost over a second
-for its ten mutations.
+to twelve messages a second: a sleep per frame, which on a busy machine woke late (about
+23 frames a second per connection at load 12, against 150 asked); two attackers, each
+idle while the loaded server answered its reconnect (a median of 1 to 3 s, measured
+here as `answer_s`); and a wait for a close handshake that the server, which stops
+reading a connection it cuts, does not answer (not measured apart).
 
 Report: messages by mutation and by frame kind, connections, what the server answered,
 crashes (the server process gone or /healthz failing), NaN seen by the witness, its
