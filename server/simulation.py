@@ -24,6 +24,7 @@ others keep their state. Each reset is counted by player and reason (`reset_reas
 
 from __future__ import annotations
 
+import logging
 import weakref
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
@@ -32,6 +33,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from pliant.server.ghosts import GHOST_CHECK_TICKS, Ghosts, mark_world
 from pliant.shared.avatar import TIMESTEP, AvatarModel, build_avatar
 from pliant.shared.config import UNIT_K_STIFF, KStiff, Method, check_k_stiff
 from pliant.shared.control.servo import set_servo_gains
@@ -52,6 +54,7 @@ from pliant.shared.room.slots import SLOT_ID0, apply, park_place, prepare, same_
 
 Array = npt.NDArray[np.float64]
 
+log = logging.getLogger("pliant.simulation")
 _SLEEP = int(mujoco.mjtEnableBit.mjENBL_SLEEP)
 MAX_SPEED = 100.0  # [m/s or rad/s] beyond this an avatar counts as diverged
 MAX_PLACE_OVERLAP = 0.02  # [m] a reset never puts an avatar deeper into another
@@ -167,6 +170,8 @@ class MainSimulation:
         self.resets: dict[int, int] = {}  # resets by player id
         self.reset_reasons: dict[tuple[int, str], int] = {}  # by (player id, reason)
         self._roots = _root_slides_of(self.room)  # set again at every swap
+        self.ghosts = Ghosts()  # avatars placed into others, passing through them
+        mark_world(self.room.model, self.room.geom_player)
         self._init_props(self.room, self.data, set(self.room.props))
         mujoco.mj_forward(self.room.model, self.data)
 
@@ -300,7 +305,9 @@ class MainSimulation:
         self._roots = _root_slides_of(room)
         self._k_applied = {}
         self.commands = {pid: c for pid, c in self.commands.items() if pid in room.avatars}
+        self.ghosts.carry(room.model, room.geom_player)
         mujoco.mj_kinematics(room.model, nd)  # poses for readers; the next step does the rest
+        self._ghost_if_inside(set(room.avatars) - set(old.avatars))
         return old, od
 
     def _write_slot(self, room: RoomModel) -> tuple[RoomModel, mujoco.MjData]:
@@ -315,7 +322,29 @@ class MainSimulation:
         self._k_applied = {}
         self.commands = {pid: x for pid, x in self.commands.items() if pid in self.room.avatars}
         mujoco.mj_kinematics(self.room.model, d)
+        self._ghost_if_inside(set(self.room.avatars) - set(old.avatars))
         return old, d
+
+    # --- ghosts (server/ghosts.py) ---------------------------------------------
+
+    def _ghost_if_inside(self, players: Iterable[int]) -> None:
+        """Each of `players` (placed at the current poses) that reaches more than
+        MAX_PLACE_OVERLAP into another avatar becomes a ghost."""
+        if len(self.room.avatars) < 2:
+            return
+        for pid in players:
+            if pid not in self.ghosts and self._overlap(pid) > MAX_PLACE_OVERLAP:
+                self.ghosts.add(self.room.model, self.room.geom_player, pid)
+                log.info("player %d was placed inside another avatar: a ghost until clear", pid)
+
+    def _release_ghosts(self) -> None:
+        """Give each ghost clear of the other avatars its collisions back."""
+        m = self.room.model
+        mujoco.mj_kinematics(m, self.data)
+        for pid in self.ghosts.players:
+            self.ghosts.release(m, pid)
+            if self._overlap(pid) > MAX_PLACE_OVERLAP:
+                self.ghosts.add(m, self.room.geom_player, pid)
 
     def add_avatar(self, entry: AvatarEntry) -> AvatarIndex:
         self.swap(self.plan(add=[entry]))
@@ -402,6 +431,8 @@ class MainSimulation:
                     v = d.qvel[self.room.avatars[pid].dofs]  # a view
                     np.clip(v, -MAX_SPEED, MAX_SPEED, out=v)
             self.tick += 1
+            if self.ghosts and self.tick % GHOST_CHECK_TICKS == 0:
+                self._release_ghosts()
 
     def _owner_of_dof(self, dof: int) -> list[int]:
         for pid, idx in self.room.avatars.items():
@@ -479,6 +510,7 @@ class MainSimulation:
             d.qpos[idx.qpos] = rest
             mujoco.mj_kinematics(m, d)
             placed = False
+            self._ghost_if_inside([player_id])  # its rest pose, too, is inside someone
         if qpos is None:
             self.resets[player_id] = self.resets.get(player_id, 0) + 1
             key = (player_id, reason or NOT_FINITE)

@@ -213,3 +213,44 @@ def test_commands_of_checked_records_are_still_clamped(avatar: AvatarModel) -> N
     np.testing.assert_array_equal(tracked.target, cmd.target)
     with pytest.raises(ConfigError, match="not finite"):
         cmd.with_torque(avatar, np.full(avatar.nv, np.nan))
+
+
+def test_avatars_placed_into_each_other_pass_through_until_they_are_clear(
+    avatar: AvatarModel,
+) -> None:
+    # side by side 0.9 m apart, the rest poses' spread arms reach into each other: before
+    # ghosts, both were thrown apart, reset to the same poses and thrown apart again, at
+    # every tick (a bot joining beside a headset performer froze both)
+    sim = MainSimulation(Scene())
+    sim.add_avatar(AvatarEntry(1, avatar))
+    sim.add_avatar(AvatarEntry(2, avatar, placement=Placement(0.0, 0.9, 0.0)))
+    assert 2 in sim.ghosts and 1 not in sim.ghosts
+    rest = avatar.rest_qpos()
+    for pid in (1, 2):
+        sim.set_command(pid, Command.check(avatar, rest))
+    for _ in range(250):
+        sim.step()
+    assert sim.resets == {}  # passing through: nobody is thrown
+    assert 2 in sim.ghosts  # still inside
+    away = rest.copy()
+    away[avatar.joint_names.index("hips_ty")] = 1.0  # the servos walk it 1 m aside
+    sim.set_command(2, Command.check(avatar, away))
+    for _ in range(1500):
+        sim.step()
+        if 2 not in sim.ghosts:
+            break
+    assert 2 not in sim.ghosts, "a ghost clear of everyone gets its collisions back"
+    assert sim.resets == {}
+    geoms = sim.room.geom_player == 2
+    np.testing.assert_array_equal(
+        sim.model.geom_contype[geoms], sim.model.geom_contype[sim.room.geom_player == 1]
+    )
+    # and it collides again: back at its place, its arms meet avatar 1's
+    sim.set_command(2, Command.check(avatar, rest))
+    touching = 0
+    for _ in range(1500):
+        sim.step()
+        d = sim.data
+        owner = sim.room.geom_player[d.contact.geom[: d.ncon]]
+        touching = max(touching, int(((owner == 1).any(axis=1) & (owner == 2).any(axis=1)).sum()))
+    assert touching > 0
