@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
 import shutil
 import threading
 from collections.abc import Iterator
@@ -101,17 +102,6 @@ def settled(page: Any, name: str, near: list[float] | None, far_m: float) -> lis
     return body(page, name)
 
 
-@pytest.mark.skip(
-    reason=(
-        "unfinished (issue 10): seen passing once (load 5-9: hand, trigger, haptic, "
-        "resume), not 3 in a row. The IK overshoot (0.338 m for 0.30) is fixed "
-        "(tests/web/test_perform_ik.py). Failures since, 4 of 4: at load 11-26 the page "
-        "went thin and the server dropped its frames (rate_limited); at load 4-8, in full "
-        "mode (tracker 17x real time, 12k batches sent), from the bot's join on the page's "
-        "snapshots show its avatar at the exact rest pose (before it: at the IK's target); "
-        "a Python spectator decodes the same: the server's side, not investigated"
-    )
-)
 @pytest.mark.timeout(1800)  # a chain of events, each awaited, on a machine that may be loaded
 def test_a_headset_performs_in_a_real_room(stage: ServerProcess, tmp_path: Path) -> None:
     from playwright.sync_api import sync_playwright
@@ -192,9 +182,8 @@ def test_a_headset_performs_in_a_real_room(stage: ServerProcess, tmp_path: Path)
             page.wait_for_function(
                 f"() => window.pliant.state.snapshots > {seen + 150}", timeout=WAIT_MS
             )
-            shot = ROOT / "docs" / "img" / "perform.png"
             page.screenshot(path=str(tmp_path / "perform.png"))
-            if shot.parent.is_dir():
+            if shot := os.environ.get("PLIANT_PERFORM_SCREENSHOT"):  # the README's picture
                 shutil.copy(tmp_path / "perform.png", shot)
 
             # a dropped socket resumes the same avatar
@@ -225,7 +214,10 @@ def test_without_webassembly_the_page_joins_thin_and_says_so(stage: ServerProces
         browser = launch(pw)
         page = browser.new_page()
         page.add_init_script("delete window.WebAssembly;")
-        page.goto(f"{stage.url}/perform?room=stage&name=nowasm")
+        # a room of its own: the headset test's avatar may still hold its place in
+        # "stage", waiting `resume_s` for a resume that never comes
+        stage.create_room("nowasm", "empty")
+        page.goto(f"{stage.url}/perform?room=nowasm&name=nowasm")
         page.click("#join-button", timeout=WAIT_MS)
         page.wait_for_function(
             "() => window.pliant.state.welcomed && window.pliant.state.batches > 5",
