@@ -67,6 +67,9 @@ ANSWER_BYTES = 2048  # frames up to this size are decoded (Error, Bye, Pong): no
 FRAME_KINDS = ("Upstream", "Upstream", "Ping", "Hello")
 
 
+STOP_S = 30.0  # [s] for the attackers and the witness to end once told to
+
+
 @dataclass
 class Tally:
     sent: Counter[str] = field(default_factory=Counter)  # by mutation
@@ -77,6 +80,7 @@ class Tally:
     answer_s: dict[str, list[float]] = field(default_factory=dict)  # [s] connect -> answer
     held_s: list[float] = field(default_factory=list)  # [s] connections held after it
     per_connection: list[int] = field(default_factory=list)  # mutations sent on each
+    stopped: bool = False  # the time budget is spent: attackers end where they are
 
     @property
     def total(self) -> int:
@@ -118,7 +122,7 @@ async def _attacker(
     frames = _frames(stream, name)
     avatar_hash = build_avatar().hash
     resume: str | None = None
-    while tally.total < budget:
+    while tally.total < budget and not tally.stopped:
         mutated_hello = bool(rng.random() < hello_share)
         if mutated_hello:
             mutation, opening = mutate(frames[3], rng)
@@ -169,7 +173,7 @@ async def _attacker(
                 sent = tally.total
                 pace = TokenBucket(RATE_PER_S, BURST, time.monotonic())
                 try:
-                    while tally.total < budget and not reader.done():
+                    while tally.total < budget and not reader.done() and not tally.stopped:
                         if not pace.allow(1.0, time.monotonic()):
                             # a late wake-up (a busy machine) is made up in a burst
                             await asyncio.sleep((1.0 - pace.tokens) / pace.rate)
@@ -251,15 +255,20 @@ async def fuzz(
             for i in range(attackers)
         ]
         _, late = await asyncio.wait(attacks, timeout=seconds)
-        for task in late:  # the time budget is spent: stop where they are
+        # the time budget is spent: stop where they are. The flag, not only the cancel:
+        # a cancel that lands in an attacker's cleanup (awaiting its reader) is
+        # swallowed there, and the attacker went on opening connections (a run hung)
+        tally.stopped = True
+        for task in late:
             task.cancel()
-        for task in attacks:
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        _, stuck = await asyncio.wait(attacks, timeout=STOP_S)
+        for task in stuck:
+            task.cancel()
         attack_s = time.monotonic() - t0
         attack_end = witness.clock()
         witness.stop()
-        await play
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(play, STOP_S)
         healthz = None
         with contextlib.suppress(httpx.HTTPError):
             healthz = (await client.get("/healthz")).status_code
