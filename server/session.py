@@ -67,15 +67,19 @@ READ_PACE = 2.0  # a connection's frames are read at most this many times its fr
 NO_RESUME = "no avatar waits under that resume_id for this player name and token"
 
 
-def _bound_send_buffer(ws: WebSocket) -> None:
-    """Fix the kernel's send buffer of the connection at SEND_BUFFER_BYTES: auto-tuned, it
-    grows to megabytes, seconds of snapshots that a slow reader would get late (our own
-    queue stays short: `Session.behind`)."""
+def _transport_of(ws: WebSocket) -> asyncio.Transport | None:
+    """The connection's transport (app.TransportOf puts it in the scope), if known; its
+    kernel send buffer fixed at SEND_BUFFER_BYTES: auto-tuned, it grows to megabytes,
+    seconds of snapshots that a slow reader would get late (our own queue stays short:
+    `Session.behind`)."""
     transport = ws.scope.get(TRANSPORT_KEY)
-    sock = transport.get_extra_info("socket") if isinstance(transport, asyncio.Transport) else None
+    if not isinstance(transport, asyncio.Transport):
+        return None
+    sock = transport.get_extra_info("socket")
     if sock is not None:
         with contextlib.suppress(OSError):
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
+    return transport
 
 
 def _build_checked(desc: AvatarDescription) -> AvatarModel:
@@ -159,7 +163,7 @@ class Session:
         self._writer: asyncio.Task[None] | None = None
         self._closer: asyncio.Task[None] | None = None
         self.liveness = Liveness(ws.receive)  # reads ahead during a join: is the peer there?
-        _bound_send_buffer(ws)
+        self._transport = _transport_of(ws)  # looked up once: `behind` runs per snapshot
 
     @property
     def ready(self) -> bool:
@@ -182,10 +186,9 @@ class Session:
     def _socket_full(self) -> bool:
         """Does the transport hold bytes the kernel has not taken? (Frames merely waiting
         for the writer's turn on a busy loop are no sign of a slow reader.)"""
-        transport = self.ws.scope.get(TRANSPORT_KEY)
-        if not isinstance(transport, asyncio.Transport):
+        if self._transport is None:
             return True  # unknown: the queue alone says
-        return transport.get_write_buffer_size() > 0
+        return self._transport.get_write_buffer_size() > 0
 
     def skipped(self) -> None:
         """The hub did not send this connection a snapshot: it is behind."""

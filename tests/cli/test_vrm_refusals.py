@@ -4,7 +4,6 @@ what is wrong (never a traceback). The server address is a closed port: nothing 
 
 from __future__ import annotations
 
-import importlib.util
 import os
 from pathlib import Path
 from types import ModuleType
@@ -18,22 +17,11 @@ GODETTE = AVATARS / "godette" / "Godette_vrm_v4.vrm"
 ROBOT = AVATARS / "debug_robot" / "debug_robot.vrm"
 
 
-def _bad_files() -> ModuleType:
-    """tests/shared/vrm/files.py: the bad files the reader's tests are refused with."""
-    path = Path(__file__).resolve().parents[1] / "shared" / "vrm" / "files.py"
-    spec = importlib.util.spec_from_file_location("vrm_bad_files", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-files = _bad_files()
 BAD = {
-    "cut.vrm": (lambda: files.truncated(ROBOT), "truncated"),
-    "plain.glb": (lambda: files.without_vrm(GODETTE), "without a VRM extension"),
-    "lacking.vrm": (lambda: files.without_bone(ROBOT, "leftHand"), "lacks required bones"),
-    "dense.vrm": (lambda: files.with_vertices(ROBOT, 1_000_000), "1000072 vertices"),
+    "cut.vrm": (lambda f: f.truncated(ROBOT), "truncated"),
+    "plain.glb": (lambda f: f.without_vrm(GODETTE), "without a VRM extension"),
+    "lacking.vrm": (lambda f: f.without_bone(ROBOT, "leftHand"), "lacks required bones"),
+    "dense.vrm": (lambda f: f.with_vertices(ROBOT, 1_000_000), "1000072 vertices"),
     "huge.vrm": (None, str(2**30)),  # 1 GiB, sparse: nothing is written or read
 }
 COMMANDS = {
@@ -45,7 +33,11 @@ COMMANDS = {
 @pytest.mark.parametrize("command", sorted(COMMANDS))
 @pytest.mark.parametrize("name", sorted(BAD))
 def test_a_bad_vrm_file_is_refused_naming_it(
-    command: str, name: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    command: str,
+    name: str,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    vrm_files: ModuleType,
 ) -> None:
     make, fragment = BAD[name]
     path = tmp_path / name
@@ -53,7 +45,7 @@ def test_a_bad_vrm_file_is_refused_naming_it(
         with open(path, "wb") as f:
             f.truncate(2**30)
     else:
-        path.write_bytes(make())
+        path.write_bytes(make(vrm_files))
     assert main([*COMMANDS[command], "--avatar", os.fspath(path)]) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"pliant: {name}: ") and fragment in err, err

@@ -5,8 +5,8 @@ and WebSocket."""
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import socket
+from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
 from urllib.parse import urlsplit
@@ -27,19 +27,6 @@ AVATARS = Path(__file__).resolve().parents[2] / ".." / "shared" / "avatars"
 GODETTE = AVATARS / "godette" / "Godette_vrm_v4.vrm"
 ROBOT = AVATARS / "debug_robot" / "debug_robot.vrm"
 KEYED = UploadAuth(admin_key="admin-key-for-tests")  # the conftest server's key
-
-
-def _bad_files() -> ModuleType:
-    """tests/shared/vrm/files.py: the bad files the reader's tests are refused with."""
-    path = Path(__file__).resolve().parents[1] / "shared" / "vrm" / "files.py"
-    spec = importlib.util.spec_from_file_location("vrm_bad_files", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-files = _bad_files()
 
 
 def test_a_vrm_is_kept_once_and_served_by_its_hash(
@@ -93,17 +80,17 @@ def test_a_file_of_a_gigabyte_is_refused_before_its_body_is_sent(
 
 
 @pytest.mark.parametrize(
-    ("body", "fragment"),
+    ("make", "fragment"),
     [
-        (GODETTE.read_bytes()[:40_000], "truncated"),
-        (files.truncated(ROBOT), "truncated"),
-        (b'{"asset": {"version": "2.0"}}', "not a glTF binary"),
-        (b"", "not a glTF binary"),
-        (files.without_vrm(GODETTE), "without a VRM extension"),
-        (files.without_vrm(ROBOT), "without a VRM extension"),
-        (files.without_bone(GODETTE, "leftHand"), "lacks required bones: leftHand"),
-        (files.without_bone(ROBOT, "hips"), "lacks required bones: hips"),
-        (files.with_vertices(ROBOT, 1_000_000), "1000072 vertices; at most"),
+        (lambda f: GODETTE.read_bytes()[:40_000], "truncated"),
+        (lambda f: f.truncated(ROBOT), "truncated"),
+        (lambda f: b'{"asset": {"version": "2.0"}}', "not a glTF binary"),
+        (lambda f: b"", "not a glTF binary"),
+        (lambda f: f.without_vrm(GODETTE), "without a VRM extension"),
+        (lambda f: f.without_vrm(ROBOT), "without a VRM extension"),
+        (lambda f: f.without_bone(GODETTE, "leftHand"), "lacks required bones: leftHand"),
+        (lambda f: f.without_bone(ROBOT, "hips"), "lacks required bones: hips"),
+        (lambda f: f.with_vertices(ROBOT, 1_000_000), "1000072 vertices; at most"),
     ],
     ids=[
         "truncated-0.x",
@@ -118,8 +105,13 @@ def test_a_file_of_a_gigabyte_is_refused_before_its_body_is_sent(
     ],
 )
 def test_a_broken_file_is_refused_with_400_saying_why(
-    http: httpx.Client, admin: dict[str, str], body: bytes, fragment: str
+    http: httpx.Client,
+    admin: dict[str, str],
+    make: Callable[[ModuleType], bytes],
+    fragment: str,
+    vrm_files: ModuleType,
 ) -> None:
+    body = make(vrm_files)
     r = http.put("/vrm", content=body, params={"name": "mine.vrm"}, headers=admin)
     assert r.status_code == 400
     detail = r.json()["detail"]

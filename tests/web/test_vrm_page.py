@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import asyncio
 import hashlib
-import importlib.util
 import os
 import re
 import threading
@@ -270,28 +269,18 @@ def test_two_vrm_avatars_are_drawn_skinned_and_posed(
     assert differing_share(shot, capsules) > 0.01  # skins, not capsules
 
 
-def _bad_files() -> ModuleType:
-    """tests/shared/vrm/files.py: the bad files the reader's tests are refused with."""
-    path = Path(__file__).resolve().parents[1] / "shared" / "vrm" / "files.py"
-    spec = importlib.util.spec_from_file_location("vrm_bad_files", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 ENTRIES = """() => Object.fromEntries([...window.pliant.view.vrms.players.entries()].map(
   ([pid, e]) => [pid, { loaded: !!e.vrm, error: e.error }]))"""
 
 
 def test_bad_vrm_files_are_refused_on_the_page_which_keeps_drawing(
-    hugging: ServerProcess, chromium_page
+    hugging: ServerProcess, chromium_page, vrm_files: ModuleType
 ) -> None:
     """The room's listing is given five more players, whose files are the issue's bad
     ones (served in place of the server's, which stores only good files): each is refused
     with a message naming the file and what is wrong, the page throws nothing and goes on
     drawing, and the two real players stay skinned."""
-    files = _bad_files()
+    files = vrm_files
     godette, robot = FILES
     bad: dict[str, tuple[bytes, str]] = {
         "truncated": (files.truncated(robot), "truncated"),
