@@ -42,10 +42,11 @@ from pliant.shared.vrm.reader import VrmAvatar, read_vrm
 from pliant.shared.vrm.surface import collider_points, protrusion
 
 SHARED_AVATARS = Path(__file__).resolve().parents[1].parent / "shared" / "avatars"
-DEFAULT_FILES = (
-    SHARED_AVATARS / "godette" / "Godette_vrm_v4.vrm",
-    SHARED_AVATARS / "debug_robot" / "debug_robot.vrm",
-)
+GODETTE = SHARED_AVATARS / "godette" / "Godette_vrm_v4.vrm"
+"""The shared VRM 0.x avatar (a VRoid-style person)."""
+ROBOT = SHARED_AVATARS / "debug_robot" / "debug_robot.vrm"
+"""The shared VRM 1.0 avatar (a robot: its "tower" is its gizmo mesh)."""
+DEFAULT_FILES = (GODETTE, ROBOT)
 PAIRS = ("hug", "hit")
 
 

@@ -15,6 +15,9 @@ import threading
 import time
 from typing import Any
 
+BOTS_GRACE_S = 10.0
+"""[s] the bots get to leave after the server stops, before they are killed."""
+
 
 def register(sub: Any) -> None:
     p = sub.add_parser("demo", help="server + demo room + two bots playing hit, slap, stroke, hug")
@@ -49,6 +52,9 @@ def run(args: argparse.Namespace) -> int:
         spawns = [(p.x, p.y, p.yaw) for p in sc.spawns]
         await app.state.server.create_room(RoomSpec(name="demo", scene="paper", spawns=spawns))
 
+    children: list[subprocess.Popen[bytes]] = []
+    stopping = threading.Event()
+
     def bots() -> None:
         while not server.started:
             time.sleep(0.05)
@@ -76,7 +82,10 @@ def run(args: argparse.Namespace) -> int:
             args.avatar = [str(f) for f in DEFAULT_FILES if f.is_file()]
         if args.avatar:
             cmd += ["--avatar", *args.avatar]
+        if stopping.is_set():
+            return
         proc = subprocess.Popen(cmd, env=os.environ.copy())
+        children.append(proc)
         print(f"\nPliant demo: open http://{args.host}:{args.port}/?room=demo  (Ctrl-C stops)")
         print(
             "two bots loop the paper's hit, slap, stroke and hug; "
@@ -93,5 +102,22 @@ def run(args: argparse.Namespace) -> int:
 
     server.startup = startup  # type: ignore[method-assign]
     threading.Thread(target=bots, daemon=True).start()
-    server.run()
+    try:
+        server.run()
+    finally:  # however the server stopped (a signal to this process alone, too)
+        stopping.set()
+        for proc in children:
+            _stop(proc)
     return 0
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    """SIGTERM (the bots leave with Bye), then SIGKILL if they linger."""
+    if proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(BOTS_GRACE_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()

@@ -6,15 +6,14 @@ from pathlib import Path
 
 import pytest
 
+from pliant.bench.avatars import GODETTE, ROBOT
 from pliant.cli.main import main
-
-AVATARS = Path(__file__).resolve().parents[2] / ".." / "shared" / "avatars"
 
 
 def test_show_writes_the_picture_of_colliders_over_the_mesh(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    path = AVATARS / "godette" / "Godette_vrm_v4.vrm"
+    path = GODETTE
     assert main(["avatar", "show", str(path), "--out", str(tmp_path), "--mass", "height"]) == 0
     out = capsys.readouterr().out
     assert "VRM 0.x" in out and "fitted to the skin" in out and "leftToes" in out
@@ -26,7 +25,7 @@ def test_show_refuses_a_broken_file_naming_it(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     bad = tmp_path / "broken.vrm"
-    bad.write_bytes((AVATARS / "godette" / "Godette_vrm_v4.vrm").read_bytes()[:1000])
+    bad.write_bytes(GODETTE.read_bytes()[:1000])
     assert main(["avatar", "show", str(bad), "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "broken.vrm: truncated" in err
@@ -34,6 +33,6 @@ def test_show_refuses_a_broken_file_naming_it(
 
 
 def test_show_refuses_a_bad_mass(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    path = AVATARS / "debug_robot" / "debug_robot.vrm"
+    path = ROBOT
     assert main(["avatar", "show", str(path), "--out", str(tmp_path), "--mass", "heavy"]) == 2
     assert "--mass 'heavy'" in capsys.readouterr().err

@@ -45,13 +45,42 @@ def test_the_demo_bots_wear_the_two_shared_vrm_files(tmp_path: Path) -> None:
                 time.sleep(0.2)
             players = http.get("/rooms/demo").json()["players"]
             files = [http.get(f"/vrm/{sha}") for sha in listed.values()]
-    finally:  # Ctrl-C, as in a terminal: to the demo and its bots, a process group
-        os.killpg(demo.pid, signal.SIGINT)
+        bots = _children(demo.pid)
+    finally:  # SIGINT to the demo's own process only (a supervisor's stop, not a terminal's)
+        os.kill(demo.pid, signal.SIGINT)
         try:
             demo.wait(60)
         except subprocess.TimeoutExpired:
             os.killpg(demo.pid, signal.SIGKILL)
             demo.wait()
+        left = _children_of_group(demo.pid)
+        if left:
+            os.killpg(demo.pid, signal.SIGKILL)
+    assert bots, "the demo started no bot process"
+    assert not left, f"the demo left its bot processes {left} running"
     assert sorted(listed.values()) == want  # Godette and debug_robot, one each
     assert sorted(int(k) for k in listed) == sorted(p["id"] for p in players)
     assert all(r.status_code == 200 and r.content[:4] == b"glTF" for r in files)
+
+
+def _children(pid: int) -> list[int]:
+    """The processes `pid` started, from any of its threads (Linux /proc)."""
+    tasks = Path(f"/proc/{pid}/task").iterdir()
+    return [int(c) for t in tasks for c in (t / "children").read_text().split()]
+
+
+def _children_of_group(pgid: int) -> list[int]:
+    """Live processes of the demo's process group (its session: start_new_session)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat.rsplit(")", 1)[1].split()
+        state, group = fields[0], int(fields[2])
+        if group == pgid and state != "Z":
+            out.append(int(entry.name))
+    return out

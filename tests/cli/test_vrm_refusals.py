@@ -10,12 +10,8 @@ from types import ModuleType
 
 import pytest
 
+from pliant.bench.avatars import GODETTE, ROBOT
 from pliant.cli.main import main
-
-AVATARS = Path(__file__).resolve().parents[2] / ".." / "shared" / "avatars"
-GODETTE = AVATARS / "godette" / "Godette_vrm_v4.vrm"
-ROBOT = AVATARS / "debug_robot" / "debug_robot.vrm"
-
 
 BAD = {
     "cut.vrm": (lambda f: f.truncated(ROBOT), "truncated"),

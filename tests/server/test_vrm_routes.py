@@ -5,20 +5,17 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
-from pathlib import Path
 
 import httpx
 import pytest
 
+from pliant.bench.avatars import GODETTE, ROBOT
 from pliant.client.vrm_upload import UploadAuth, upload, vrm_avatar
 from pliant.server.app import BackgroundServer
 from pliant.server.config import ServerConfig
 from pliant.server.vrm_routes import UPLOAD_BURST
 from pliant.shared.errors import ConfigError
 
-AVATARS = Path(__file__).resolve().parents[2] / ".." / "shared" / "avatars"
-GODETTE = AVATARS / "godette" / "Godette_vrm_v4.vrm"
-ROBOT = AVATARS / "debug_robot" / "debug_robot.vrm"
 KEY = "vrm-admin-key-for-tests"
 
 

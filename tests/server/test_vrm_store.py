@@ -7,13 +7,13 @@ from __future__ import annotations
 import hashlib
 import socket
 from collections.abc import Callable
-from pathlib import Path
 from types import ModuleType
 from urllib.parse import urlsplit
 
 import httpx
 import pytest
 
+from pliant.bench.avatars import GODETTE, ROBOT
 from pliant.client.vrm_upload import UploadAuth, http_base, upload, vrm_avatar
 from pliant.server.app import BackgroundServer
 from pliant.server.config import ServerConfig
@@ -23,9 +23,6 @@ from pliant.shared.errors import ConfigError
 from pliant.shared.protocol import MAX_MESSAGE_BYTES, Hello, Welcome, encode
 from pliant.shared.vrm import MAX_VRM_BYTES
 
-AVATARS = Path(__file__).resolve().parents[2] / ".." / "shared" / "avatars"
-GODETTE = AVATARS / "godette" / "Godette_vrm_v4.vrm"
-ROBOT = AVATARS / "debug_robot" / "debug_robot.vrm"
 KEYED = UploadAuth(admin_key="admin-key-for-tests")  # the conftest server's key
 
 

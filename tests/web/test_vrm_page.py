@@ -15,6 +15,7 @@ from typing import Any
 
 import pytest
 
+from pliant.bench.avatars import DEFAULT_FILES
 from pliant.bench.serverproc import ServerProcess
 from pliant.client.bot import make_bots, run_bots
 from pliant.client.scenarios import scenario
@@ -30,8 +31,7 @@ from pliant.shared.vrm.reader import read_vrm
 pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timeout(1200)]
 
 STATIC = Path(__file__).resolve().parents[2] / "server" / "static" / "app.js"
-AVATARS = Path(__file__).resolve().parents[2] / ".." / "shared" / "avatars"
-FILES = (AVATARS / "godette" / "Godette_vrm_v4.vrm", AVATARS / "debug_robot" / "debug_robot.vrm")
+FILES = DEFAULT_FILES
 #: where to keep a screenshot of the loop's hug too (the README's picture), if set
 SAVE = os.environ.get("PLIANT_VRM_SCREENSHOT")
 #: the hug of the paper loop: some avatar has both forearms bent (more than 74 degrees)

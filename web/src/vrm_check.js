@@ -4,28 +4,16 @@
 // is refused with a message saying what is wrong, and the player keeps the capsule
 // mannequin, rather than the page stalling on it or drawing a body without its bones.
 
+import LIMITS from "./vrm_limits.json" with { type: "json" };
+
+// The limits and bones come from the server's reader: web/src/vrm_limits.json is written
+// by shared/vrm/page_limits.py, and a Python test fails when the two differ.
 /** Largest VRM file accepted [bytes] (shared/vrm/limits.py MAX_VRM_BYTES). */
-export const MAX_VRM_BYTES = 32 * 1024 * 1024;
+export const MAX_VRM_BYTES = LIMITS.max_vrm_bytes;
 /** Most vertices over all meshes (shared/vrm/limits.py MAX_VERTICES). */
-export const MAX_VERTICES = 500_000;
+export const MAX_VERTICES = LIMITS.max_vertices;
 /** The humanoid bones VRM 1.0 requires (shared/vrm/humanoid.py VRM_REQUIRED). */
-export const VRM_REQUIRED = [
-  "hips",
-  "spine",
-  "head",
-  "leftUpperArm",
-  "leftLowerArm",
-  "leftHand",
-  "rightUpperArm",
-  "rightLowerArm",
-  "rightHand",
-  "leftUpperLeg",
-  "leftLowerLeg",
-  "leftFoot",
-  "rightUpperLeg",
-  "rightLowerLeg",
-  "rightFoot",
-];
+export const VRM_REQUIRED = LIMITS.required_bones;
 
 const GLTF_MAGIC = 0x46546c67; // "glTF"
 const JSON_CHUNK = 0x4e4f534a; // "JSON"

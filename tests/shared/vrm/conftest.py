@@ -3,13 +3,10 @@
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import pytest
 
-AVATARS = Path(__file__).resolve().parents[3] / ".." / "shared" / "avatars"
-GODETTE = AVATARS / "godette" / "Godette_vrm_v4.vrm"
-ROBOT = AVATARS / "debug_robot" / "debug_robot.vrm"
+from pliant.bench.avatars import GODETTE, ROBOT
 
 
 @pytest.fixture(scope="session")
