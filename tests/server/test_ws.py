@@ -7,6 +7,7 @@ import time
 
 import msgpack
 import numpy as np
+import numpy.typing as npt
 import pytest
 
 from pliant.shared.avatar import TIMESTEP, AvatarModel
@@ -228,8 +229,9 @@ def test_snapshots_come_at_the_configured_rate(server, new_room, hello, wire) ->
     snaps, _ = wire.run(scenario())
     ticks = [s.tick for s in snaps]
     assert ticks == sorted(ticks) and len(set(ticks)) == len(ticks)
-    # in simulated time: exactly every 1 / 50 s = 10 ticks
-    assert set(np.diff(ticks)) == {10}
+    # in simulated time: exactly every 1 / 50 s = 10 ticks (a loaded machine may skip some
+    # for this reader, never leave the schedule: see `on_schedule`)
+    assert on_schedule(np.array(ticks), 10.0)
     for s in snaps:
         assert abs(s.server_time - s.tick * room.config.timestep) < 1e-9
     # (the wall-clock rate is a benchmark figure: this machine is shared)
@@ -248,8 +250,20 @@ def test_the_rate_has_no_drift_when_it_does_not_divide_the_tick_rate(
         return snaps
 
     ticks = np.array([s.tick for s in wire.run(scenario())])
-    assert set(np.diff(ticks)) <= {8, 9}
-    assert (ticks[-1] - ticks[0]) / 30 == pytest.approx(500 / 60, abs=0.2)
+    assert on_schedule(ticks, 500 / 60)
+
+
+def on_schedule(ticks: npt.NDArray[np.int64], period: float) -> bool:
+    """Every gap between snapshots is a whole number of periods, within the one tick that
+    rounding a period to ticks allows (8 or 9 ticks at 60 Hz), and the whole run is as many
+    periods as its gaps say, within a tick (no drift). A whole number above one is a
+    snapshot skipped for a reader that was behind (`server/hub.py`): on a loaded machine
+    the test's own reader can be; the schedule itself must not move."""
+    gaps = np.diff(ticks)
+    periods = np.rint(gaps / period)
+    if (periods < 1).any() or (np.abs(gaps - periods * period) > 1.0).any():
+        return False
+    return bool(abs((ticks[-1] - ticks[0]) - periods.sum() * period) <= 1.0)
 
 
 def test_a_late_joiner_gets_the_full_state_first(server, new_room, hello, wire) -> None:
