@@ -375,6 +375,9 @@ class Room:
 
     def info(self) -> dict[str, Any]:
         players = self.members.info()
+        ghosts = set(self.sim.ghosts.players)  # one C-level copy of the tick thread's dict
+        for p in players:  # placed inside another avatar: passes through the others for now
+            p["ghost"] = p["id"] in ghosts
         with self.metrics.lock:
             rtf = self.metrics.realtime_factor
             p99 = self.metrics.tick_seconds.quantile(0.99)

@@ -164,6 +164,22 @@ def test_concurrent_joins_take_different_places(avatar: AvatarModel, wire) -> No
     assert room.metrics.players == 4
 
 
+def test_the_room_lists_which_avatars_are_ghosts(avatar: AvatarModel, wire) -> None:
+    # 0.9 m side by side: the second avatar's rest pose reaches into the first's
+    room = Room("side", Scene(), spawns=[Placement(0.0, 0.0), Placement(0.0, 0.9)])
+
+    async def scenario() -> dict[str, bool]:
+        room.start()
+        try:
+            for name in ("ada", "bob"):
+                await room.join(name, avatar, Method.PLIANT, "full")
+            return {p["name"]: p["ghost"] for p in room.info()["players"]}
+        finally:
+            room.stop()
+
+    assert wire.run(scenario()) == {"ada": False, "bob": True}
+
+
 def test_a_full_room_refuses(server, new_room, hello, wire) -> None:
     new_room("full", max_players=1)
 
