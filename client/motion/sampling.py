@@ -283,7 +283,23 @@ class TargetStream:
             q0 = self._planted_frame(k - 1)
             seg = self._segment = (k, np.stack([q0, qk, q1, q2]))  # (4, nv)
         out: Array = catmull_rom_weights(u) @ seg[1]
-        return out
+        return self._kept_above(out)
+
+    def _kept_above(self, q: Array) -> Array:
+        """q (nv,) with its root lifted so that no collider is below the floor (in place).
+
+        The frames stand on the floor, but the spline between them is in joint space:
+        a foot that comes down fast (the run lands at 1.2 m/s down, 2 m/s forward, on
+        30 Hz frames) dips up to 4 mm under it between two frames. The tracking
+        simulation's foot then hits the floor early and its friction holds it 25 mm
+        behind its target, which it catches up at 3 m/s in the first steps of the
+        stance: the run's planted main foot slid 195 mm/s against the target's 146.
+        One forward kinematics per step; the lift is continuous in time (it is
+        the dip itself) and zero whenever nothing dips."""
+        low = self.floor.lowest(self.avatar.clamp(q))[1]
+        if low < 0.0:
+            q[2] -= low
+        return q
 
     def at(self, t: float) -> tuple[Array, Array]:
         """Target and target velocity at time t [s] (relative to the stream's start)."""

@@ -94,3 +94,18 @@ def test_a_jump_still_leaves_the_floor(avatar: AvatarModel) -> None:
     soles, _ = _soles(avatar, qs)
     assert soles.max() > 0.25  # [m] up in the air at the apex
     assert abs(soles[: round(0.15 / TIMESTEP)].max() - CLEARANCE) < 1e-3  # stood before
+
+
+def test_a_fast_landing_never_dips_into_the_floor_between_frames(avatar: AvatarModel) -> None:
+    """The run lands at 1.2 m/s down and 2 m/s forward on 30 Hz frames: the spline between
+    two frames on the floor dipped a foot 4 mm into it, and the tracking simulation's
+    friction held that foot 25 mm behind its target (`pliant bench motion`'s run)."""
+    clip = builtin_clip("run", avatar.description.skeleton, loop=False)
+    stream = TargetStream(clip, avatar, TIMESTEP)
+    fit = FloorFit(avatar)
+    n = round(clip.duration / TIMESTEP)
+    qs = np.array([stream.at_step(k)[0] for k in range(n)])
+    lowest = np.array([fit.lowest(q)[1] for q in qs])
+    soles, _ = _soles(avatar, qs)
+    assert (soles < 0.002).mean() > 0.2  # the run's feet do meet the floor
+    assert lowest.min() > -1e-6  # [m] and no collider of a target ever goes into it
