@@ -14,7 +14,8 @@ PD-STRONG. Per clip and method (`clips.<clip>.<method>` in motion.json):
   colliders) above the floor while that foot is planted; `main_sole_*` the same
   for the main simulation's feet;
 - `slip_mm_s`, `target_slip_mm_s`: mean horizontal speed of a planted foot
-  collider's centre, main and target;
+  collider's centre, main and target; `wire_target_slip_mm_s` the target's as
+  rounded for the wire (over the same steps; see below);
 - `wall_s_per_s`: wall time of input + tracking + main step per simulated second.
 
 A foot is planted (stance, from the target alone) while its target sole is
@@ -22,9 +23,19 @@ within `STANCE_HEIGHT` of the floor and its target centre moves slower than
 `STANCE_SPEED`, vertical motion included: a foot that comes down at 0.5 m/s
 is landing, not planted (counting only the horizontal speed, as before, took
 every landing's last 30 mm for a planted foot above the floor, which no
-continuous target can avoid; `slip_mm_s` stays horizontal). Writes motion.json,
-motion.png (joint error over time) and motion_<clip>.png (target beside main at each
-method's worst moment).
+continuous target can avoid; `slip_mm_s` stays horizontal).
+
+The target's feet (stance, soles, `target_slip_mm_s`) are the client's targets
+before the wire's rounding (a second `TargetStream` over the same source): the
+command's target is on the 2^-11 rad (and m) grid, which moves a foot by up to
+about 0.5 mm from one 2 ms step to the next where the input moves it by 0.02 mm.
+Over the walk's planted steps the rounded target's feet "moved" at 104 mm/s against
+the input's 31, and the stance, read off those speeds, kept the steps where the
+rounding happened to be small: the allowance of 20 mm/s over the target was
+measured against noise (before this, the walk passed at 61 / 97 mm/s). The main
+simulation's feet are the physics' own (its tracker follows the rounded target,
+but the physics smooths it). Writes motion.json, motion.png (joint error over
+time) and motion_<clip>.png (target beside main at each method's worst moment).
 """
 
 from __future__ import annotations
@@ -42,6 +53,7 @@ import numpy.typing as npt
 
 from pliant.client.driver import MethodDriver
 from pliant.client.motion.pose import MotionSource
+from pliant.client.motion.sampling import TargetStream
 from pliant.client.sources import make_source
 from pliant.server.simulation import Command, MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel, build_avatar
@@ -134,6 +146,8 @@ class Trace:
     main_soles: list[Array] = field(default_factory=list)
     target_feet: list[Array] = field(default_factory=list)
     main_feet: list[Array] = field(default_factory=list)
+    input_soles: list[Array] = field(default_factory=list)
+    input_feet: list[Array] = field(default_factory=list)
 
 
 def run_clip(
@@ -154,6 +168,10 @@ def run_source(
     sim = MainSimulation(Scene(), h)
     idx = sim.add_avatar(AvatarEntry(1, avatar, method))
     drv = MethodDriver(avatar, method, source, h, use_target_velocity=USE_TARGET_VELOCITY)
+    # the same targets before the wire's rounding: a second stream over the same source,
+    # called as the driver calls its own (its first sample at 0, then step by step)
+    unrounded = TargetStream(source, avatar, h)
+    unrounded.at(0.0)
     sim.reset_avatar(1, drv.initial_qpos)
     duration = source.duration if seconds is None else seconds
     if not np.isfinite(duration):
@@ -190,6 +208,10 @@ def run_source(
         mujoco.mj_kinematics(m, ghost)
         tr.main_soles.append(feet.soles(ghost, m))
         tr.main_feet.append(feet.centres(ghost))
+        ghost.qpos[idx.qpos] = unrounded.at_step(len(tr.target) - 1)[0]
+        mujoco.mj_kinematics(m, ghost)
+        tr.input_soles.append(feet.soles(ghost, m))
+        tr.input_feet.append(feet.centres(ghost))
     metrics = _metrics(avatar, tr, h)
     metrics["resets"] = sim.resets.get(1, 0)
     metrics["wall_s_per_s"] = wall / (n * h)
@@ -214,11 +236,14 @@ def _metrics(avatar: AvatarModel, tr: Trace, h: float) -> dict[str, Any]:
     if tr.tracking:
         diff = main[:, 3:] - np.array(tr.tracking)[:, 3:]
         out["fidelity_rad_rms"] = float(np.sqrt(np.mean(diff**2)))
-    ts, ms = np.array(tr.target_soles), np.array(tr.main_soles)  # (n, 2)
-    tf, mf = np.array(tr.target_feet), np.array(tr.main_feet)  # (n, 2, 3)
+    ms = np.array(tr.main_soles)  # (n, 2)
+    mf = np.array(tr.main_feet)  # (n, 2, 3)
+    # the input's feet, before the wire's rounding: the stance, soles and target slip
+    ts, tf = np.array(tr.input_soles), np.array(tr.input_feet)
     t_vel = np.gradient(tf, h, axis=0)  # (n, 2, 3)
     t_speed = np.linalg.norm(t_vel[:, :, :2], axis=2)  # (n, 2) horizontal
     m_speed = np.linalg.norm(np.gradient(mf[:, :, :2], h, axis=0), axis=2)
+    w_speed = np.linalg.norm(np.gradient(np.array(tr.target_feet)[:, :, :2], h, axis=0), axis=2)
     planted = (ts < STANCE_HEIGHT) & (np.linalg.norm(t_vel, axis=2) < STANCE_SPEED)
     out["planted_fraction"] = float(planted.mean())
     if planted.any():
@@ -228,10 +253,11 @@ def _metrics(avatar: AvatarModel, tr: Trace, h: float) -> dict[str, Any]:
         out["main_sole_max_mm"] = float(1e3 * ms[planted].max())
         out["slip_mm_s"] = float(1e3 * m_speed[planted].mean())
         out["target_slip_mm_s"] = float(1e3 * t_speed[planted].mean())
+        out["wire_target_slip_mm_s"] = float(1e3 * w_speed[planted].mean())
     else:
         for k in ("sole_min_mm", "sole_max_mm", "main_sole_min_mm", "main_sole_max_mm"):
             out[k] = None
-        out["slip_mm_s"] = out["target_slip_mm_s"] = None
+        out["slip_mm_s"] = out["target_slip_mm_s"] = out["wire_target_slip_mm_s"] = None
     return out
 
 

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
 from pliant.bench.motion import run_clip, run_source
 from pliant.client.motion.scripted import Keyframe, KeyframeMotion
 from pliant.client.situations import STANCE
+from pliant.server.simulation import MainSimulation
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.config import Method
 
@@ -26,15 +29,38 @@ def test_a_stance_holds_10_s_on_the_floor_without_slip(avatar: AvatarModel) -> N
     assert metrics["main_sole_min_mm"] * 1e-3 > -0.002 and metrics["main_sole_max_mm"] < 5.0
 
 
+@pytest.fixture(scope="module")
+def walk(avatar: AvatarModel) -> tuple[dict[str, Any], MainSimulation]:
+    metrics, _, sim = run_clip(avatar, "clip:walk", Method.PLIANT)
+    return metrics, sim
+
+
 @pytest.mark.slow
 def test_pliant_follows_its_tracking_simulation_with_the_floor_over_a_bundled_clip(
-    avatar: AvatarModel,
+    avatar: AvatarModel, walk: tuple[dict[str, Any], MainSimulation]
 ) -> None:
-    metrics, _, sim = run_clip(avatar, "clip:walk", Method.PLIANT)
+    metrics, sim = walk
     assert sim.model.ngeom > avatar.compile()[0].ngeom  # the room's floor is there
     assert metrics["planted_fraction"] > 0.3  # the feet meet the floor
     assert metrics["resets"] == 0 and metrics["ff_clamped_steps"] == 0
     assert metrics["fidelity_rad_rms"] < 1e-3
     assert metrics["rms_deg"] < 2.0 and metrics["max_deg"] < 15.0
     assert metrics["sole_min_mm"] >= -1.0  # a planted target sole is never in the floor
+    assert metrics["sole_max_mm"] <= 5.0
+    # the target's feet are the input's, not the wire's rounding of them (see bench/motion)
+    assert metrics["wire_target_slip_mm_s"] > 2 * metrics["target_slip_mm_s"]
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 14: a landing foot rings about its target (+-1.5 mm, ~30 ms period) "
+    "under the tracking servo and the floor's friction; the walk slips 65 mm/s against "
+    "its input's 31 (2026-12-25); met only while the target's slip was read off the "
+    "wire's rounding (104 mm/s)",
+)
+def test_a_planted_foot_slips_no_more_than_its_input_over_a_bundled_clip(
+    walk: tuple[dict[str, Any], MainSimulation],
+) -> None:
+    metrics, _ = walk
     assert metrics["slip_mm_s"] <= metrics["target_slip_mm_s"] + 20.0
