@@ -54,15 +54,23 @@ class Run:
 
 
 def free_bodies(
-    avatar: AvatarModel, sit: Situation, method: Method, timestep: float = TIMESTEP
+    avatar: AvatarModel,
+    sit: Situation,
+    method: Method,
+    timestep: float = TIMESTEP,
+    *,
+    touched_avatar: bool = False,
 ) -> Array:
     """(n, bodies, 3) world positions of the acting avatar's bodies, per step, when it
     runs the situation's input under `method` alone on the floor: no other avatar, no
     prop. The reference of `deflection_mm`: where the method itself puts each body,
-    lag and all, when nothing is touched."""
+    lag and all, when nothing is touched. With `touched_avatar`, the same for the other
+    avatar (at its place, its own input, nobody touching it): the reference of
+    `other_deflection_mm`."""
     sim = MainSimulation(Scene(), timestep)
-    sim.add_avatar(AvatarEntry(1, avatar, method, Placement()))
-    actor = MethodDriver(avatar, method, sit.motion, timestep)
+    motion, place = (sit.other_motion, sit.other) if touched_avatar else (sit.motion, Placement())
+    sim.add_avatar(AvatarEntry(1, avatar, method, place))
+    actor = MethodDriver(avatar, method, motion, timestep)
     sim.reset_avatar(1, actor.initial_qpos)
     bodies = sim.room.avatars[1].bodies
     n = round(sit.seconds / timestep)
@@ -109,6 +117,11 @@ def run_situation(
     touched: set[int] = set()
     free = free_bodies(avatar, sit, method, timestep)  # (n, bodies, 3)
     deflect = np.zeros((n, a_bodies.stop - a_bodies.start))
+    on_avatar = sit.target == ("avatar",)
+    o_bodies = room.avatars[2].bodies
+    o_touched: set[int] = set()
+    o_free = free_bodies(avatar, sit, method, timestep, touched_avatar=True) if on_avatar else None
+    o_deflect = np.zeros((n, o_bodies.stop - o_bodies.start))
     off_input = np.zeros_like(deflect)
     err = np.zeros(n)
     in_contact = np.zeros(n, dtype=bool)
@@ -132,9 +145,13 @@ def run_situation(
                 in_contact[k] = True
                 pen = max(pen, -float(c.dist))
                 touched.add(int(m.geom_bodyid[g1 if g1 in a_set else g2]) - a_bodies.start)
+                if on_avatar:
+                    o_touched.add(int(m.geom_bodyid[g2 if g1 in a_set else g1]) - o_bodies.start)
         kin_d.qpos[:] = ca.target
         mujoco.mj_kinematics(kin_m, kin_d)
         deflect[k] = np.linalg.norm(d.xpos[a_bodies] - free[k], axis=1)
+        if o_free is not None:
+            o_deflect[k] = np.linalg.norm(d.xpos[o_bodies] - o_free[k], axis=1)
         off_input[k] = np.linalg.norm(d.xpos[a_bodies] - kin_d.xpos[1:], axis=1)
         q = sim.qpos(1)
         err[k] = float(np.degrees(np.max(np.abs(q[hinge] - ca.target[hinge]))))
@@ -152,6 +169,10 @@ def run_situation(
         "recovery_s": _recovery(in_contact, err, timestep),
         "contact_s": float(in_contact.sum() * timestep),
     }
+    if on_avatar:
+        metrics["other_deflection_mm"] = _deflection(
+            o_deflect, in_contact, sorted(o_touched), timestep
+        )
     if sit.target != ("avatar",) and any(t in room.props for t in sit.target):
         metrics["object_peak_speed"] = peak_speed
     return Run(metrics, frames, sim)

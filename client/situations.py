@@ -131,32 +131,40 @@ def hit(avatar: AvatarModel) -> Situation:
 
 def slap(avatar: AvatarModel) -> Situation:
     back = with_bones(STANCE, rightUpperArm=[10, 0, -30], rightLowerArm=[10, 0])
-    through = with_bones(STANCE, rightUpperArm=[10, 0, 90], rightLowerArm=[10, 0])
+    # The swing ends with the hand 8 cm into the other's back, as the hit's fist ends 8 cm
+    # into the face: a performer who feels nothing goes a little past the surface. It
+    # used to swing on through the other's torso to the arm straight ahead (90 deg, the
+    # back at 30 deg): a method that does not pass through was then measured by how far
+    # the input's hand travelled beyond the back (`pliant bench contact`'s deflection:
+    # PD-STRONG 473 mm, pressed on the back for 0.88 s), not by how the arm gives.
+    strike = with_bones(STANCE, rightUpperArm=[10, 0, 37.5], rightLowerArm=[10, 0])
     motion = _motion(
         [
             (0.0, STANCE),
             (0.5, back),
             (0.8, back),
-            (1.1, through),
-            (1.5, through),
+            (1.0, strike),
+            (1.4, strike),
             (2.2, STANCE),
             (4.0, STANCE),
         ],
         avatar,
         "slap",
     )
-    hand = _geom_center(avatar, motion, 0.95, "rightHand")  # the hand on its way through
+    meets = with_bones(STANCE, rightUpperArm=[10, 0, 30], rightLowerArm=[10, 0])
+    hand = _geom_center(avatar, _motion([(0.0, meets)], avatar, "slap"), 0.0, "rightHand")
     s = avatar.description.skeleton.height / 1.6
-    # The other stands with its back (upper chest, r 0.10) where the hand passes mid-swing.
+    # The other stands with its back (upper chest, r 0.10) where the hand meets it.
     other = Placement(float(hand[0]) + 0.10 * s + 0.02, float(hand[1]) + 0.12 * s, 0.0)
     return Situation(
         "slap",
         motion,
         other,
         _stance(avatar),
-        frames=(0.8, 1.0, 1.2, 2.5),
+        frames=(0.8, 0.95, 1.2, 2.5),
         camera=(0.5, -0.3, 1.2, 2.4),
         description="slap the other avatar on the back",
+        extra={"input_depth_m": 0.08},
     )
 
 
