@@ -11,6 +11,18 @@ exponentially weighted mean and variance of it, and aims at
 The lag moves one step at a time toward the target: up at most every `grow_interval`
 ticks (one record is played twice), down at most every `shrink_interval` ticks (one is
 skipped). That also absorbs drift between the client's and the server's step clocks.
+A lag more than `excess` steps above its target (the buffer holds more than it needs)
+comes down every `fast_shrink_interval` ticks instead: after a stall the lag is back
+within about a second, by skipping records, never by a reset.
+
+A stall (of the link, or of either end's loop) delivers its batches late and together.
+Their transits are a spike, not the link's delay (a playout-delay controller's "spike
+mode"): a batch whose transit is off the mean by more than max(spike * stddev,
+min_spike) is left out of the averages (so is one far below it: a room that stalled and
+catches up reads early arrivals), so that a stall does not raise the target at all,
+unless such batches keep arriving for `spike_hold` seconds (of arrival time: a stall's
+burst arrives within moments), which is a lasting change of the delay: those enter the
+averages as usual.
 
 A missing record: the last one is held for `hold_steps` ticks (HOLDING), then its
 torques fade linearly to zero over `decay_steps` ticks (DECAYING), then the targets are
@@ -102,6 +114,11 @@ class JitterBuffer:
         initial_jitter: float = 2.0,
         grow_interval: int = 10,
         shrink_interval: int = 50,
+        excess: int = 4,
+        fast_shrink_interval: int = 2,
+        spike: float = 3.0,
+        min_spike: float = 2.0,
+        spike_hold: float = 0.25,
         capacity: int = 1024,
         resync_after: int = 500,
     ):
@@ -113,8 +130,10 @@ class JitterBuffer:
             raise ConfigError("hold_steps must be >= 0 and decay_steps >= 1")
         if not (0 < alpha <= 1 and margin >= 0 and 0 <= min_margin <= max_margin):
             raise ConfigError("need 0 < alpha <= 1, margin >= 0, 0 <= min_margin <= max_margin")
-        if grow_interval < 1 or shrink_interval < 1 or capacity < 1 or resync_after < 1:
+        if min(grow_interval, shrink_interval, fast_shrink_interval, capacity, resync_after) < 1:
             raise ConfigError("intervals, capacity and resync_after must be >= 1")
+        if excess < 1 or spike <= 0 or min_spike <= 0 or spike_hold < 0:
+            raise ConfigError("need excess >= 1, spike > 0, min_spike > 0, spike_hold >= 0")
         self.timestep = timestep
         self.hold_steps = hold_steps
         self.decay_steps = decay_steps
@@ -125,6 +144,12 @@ class JitterBuffer:
         self.initial_jitter = initial_jitter
         self.grow_interval = grow_interval
         self.shrink_interval = shrink_interval
+        self.excess = excess
+        self.fast_shrink_interval = fast_shrink_interval
+        self.spike = spike
+        self.min_spike = min_spike
+        self.spike_hold = spike_hold
+        self._spike_since: float | None = None  # arrival [s] of the first batch of a spike
         self.capacity = capacity
         self.resync_after = resync_after
         self._records: dict[int, tuple[Record, float]] = {}  # step -> (record, arrival [s])
@@ -137,6 +162,7 @@ class JitterBuffer:
         self._lag = 0
         self._last_slew = -(2**62)
         self._played_step: int | None = None  # client step of the last pop
+        self._applied: int | None = None  # client step of the last record played
         self._last: Record | None = None
         self._missing_run = 0
         self._wait = 0.0
@@ -178,6 +204,7 @@ class JitterBuffer:
 
     def _resync(self) -> None:
         self._anchored = False
+        self._spike_since = None
         self._missing_run = 0
         self._pending.clear()
         self._records.clear()
@@ -196,6 +223,13 @@ class JitterBuffer:
                 self._anchored = True
                 continue
             diff = x - self._mean
+            if abs(diff) > max(self.spike * math.sqrt(self._var), self.min_spike):
+                if self._spike_since is None:
+                    self._spike_since = arrival
+                if arrival - self._spike_since < self.spike_hold:
+                    continue  # a stall's burst (module doc)
+            else:
+                self._spike_since = None
             incr = self.alpha * diff
             self._mean += incr
             self._var = (1 - self.alpha) * (self._var + diff * incr)
@@ -240,6 +274,7 @@ class JitterBuffer:
                 self._counts["missing"] += 1
             return self._miss()
         record, arrival = found
+        self._applied = step
         self._waits += 1
         self._wait += (now - arrival - self._wait) / min(self._waits, 256)
         self._last = record
@@ -253,7 +288,9 @@ class JitterBuffer:
         if target > self._lag and tick - self._last_slew >= self.grow_interval:
             self._lag += 1
             self._last_slew = tick
-        elif target < self._lag and tick - self._last_slew >= self.shrink_interval:
+        elif target < self._lag and tick - self._last_slew >= (
+            self.fast_shrink_interval if self._lag > target + self.excess else self.shrink_interval
+        ):
             self._lag -= 1
             self._last_slew = tick
 
@@ -275,6 +312,12 @@ class JitterBuffer:
         name = {"holding": "held", "decaying": "decayed", "starved": "starved"}
         self._counts[name[self._status.value]] += 1
         return last, self._status
+
+    @property
+    def applied_step(self) -> int | None:
+        """The client step of the record last played (what `pop` returned as PLAYING;
+        held, decayed or repeated ticks leave it): the Snapshot's `echo`. None before any."""
+        return self._applied
 
     def stats(self) -> JitterStats:
         return JitterStats(

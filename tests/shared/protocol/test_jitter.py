@@ -26,6 +26,8 @@ class Run:
     statuses: list[PlayoutStatus] = field(default_factory=list)
     played: list[float] = field(default_factory=list)  # targets[0]: the client step played
     torques: list[float] = field(default_factory=list)
+    lags: list[int] = field(default_factory=list)  # [steps] after each pop
+    targets: list[int] = field(default_factory=list)  # [steps] the lag it aims at
 
     def after(self, t: float) -> list[PlayoutStatus]:
         return self.statuses[int(t / DT) :]
@@ -38,12 +40,17 @@ def simulate(
     jitter: Callable[[np.random.Generator], float] = lambda rng: 0.0,
     drift: float = 0.0,
     gap: tuple[float, float] | None = None,
+    stall: tuple[float, float] | None = None,
+    slow: tuple[float, float, float] | None = None,
     seed: int = 0,
     **options: float,
 ) -> Run:
     """A client stepping at DT / (1 + drift) sends a batch when its last step is done; the
     network delays it by latency + jitter and keeps the order (TCP). No batch is made in
-    `gap` (the client stalled). The server pops once per tick at T * DT."""
+    `gap` (the client stalled). The batches sent in `stall` arrive together at its end
+    (a stalled link or loop: TCP delivers them late, in a burst). `slow` = (start, end,
+    extra): batches sent in [start, end) take `extra` s longer. The server pops once
+    per tick at T * DT; `Run.lags` has the buffer's lag after each pop."""
     rng = np.random.default_rng(seed)
     buffer = JitterBuffer(DT, **options)  # type: ignore[arg-type]
     client_dt = DT / (1.0 + drift)
@@ -53,7 +60,10 @@ def simulate(
         sent = (first + BATCH) * client_dt
         if gap is not None and gap[0] <= sent < gap[1]:
             continue
-        last_arrival = max(last_arrival, sent + latency + jitter(rng))
+        if stall is not None and stall[0] <= sent < stall[1]:
+            sent = stall[1]
+        extra = slow[2] if slow is not None and slow[0] <= sent < slow[1] else 0.0
+        last_arrival = max(last_arrival, sent + latency + extra + jitter(rng))
         arrivals.append((last_arrival, first))
     run = Run(buffer)
     i = 0
@@ -67,6 +77,9 @@ def simulate(
         run.statuses.append(status)
         run.played.append(np.nan if rec is None else float(rec.targets[0]))
         run.torques.append(np.nan if rec is None or rec.torques is None else float(rec.torques[0]))
+        stats = buffer.stats()
+        run.lags.append(stats.lag)
+        run.targets.append(stats.target_lag)
     return run
 
 
@@ -114,6 +127,37 @@ def test_gap_holds_then_decays_then_starves_then_recovers() -> None:
     assert np.all(np.diff(torques[hold:]) < 0)
     assert run.torques[first_miss + hold + decay + 5] == 0.0
     assert all(s is PlayoutStatus.PLAYING for s in run.after(2.7))
+
+
+@pytest.mark.parametrize("seconds", [0.1, 0.3, 0.6])
+def test_a_stall_does_not_leave_the_lag_high(seconds: float) -> None:
+    # The link stalls: the batches of `seconds` arrive late, together. The buffer holds
+    # through the gap, drops what came too late, plays the newest again at once, and
+    # its lag (its latency) stays where the link's delay puts it: no reset.
+    start, latency = 2.0, 0.030
+    run = simulate(8.0, latency=latency, stall=(start, start + seconds))
+    before = run.lags[int(start / DT) - 1]
+    after = run.lags[int((start + seconds + latency) / DT) :]
+    assert max(after) <= before + 2, f"lag {before} -> {max(after)} steps after the stall"
+    burst = int((start + seconds + latency) / DT) + 1
+    assert run.statuses[burst] is PlayoutStatus.PLAYING
+    assert all(s is PlayoutStatus.PLAYING for s in run.statuses[burst:])
+    counts = run.buffer.stats().counts
+    assert counts["resyncs"] == 0
+    assert counts["late"] > 0  # what the stall delayed past its tick was dropped
+
+
+def test_a_lag_above_its_target_comes_down_within_a_second() -> None:
+    # 2 s of a link 100 ms slower raise the lag by 50 steps; once the delay is back, the
+    # lag follows its (falling) target within `excess` steps, skipping records faster
+    # than the slow slew (one per 50 ticks) that took seconds to shed it.
+    run = simulate(10.0, slow=(2.0, 4.0, 0.1))
+    raised = max(run.lags[int(3.0 / DT) : int(4.2 / DT)])
+    assert raised >= run.lags[int(1.9 / DT)] + 40
+    excess = run.buffer.excess
+    over = [lag - t for lag, t in zip(run.lags, run.targets, strict=True)][int(5.2 / DT) :]
+    assert max(over) <= excess + 1, f"the lag stays {max(over)} steps above its target"
+    assert run.lags[-1] <= run.lags[int(1.9 / DT)] + 2  # and the target comes back too
 
 
 @pytest.mark.parametrize("drift", [0.005, -0.005])
