@@ -31,7 +31,10 @@ class Hub:
 
     room: Room
     sessions: set[Session] = field(default_factory=set)
-    snapshots: asyncio.Queue[Snapshot] = field(default_factory=lambda: asyncio.Queue(maxsize=8))
+    # (snapshot, each player's step last played as of it: Room.applied_steps)
+    snapshots: asyncio.Queue[tuple[Snapshot, dict[int, int]]] = field(
+        default_factory=lambda: asyncio.Queue(maxsize=8)
+    )
     task: asyncio.Task[None] | None = None
     closing: set[asyncio.Future[None]] = field(default_factory=set)  # Byes under way
     claims: dict[str, Session] = field(default_factory=dict)
@@ -42,7 +45,7 @@ class Hub:
     views: dict[Session, dict[int, int]] = field(default_factory=dict)
 
 
-def send_snapshot(hub: Hub, snap: Snapshot) -> None:
+def send_snapshot(hub: Hub, snap: Snapshot, echoes: dict[int, int] | None = None) -> None:
     """One snapshot to every open connection of the room.
 
     A connection gets snapshots of ticks after its Welcome only (an older one may
@@ -52,10 +55,12 @@ def send_snapshot(hub: Hub, snap: Snapshot) -> None:
     connection still writing older frames is skipped (`Session.behind`): under overload
     it gets the newest snapshot late, never a queue of old ones.
     Connections that see the snapshot alike share its encoding, and an avatar coded
-    alike for two streams is coded once."""
+    alike for two streams is coded once. `echoes` (player id -> client step last played,
+    as of `snap`): a player's connection gets its own as the Snapshot's `echo`."""
     roots = np.array([b.positions[0] for b in snap.bodies]).reshape(-1, 3)  # (A, 3)
     index = {int(b.player_id): i for i, b in enumerate(snap.bodies)}
-    groups: dict[tuple[bool, tuple[int, ...]], list[Session]] = {}
+    echoes = echoes or {}
+    groups: dict[tuple[bool, tuple[int, ...], int | None], list[Session]] = {}
     views: dict[Session, dict[int, int]] = {}
     skipped = 0
     for s in hub.sessions:
@@ -75,11 +80,12 @@ def send_snapshot(hub: Hub, snap: Snapshot) -> None:
             [last.get(int(b.player_id)) for b in snap.bodies],
         )
         views[s] = {int(b.player_id): c for b, c in zip(snap.bodies, coarse, strict=True)}
-        groups.setdefault((s.snapshots_sent == 0, coarse), []).append(s)
+        echo = None if s.player is None or s.spectator else echoes.get(s.player.player_id)
+        groups.setdefault((s.snapshots_sent == 0, coarse, echo), []).append(s)
     hub.views = views
     avatars: AvatarCache = {}
-    for (fresh, coarse), group in groups.items():
-        message = dataclasses.replace(snap, full=fresh or snap.full, coarse=coarse)
+    for (fresh, coarse, echo), group in groups.items():
+        message = dataclasses.replace(snap, full=fresh or snap.full, coarse=coarse, echo=echo)
         try:
             broadcast(message, [s.conn for s in group], avatars)
         except Exception:  # one kind of frame failed: the others still go out

@@ -42,4 +42,5 @@ class Player:
     resync: bool = False
     generation: int = 0
     status: PlayoutStatus | None = None
+    applied_step: int | None = None  # the client step last played (jitter), set by the tick
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)  # guards jitter

@@ -58,6 +58,7 @@ def apply_records(sim: MainSimulation, players: Iterable[Player], tick: int, now
             continue
         with p.lock:
             rec, status = p.jitter.pop(tick, now)
+            p.applied_step = p.jitter.applied_step
         p.status = status
         if status is PlayoutStatus.STARVED and p.placed and p.method is Method.PLIANT:
             p.resync = True

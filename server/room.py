@@ -316,6 +316,14 @@ class Room:
             self._run_jobs()
         await done
 
+    def applied_steps(self) -> dict[int, int]:
+        """player id -> the client step last played into their avatar (players with none
+        yet are left out): the echo each player's snapshot carries. Read it on the physics
+        thread (a snapshot listener) to match the snapshot just taken."""
+        with self.members.lock:
+            players = list(self.members.players.values())
+        return {int(p.player_id): p.applied_step for p in players if p.applied_step is not None}
+
     # --- membership (asyncio side) --------------------------------------------------
 
     @property

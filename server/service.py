@@ -82,10 +82,12 @@ class Server:
         loop = asyncio.get_running_loop()
 
         def deliver(snap: Snapshot) -> None:
+            echoes = room.applied_steps()  # on the physics thread: as of this snapshot
+
             def put() -> None:
                 if hub.snapshots.full():
                     hub.snapshots.get_nowait()  # a stalled loop: drop the oldest
-                hub.snapshots.put_nowait(snap)
+                hub.snapshots.put_nowait((snap, echoes))
 
             with contextlib.suppress(RuntimeError):  # the loop is closing
                 loop.call_soon_threadsafe(put)
@@ -106,10 +108,10 @@ class Server:
 
     async def _broadcast(self, hub: Hub) -> None:
         while True:
-            snap = await hub.snapshots.get()
+            snap, echoes = await hub.snapshots.get()
             room = hub.room
             try:
-                send_snapshot(hub, snap)
+                send_snapshot(hub, snap, echoes)
             except Exception:  # a bug: keep the room's stream going, say so once
                 hub.failures.failed(room, "broadcasting a snapshot", self.clock())
             try:  # whatever became of the snapshot: players whose time is up go

@@ -40,7 +40,7 @@ Json: TypeAlias = "str | int | float | bool | list[Json] | dict[str, Json] | Non
 PlayerId = NewType("PlayerId", int)
 Mode = Literal["full", "thin", "spectator"]
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 MODES: tuple[Mode, ...] = ("full", "thin", "spectator")
 METHODS: tuple[str, ...] = tuple(m.value for m in Method)  # on the wire: the values
 
@@ -370,10 +370,16 @@ class Snapshot(_ArrayEquality):
     # per avatar of `bodies`, how much coarser it is sent (docs/protocol.md 4.3.1): 0
     # (the encoding's steps) .. 3 (8 times coarser); () when all are 0
     coarse: Sequence[int] = ()
+    # the client step of the record last played into the receiving player's own avatar
+    # at or before `tick` (its input echoed: latency = arrival - when that step was made);
+    # None for a spectator and before the player's first record played
+    echo: int | None = None
 
     def __post_init__(self) -> None:
         check_int(self.tick, "Snapshot.tick", 0, MAX_STEP)
         check_float(self.server_time, "Snapshot.server_time", 0.0)
+        if self.echo is not None:
+            check_int(self.echo, "Snapshot.echo", 0, MAX_STEP)
         check_bool(self.full, "Snapshot.full")
         for name, kind, most in (
             ("bodies", AvatarBodies, MAX_AVATARS),

@@ -18,6 +18,7 @@ from pliant.shared.protocol.messages import (
     MAX_CONTACTS,
     MAX_PLAYER_ID,
     MAX_PROPS,
+    MAX_STEP,
     AvatarBodies,
     ContactEvent,
     PlayerId,
@@ -50,6 +51,8 @@ def encode_snapshot(
 ) -> Commit:
     w["tick"] = m.tick
     w["server_time"] = float(m.server_time)
+    if m.echo is not None:
+        w["echo"] = m.echo
     if m.full:
         w["full"] = True
     if m.encoding != snap.SnapshotEncoding():
@@ -101,6 +104,9 @@ def decode_snapshot(f: Fields, history: snap.SnapshotHistory | None) -> Decoded:
         raise ProtocolError(ErrorCode.MALFORMED, "Snapshot.encoding must have 2 integers")
     encoding = snap.SnapshotEncoding(*raw_enc)
     full = f.opt("full", False)
+    echo = f.opt("echo", None)
+    if echo is not None:
+        check_int(echo, "Snapshot.echo", 0, MAX_STEP)
     frames: dict[int, snap.Frame] = {}
     bodies = []
     coarse: list[int] = []
@@ -181,6 +187,7 @@ def decode_snapshot(f: Fields, history: snap.SnapshotHistory | None) -> Decoded:
         left=left,
         encoding=encoding,
         coarse=coarse,
+        echo=echo,
     )
     if history is None:
         return msg, None

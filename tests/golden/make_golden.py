@@ -91,6 +91,7 @@ SNAPSHOTS = [
     Snapshot(
         tick=608,
         server_time=1.216,
+        echo=70001,  # a player's own connection: its step last played (a uint32 on the wire)
         bodies=[
             AvatarBodies(
                 PlayerId(7),

@@ -194,7 +194,7 @@ def upstream_frame(
     n, nq = targets.shape
     wire: dict[str, Any] = {
         "t": "Upstream",
-        "v": 1,
+        "v": 2,
         "first_step": first_step,
         "n": n,
         "nq": nq,

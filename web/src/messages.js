@@ -1,4 +1,4 @@
-// The messages of the Pliant wire protocol, version 1 (docs/protocol.md): their names,
+// The messages of the Pliant wire protocol, version 2 (docs/protocol.md): their names,
 // limits and field checks, as pliant.shared.protocol.messages has them. Messages are plain
 // objects with the Python dataclasses' field names plus `t`, the type name; the bytes are
 // codec.js's business.
@@ -15,7 +15,7 @@ import {
 } from "./checks.js";
 import { ProtocolError } from "./rice.js";
 
-export const PROTOCOL_VERSION = 1;
+export const PROTOCOL_VERSION = 2;
 export const MODES = /** @type {const} */ (["full", "thin", "spectator"]);
 export const METHODS = /** @type {const} */ (["PLIANT", "PD-WEAK", "PD-STRONG", "ONEWAY"]);
 export const MESSAGE_TYPES = /** @type {const} */ ([
@@ -95,6 +95,7 @@ export const MAX_STEP = 2 ** 53;
  * @property {"Snapshot"} t
  * @property {number} tick
  * @property {number} server_time [s]
+ * @property {number | null} echo the client step last played into the receiving player's own avatar (null: a spectator, or none played yet)
  * @property {AvatarBodies[]} bodies
  * @property {PropPose[]} props
  * @property {ContactEvent[]} contacts

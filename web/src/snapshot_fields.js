@@ -123,6 +123,7 @@ export function decSnapshot(f, h) {
   const history = h.snapshots ?? null;
   const encoding = snapshotEncoding(f.opt("encoding", [10, 11])); // omitted when the default
   const full = f.opt("full", false);
+  const echo = f.opt("echo"); // the receiving player's own step last played; null otherwise
   /** @type {Map<number, import("./snapshot_encoding.js").Frame>} */
   const frames = new Map();
   /** @type {AvatarBodies[]} */
@@ -157,6 +158,7 @@ export function decSnapshot(f, h) {
     t: "Snapshot",
     tick: checkInt(f.get("tick"), "Snapshot.tick", 0, MAX_STEP),
     server_time: checkFloat(f.get("server_time"), "Snapshot.server_time", 0),
+    echo: echo === null ? null : checkInt(echo, "Snapshot.echo", 0, MAX_STEP),
     bodies,
     props,
     contacts,

@@ -7,6 +7,7 @@ import { test } from "node:test";
 import { fileURLToPath } from "node:url";
 
 import {
+  PROTOCOL_VERSION,
   ProtocolError,
   SnapshotHistory,
   UpstreamHistory,
@@ -197,7 +198,7 @@ test("a spectator's Hello round-trips", () => {
   const msg = decode(encodeHello({ player_name: "watcher", mode: "spectator" }));
   assert.deepEqual(msg, {
     t: "Hello",
-    protocol_version: 1,
+    protocol_version: PROTOCOL_VERSION,
     player_name: "watcher",
     avatar: null,
     avatar_hash: null,
@@ -244,23 +245,23 @@ test("frame-level errors carry the protocol's codes", () => {
   assert.throws(() => decode(new Uint8Array([0x91, 0x01])), { code: "malformed" }); // a list
   assert.throws(() => decode(new Uint8Array([...ping, 0x00])), { code: "malformed" }); // extra
   assert.throws(() => decode(new Uint8Array(300 * 1024)), { code: "too_large" });
-  // {"t": "Nope", "v": 1}
-  const nope = new Uint8Array([0x82, 0xa1, 0x74, 0xa4, 0x4e, 0x6f, 0x70, 0x65, 0xa1, 0x76, 0x01]);
+  // {"t": "Nope", "v": 2}
+  const nope = new Uint8Array([0x82, 0xa1, 0x74, 0xa4, 0x4e, 0x6f, 0x70, 0x65, 0xa1, 0x76, 0x02]);
   assert.throws(() => decode(nope), { code: "bad_type" });
-  // {"t": "Bye", "v": 2, "reason": ""}
+  // {"t": "Bye", "v": 3, "reason": ""}
   const v2 = new Uint8Array([
-    0x83, 0xa1, 0x74, 0xa3, 0x42, 0x79, 0x65, 0xa1, 0x76, 0x02, 0xa6, 0x72, 0x65, 0x61, 0x73,
+    0x83, 0xa1, 0x74, 0xa3, 0x42, 0x79, 0x65, 0xa1, 0x76, 0x03, 0xa6, 0x72, 0x65, 0x61, 0x73,
     0x6f, 0x6e, 0xa0,
   ]);
   assert.throws(() => decode(v2), { code: "version_mismatch" });
-  // {"t": "Bye", "v": 1, "reason": "", "x": 0}
+  // {"t": "Bye", "v": 2, "reason": "", "x": 0}
   const extra = new Uint8Array([
-    0x84, 0xa1, 0x74, 0xa3, 0x42, 0x79, 0x65, 0xa1, 0x76, 0x01, 0xa6, 0x72, 0x65, 0x61, 0x73,
+    0x84, 0xa1, 0x74, 0xa3, 0x42, 0x79, 0x65, 0xa1, 0x76, 0x02, 0xa6, 0x72, 0x65, 0x61, 0x73,
     0x6f, 0x6e, 0xa0, 0xa1, 0x78, 0x00,
   ]);
   assert.throws(() => decode(extra), /malformed: Bye has unknown fields \["x"\]/);
-  // {"t": "Bye", "v": 1}
-  const missing = new Uint8Array([0x82, 0xa1, 0x74, 0xa3, 0x42, 0x79, 0x65, 0xa1, 0x76, 0x01]);
+  // {"t": "Bye", "v": 2}
+  const missing = new Uint8Array([0x82, 0xa1, 0x74, 0xa3, 0x42, 0x79, 0x65, 0xa1, 0x76, 0x02]);
   assert.throws(() => decode(missing), /malformed: Bye.reason is missing/);
 });
 

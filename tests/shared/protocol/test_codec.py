@@ -473,14 +473,14 @@ def test_quantised_values_beyond_the_fixed_point_range_are_refused() -> None:
 
 def test_unknown_type_is_refused() -> None:
     with raises("bad_type"):
-        decode(pack({"t": "Teleport", "v": 1}))
+        decode(pack({"t": "Teleport", "v": 2}))
     with raises("bad_type"):
-        decode(pack({"v": 1}))
+        decode(pack({"v": 2}))
 
 
 def test_version_mismatch_is_refused() -> None:
     wire = wire_of(Bye())
-    wire["v"] = 2
+    wire["v"] = 3
     with raises("version_mismatch"):
         decode(pack(wire))
 
