@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import fcntl
 import hmac
 import json
 import logging
 import socket
+import struct
 import threading
 from collections.abc import Callable, MutableMapping
 from typing import TYPE_CHECKING, Any
@@ -59,6 +61,7 @@ BEHIND_FRAMES = 2
 SLOW_READER_S = 4.0  # [s] a connection behind this long without a break is dropped
 MAX_QUEUED_FRAMES = 240  # whatever else piles up (Errors, Pongs): past this, dropped too
 SEND_BUFFER_BYTES = 64 * 1024  # the kernel's send buffer per connection (not auto-tuned)
+SIOCOUTQNSD = 0x894B  # Linux: a socket's bytes queued and not yet sent
 HELLO_TIMEOUT_S = 10.0  # a connection that says nothing for this long is closed
 TRANSPORT_KEY = "pliant.transport"  # where app.TransportOf puts a connection's transport
 HANG_UP_S = 1.0  # [s] from a policy close frame to closing the socket
@@ -80,6 +83,23 @@ def _transport_of(ws: WebSocket) -> asyncio.Transport | None:
         with contextlib.suppress(OSError):
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
     return transport
+
+
+def _fileno(transport: asyncio.Transport | None) -> int | None:
+    sock = None if transport is None else transport.get_extra_info("socket")
+    return None if sock is None else int(sock.fileno())
+
+
+def _unsent_bytes(fd: int | None) -> int:
+    """Bytes in the socket's send queue not yet sent (Linux SIOCOUTQNSD); 0 where the
+    OS cannot say."""
+    if fd is None or fd < 0:
+        return 0
+    try:
+        got = fcntl.ioctl(fd, SIOCOUTQNSD, b"\0\0\0\0")
+    except OSError:
+        return 0
+    return int(struct.unpack("i", got)[0])
 
 
 def _build_checked(desc: AvatarDescription) -> AvatarModel:
@@ -150,6 +170,7 @@ class Session:
         self.welcome_tick: int | None = None  # snapshots of ticks after this one are ours
         self.snapshots_sent = 0
         self.snapshots_skipped = 0
+        self.bytes_queued = 0  # every frame this connection was handed to send [bytes]
         self._behind_since: float | None = None  # when the current run of skips began
         self.token: str | None = None  # the join token this connection was admitted with
         self.address = ""  # the peer's address, for logs
@@ -164,6 +185,7 @@ class Session:
         self._closer: asyncio.Task[None] | None = None
         self.liveness = Liveness(ws.receive)  # reads ahead during a join: is the peer there?
         self._transport = _transport_of(ws)  # looked up once: `behind` runs per snapshot
+        self._sock = _fileno(self._transport)
 
     @property
     def ready(self) -> bool:
@@ -178,17 +200,21 @@ class Session:
     def behind(self) -> bool:
         """Is this connection still writing older frames? Then the hub skips this
         snapshot for it (`skipped`), and one behind for SLOW_READER_S is dropped."""
-        if self._queue.qsize() < BEHIND_FRAMES or not self._socket_full():
+        if not self._socket_full():
             self._behind_since = None
             return False
         return True
 
     def _socket_full(self) -> bool:
-        """Does the transport hold bytes the kernel has not taken? (Frames merely waiting
-        for the writer's turn on a busy loop are no sign of a slow reader.)"""
+        """Does the peer not take what it was sent: bytes the transport holds, or bytes
+        the kernel holds unsent (the peer's window is closed: it does not read)? Then a
+        new snapshot would only queue behind them: a slow reader's latency would grow
+        with its buffers (64 KiB here, more in the transport). Bytes sent and not yet
+        acknowledged are a link's normal flight, not this. (Frames merely waiting for
+        the writer's turn on a busy loop are no sign of a slow reader either.)"""
         if self._transport is None:
-            return True  # unknown: the queue alone says
-        return self._transport.get_write_buffer_size() > 0
+            return self._queue.qsize() >= BEHIND_FRAMES  # unknown: the queue alone says
+        return self._transport.get_write_buffer_size() > 0 or _unsent_bytes(self._sock) > 0
 
     def skipped(self) -> None:
         """The hub did not send this connection a snapshot: it is behind."""
@@ -202,6 +228,7 @@ class Session:
     def flush_nowait(self) -> None:
         """Move what the connection queued to the writer; drop a client that cannot keep up."""
         frames = self.conn.data_to_send()
+        self.bytes_queued += sum(len(f) for f in frames)
         if self.hub is not None and frames:
             with self.hub.room.metrics.lock:
                 self.hub.room.metrics.bytes_out += sum(len(f) for f in frames)

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from pliant.shared.errors import ProtocolError
-from pliant.shared.protocol import Hello, Snapshot
+from pliant.shared.protocol import Hello, Snapshot, Upstream
 
 
 def _coarse(snap: Snapshot) -> dict[int, int]:
@@ -100,12 +100,109 @@ def test_a_reader_that_stalls_gets_the_newest_snapshot_late_not_a_queue(
             snap = await slow.next(Snapshot, ProtocolError, timeout=10.0)
             assert isinstance(snap, Snapshot), snap  # the stream still decodes
             ticks.append(snap.tick)
-        # what was buffered before the skips began, then a jump: no tick in between
-        steps = np.diff(ticks)
-        assert steps.max() > 10 * np.median(steps), ticks
+        # what was buffered before the skips began, then the newest: not every snapshot
+        # of the span (the server skipped while the socket held bytes unsent, in a jump
+        # or, as the reader's window opens and closes, every second or third one)
+        period = 1.0 / hub.room.config.snapshot_rate  # [s]
+        sent_over_span = (ticks[-1] - ticks[0]) * hub.room.config.timestep / period
+        assert len(ticks) < 0.6 * sent_over_span, ticks
+        assert np.diff(ticks).max() > 1.5 * period / hub.room.config.timestep, ticks
         assert not session.closed  # behind for less than SLOW_READER_S: kept
 
     try:
         wire.run(scenario())
     finally:
         http.delete("/rooms/stall", headers=admin)
+
+
+def test_a_reader_that_stops_has_no_more_in_flight_than_its_own_buffer_takes(
+    server, http, admin, hello, wire
+) -> None:
+    """A player's connection stops reading, at the server's own (64 KiB) send buffer. The
+    server skips its snapshots as soon as the kernel holds bytes unsent (the peer's window
+    is closed), not once that send buffer and the transport are full too: what the reader
+    has in flight, and so the age of the newest snapshot when it reads again, is bounded
+    by its own receive buffer and a frame or two."""
+    r = http.post("/rooms", json={"name": "stop", "scene": "empty"}, headers=admin)
+    assert r.status_code == 201, r.text
+    hub = server.server.hubs["stop"]
+
+    async def scenario() -> None:
+        actor = await wire.Peer.open(server.ws_url("stop"))
+        await actor.join(hello("ada"))
+        slow = await wire.Peer.open(server.ws_url("stop"))
+        slow.ws.transport.get_extra_info("socket").setsockopt(
+            socket.SOL_SOCKET, socket.SO_RCVBUF, 4096
+        )
+        await slow.join(hello("bob"))
+        await slow.next(Snapshot)
+        (session,) = [s for s in hub.sessions if s.player and s.player.name == "bob"]
+        rcvbuf = slow.ws.transport.get_extra_info("socket").getsockopt(
+            socket.SOL_SOCKET, socket.SO_RCVBUF
+        )
+        slow.ws.transport.pause_reading()
+        read_before = session.bytes_queued
+        biggest = 0
+
+        def skipping() -> bool:
+            nonlocal biggest
+            biggest = max(biggest, max((len(f) for f in list(session._queue._queue)), default=0))
+            return session.snapshots_skipped >= 1
+
+        await wire.until(skipping, timeout=30.0, what="the server to skip snapshots")
+        in_flight = session.bytes_queued - read_before
+        # before, it wrote on until its 64 KiB send buffer (128 KiB as the kernel counts
+        # it) and the transport were full: seconds of snapshots at a player's rate
+        assert in_flight <= rcvbuf + 4 * max(biggest, 2048), (in_flight, rcvbuf)
+        await actor.close()
+        await slow.close()
+
+    try:
+        wire.run(scenario())
+    finally:
+        http.delete("/rooms/stop", headers=admin)
+
+
+def test_each_player_gets_its_own_last_played_step_echoed_and_a_spectator_none(
+    server, new_room, hello, wire, avatar
+) -> None:
+    """Snapshot.echo: a player's connection gets the client step last played into its own
+    avatar (what a client measures its input latency by); bob numbers his steps 5000
+    apart from ada's, so that an echo of the other player's step shows."""
+    room = new_room("echo")
+
+    async def scenario() -> None:
+        peers = [await wire.Peer.open(server.ws_url("echo")) for _ in range(3)]
+        wa = await peers[0].join(hello("ada", mode="thin"))
+        wb = await peers[1].join(hello("bob", mode="thin"))
+        await peers[2].join(Hello("eve", mode="spectator"))
+        steps = [wa.server_step, wb.server_step + 5000]
+        sent: list[set[int]] = [set(), set()]
+        echoes: list[list[tuple[int, int]]] = [[], [], []]  # (tick, echo) per peer
+        targets = np.zeros((10, avatar.nv))
+
+        # 400 steps each, sent at once: the room plays them one a tick, at its lag
+        for k in range(40):
+            for i in range(2):
+                await peers[i].send(Upstream(steps[i] + 10 * k, targets, np.ones(10)))
+                sent[i].update(range(steps[i] + 10 * k, steps[i] + 10 * k + 10))
+
+        async def echoed() -> bool:
+            await wire.on_tick(room, lambda sim: sim.tick)
+            for i, peer in enumerate(peers):
+                for snap in peer.drain():
+                    if isinstance(snap, Snapshot):
+                        echoes[i].append((snap.tick, snap.echo))
+            return all(sum(e is not None for _, e in got) >= 20 for got in echoes[:2])
+
+        await wire.until(echoed, timeout=30.0, what="20 echoed snapshots per player")
+        for i in range(2):
+            played = [e for _, e in echoes[i] if e is not None]
+            assert set(played) <= sent[i], f"player {i} was echoed steps it did not send"
+            assert played == sorted(played)  # the room plays a player's steps in order
+            assert len(set(played)) >= 2  # it follows the steps played
+        assert echoes[2] and all(e is None for _, e in echoes[2])  # the spectator
+        for p in peers:
+            await p.close()
+
+    wire.run(scenario())
