@@ -100,6 +100,26 @@ def send_snapshot(hub: Hub, snap: Snapshot, echoes: dict[int, int] | None = None
         s.flush_nowait()
 
 
+def newest(hub: Hub, first: tuple[Snapshot, dict[int, int]]) -> tuple[Snapshot, dict[int, int]]:
+    """`first` and whatever else waits in `hub.snapshots`, as the newest of them: a loop
+    that fell behind the room sends the newest state, late, not every snapshot it missed
+    (each 1/60 s older: the queue holds 8). The skipped ones' `joined` and `left` are
+    carried over, so that no client misses a join or a leave."""
+    snap, echoes = first
+    if hub.snapshots.empty():
+        return first
+    joined, left = list(snap.joined), list(snap.left)
+    skipped = 0
+    while not hub.snapshots.empty():
+        snap, echoes = hub.snapshots.get_nowait()
+        joined += snap.joined
+        left += snap.left
+        skipped += 1
+    with hub.room.metrics.lock:
+        hub.room.metrics.snapshots_skipped += skipped * len(hub.sessions)
+    return dataclasses.replace(snap, joined=joined, left=left), echoes
+
+
 def say_bye(loop: asyncio.AbstractEventLoop, hub: Hub, reason: str) -> None:
     """From any thread: Bye to every connection of the hub (its room has closed)."""
 

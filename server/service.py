@@ -14,7 +14,7 @@ from pydantic import BaseModel, Field
 
 from pliant.server.config import RoomConfig, ServerConfig
 from pliant.server.gate import ConnectionGate
-from pliant.server.hub import Hub, say_bye, send_snapshot
+from pliant.server.hub import Hub, newest, say_bye, send_snapshot
 from pliant.server.room import Room
 from pliant.server.session import AvatarCache
 from pliant.server.vrm_routes import worn_vrms
@@ -108,7 +108,7 @@ class Server:
 
     async def _broadcast(self, hub: Hub) -> None:
         while True:
-            snap, echoes = await hub.snapshots.get()
+            snap, echoes = newest(hub, await hub.snapshots.get())
             room = hub.room
             try:
                 send_snapshot(hub, snap, echoes)

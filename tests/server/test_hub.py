@@ -206,3 +206,25 @@ def test_each_player_gets_its_own_last_played_step_echoed_and_a_spectator_none(
             await p.close()
 
     wire.run(scenario())
+
+
+def test_a_loop_behind_the_room_sends_the_newest_snapshot_with_every_join_and_leave() -> None:
+    from pliant.server.hub import Hub, newest
+    from pliant.server.room import Room
+    from pliant.shared.protocol import PlayerId
+    from pliant.shared.room.scene import Scene
+
+    hub = Hub(Room("behind", Scene()))
+    snaps = [
+        Snapshot(tick=10, server_time=0.02, joined=[PlayerId(1)]),
+        Snapshot(tick=18, server_time=0.036, left=[PlayerId(2)]),
+        Snapshot(tick=26, server_time=0.052, joined=[PlayerId(3)]),
+    ]
+    for k, snap in enumerate(snaps[1:]):
+        hub.snapshots.put_nowait((snap, {1: 100 + k}))
+    snap, echoes = newest(hub, (snaps[0], {1: 99}))
+    assert (snap.tick, echoes) == (26, {1: 101})  # the newest, with its own echoes
+    assert list(snap.joined) == [1, 3] and list(snap.left) == [2]
+    assert hub.snapshots.empty()
+    alone = (snaps[2], {1: 5})
+    assert newest(hub, alone) is alone  # nothing waited: as it came
