@@ -7,9 +7,16 @@ tracking simulation. Everything is measured from what crosses the wire:
   collision detection measures how deep they interpenetrate;
 - fidelity_rad_rms: in the no-contact phases, each bot's own tracking
   simulation against its avatar as the room's snapshots show it (the cost
-  of the network, its quantisation and the feedforward's transport);
+  of the network, its quantisation and the feedforward's transport), paired
+  by the snapshot's echo (the step the room last played); `fidelity_aligned_rad_rms`
+  pairs them by the pose alignment instead, as before;
 - latency_ms: from the moment a bot computed a record to the arrival of the
-  snapshot that shows the room in that step;
+  snapshot that shows the room in that step, exactly: each snapshot to a player
+  carries the client step last played into its own avatar (`Snapshot.echo`), and
+  the bot knows when it made that step. `latency_aligned_ms` is the former
+  estimate kept as a cross-check: the step whose pose best matches the avatar in a
+  window of snapshots (it finds no lag while the avatar does not follow its input,
+  as in a hug's embrace, and spurious ones near such phases);
 - up_kBps_per_client, down_kBps_per_avatar: payload bytes per second.
 """
 
@@ -63,7 +70,8 @@ class Trace:
 
     times: list[float]
     errors: list[float]
-    latencies: list[float]
+    latencies: list[float]  # [s] echo: arrival - when the echoed step was made
+    aligned: list[float]  # [s] pose alignment (the cross-check)
 
 
 def latency_summary(lat_ms: Array) -> dict[str, float | None]:
@@ -176,6 +184,8 @@ def analyse(
     traces: dict[int, Trace] = {}
     errs_all: list[float] = []
     lat_all: list[float] = []
+    aligned_all: list[float] = []
+    errs_aligned: list[float] = []
     unaligned = 0  # own snapshots in windows no step could be paired with
     for bot in bots:
         bot_id = bot.player_id
@@ -199,29 +209,38 @@ def analyse(
         )
         moving = _moves(bot, snaps)
         start = snaps[0][0] + WARMUP_S
-        tr = Trace([], [], [])
+        tr = Trace([], [], [], [])
+        for arrival, snap in bot.stats.snapshot_log:
+            made = None if snap.echo is None else bot.stats.step_wall.get(snap.echo)
+            if made is not None:
+                tr.latencies.append(arrival - made)
         for (arrival, snap, q), (off, distinct) in zip(snaps, aligned, strict=True):
             if off is None:
                 unaligned += 1
-                continue
-            step = snap.tick + off
-            tq = bot.stats.tracking_q.get(step)
-            made = bot.stats.step_wall.get(step)
-            if made is not None and moving and distinct:
-                tr.latencies.append(arrival - made)
-            if tq is None or arrival < start:
+            elif moving and distinct and (made := bot.stats.step_wall.get(snap.tick + off)):
+                tr.aligned.append(arrival - made)
+            if arrival < start:
                 continue
             if contact_times.size and np.any(
                 (arrival > contact_times - BEFORE_CONTACT_S)
                 & (arrival < contact_times + AFTER_CONTACT_S)
             ):
                 continue
-            e = float(np.sqrt(np.mean((q[3:] - tq[3:]) ** 2)))
-            tr.times.append(arrival)
-            tr.errors.append(e)
+            # the avatar against the bot's own tracking state at the step the room last
+            # played (the echo: exact), and at the aligned step (the former pairing)
+            for step, errors in (
+                (snap.echo, tr.errors),
+                (None if off is None else snap.tick + off, errs_aligned),
+            ):
+                tq = None if step is None else bot.stats.tracking_q.get(step)
+                if tq is not None:
+                    errors.append(float(np.sqrt(np.mean((q[3:] - tq[3:]) ** 2))))
+                    if errors is tr.errors:
+                        tr.times.append(arrival)
         traces[pid] = tr
         errs_all += tr.errors
         lat_all += tr.latencies
+        aligned_all += tr.aligned
     n_avatars = max(len(places), 1)
     ups = [b.link.bytes_out / seconds / 1e3 for b in bots if b.link is not None]
     downs = [b.link.bytes_in / seconds / 1e3 / n_avatars for b in bots if b.link is not None]
@@ -229,14 +248,43 @@ def analyse(
     report = {
         "max_penetration_mm": 1e3 * pen,
         "fidelity_rad_rms": float(np.sqrt(np.mean(np.square(errs_all)))) if errs_all else None,
+        "fidelity_aligned_rad_rms": (
+            float(np.sqrt(np.mean(np.square(errs_aligned)))) if errs_aligned else None
+        ),
         "latency_ms": latency_summary(lat),
         "latency_samples": len(lat_all),
+        "latency_aligned_ms": latency_summary(np.array(aligned_all) * 1e3),
+        "latency_aligned_samples": len(aligned_all),
         "unaligned_snapshots": unaligned,
+        "latency_breakdown_ms": breakdown(bots),
         "up_kBps_per_client": float(np.mean(ups)) if ups else None,
         "down_kBps_per_avatar": float(np.mean(downs)) if downs else None,
         "snapshots_per_s": len(log) / seconds,
     }
     return report, traces
+
+
+def breakdown(bots: list[Player]) -> dict[str, Any]:
+    """Where the echo latency goes, from what the bots see (p50 and p99 [ms] each):
+    - `lag_above_min`: the snapshot's tick - its echo (the jitter buffer's lag, plus the
+      constant offset between the bot's step count and the room's ticks) above its least
+      value in the run: how far a stall or the buffer's growth held the lag up;
+    - `rtt_half`: half a Ping's round trip (one way through both event loops and loopback);
+    - `snapshot_gap`: between consecutive snapshots' arrivals (1/60 s nominal)."""
+    lags: list[float] = []
+    rtts: list[float] = []
+    gaps: list[float] = []
+    for bot in bots:
+        h = bot.timestep
+        log = bot.stats.snapshot_log
+        lag = np.array([s.tick - s.echo for _, s in log if s.echo is not None], dtype=float)
+        lags += list((lag - lag.min()) * h) if lag.size else []
+        rtts += [r / 2 for r in bot.stats.rtt]
+        gaps += list(np.diff([a for a, _ in log]))
+    return {
+        name: latency_summary(np.array(v) * 1e3)
+        for name, v in (("lag_above_min", lags), ("rtt_half", rtts), ("snapshot_gap", gaps))
+    }
 
 
 class JitterPoll:
@@ -356,7 +404,7 @@ def _plot(path: Path, traces: dict[int, Trace], report: dict[str, Any]) -> None:
     for pid, tr in traces.items():
         a.plot(np.array(tr.times) - t0, np.array(tr.errors) * 1e3, ".", ms=3, label=f"player {pid}")
         if tr.latencies:
-            b.hist(np.array(tr.latencies) * 1e3, bins=40, alpha=0.6, label=f"player {pid}")
+            b.hist(np.array(tr.latencies) * 1e3, bins=40, alpha=0.6, label=f"player {pid} (echo)")
     a.axhline(2.0, color="k", ls="--", lw=1, label="budget 2 mrad")
     a.set_xlabel("time [s]")
     a.set_ylabel("room vs own tracking sim, RMS [mrad]")

@@ -18,7 +18,9 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
     reason="not yet seen passing: a run with no latency samples failed at once, since its "
     "NaN latency made room.json differ from the report (NaN != NaN; now None). What is left "
     "(2026-12-18, load 8 to 15 on 2 cores): the two live bots fall behind real time, their "
-    "snapshots find no aligned step (latency_samples 0) and fidelity comes out None",
+    "snapshots find no aligned step (latency_samples 0) and fidelity comes out None. Latency "
+    "and fidelity now pair snapshots with steps by Snapshot.echo (no alignment); not yet run "
+    "here since (2026-12-25, load 15 to 22)",
     strict=False,
 )
 def test_the_room_benchmark_reports_what_crossed_the_wire_and_the_server(
@@ -28,12 +30,12 @@ def test_the_room_benchmark_reports_what_crossed_the_wire_and_the_server(
     assert json.loads((tmp_path / "room.json").read_text()) == report
     assert (tmp_path / "room.png").stat().st_size > 0
     assert report["bots"] == 2 and set(report["within_budget"]) == set(room.BUDGETS)
-    # each bot's snapshots were paired with the steps it made (window by window, so that a
-    # bot falling behind real time is followed): a latency is a positive time, within
-    # what the alignment looks for, and the paired poses give a fidelity figure
+    # each bot's snapshots echo the step the room last played into its avatar: a latency
+    # is a positive time (the step was made before the snapshot showing it arrived), and
+    # the poses paired by the echo give a fidelity figure
     assert report["latency_samples"] > 0
     p50, p99 = report["latency_ms"]["p50"], report["latency_ms"]["p99"]
-    assert 0.0 < p50 <= p99 <= 1e3 * room.MAX_LATENCY_S
+    assert 0.0 < p50 <= p99
     assert report["fidelity_rad_rms"] is not None and report["fidelity_rad_rms"] < 0.1
     # the server's own figures: two joins happened and the room ticked through them
     assert report["server_join_ticks"] > 0
