@@ -100,13 +100,17 @@ def send_snapshot(hub: Hub, snap: Snapshot, echoes: dict[int, int] | None = None
         s.flush_nowait()
 
 
+NEWEST_AFTER = 3  # snapshots waiting behind the one taken (50 ms at 60 Hz): skip to the newest
+
+
 def newest(hub: Hub, first: tuple[Snapshot, dict[int, int]]) -> tuple[Snapshot, dict[int, int]]:
-    """`first` and whatever else waits in `hub.snapshots`, as the newest of them: a loop
-    that fell behind the room sends the newest state, late, not every snapshot it missed
-    (each 1/60 s older: the queue holds 8). The skipped ones' `joined` and `left` are
-    carried over, so that no client misses a join or a leave."""
+    """`first` and whatever else waits in `hub.snapshots`, as the newest of them once
+    NEWEST_AFTER or more wait behind it: a loop that fell behind the room sends the newest
+    state, late, not every snapshot it missed (each 1/60 s older: the queue holds 8).
+    The skipped ones' `joined` and `left` are carried over, so that no client misses a
+    join or a leave."""
     snap, echoes = first
-    if hub.snapshots.empty():
+    if hub.snapshots.qsize() < NEWEST_AFTER:  # a moment's hiccup: each in turn
         return first
     joined, left = list(snap.joined), list(snap.left)
     skipped = 0

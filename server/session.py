@@ -10,12 +10,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import fcntl
 import hmac
 import json
 import logging
 import socket
-import struct
 import threading
 from collections.abc import Callable, MutableMapping
 from typing import TYPE_CHECKING, Any
@@ -60,8 +58,8 @@ log = logging.getLogger("pliant.session")
 BEHIND_FRAMES = 2
 SLOW_READER_S = 4.0  # [s] a connection behind this long without a break is dropped
 MAX_QUEUED_FRAMES = 240  # whatever else piles up (Errors, Pongs): past this, dropped too
-SEND_BUFFER_BYTES = 64 * 1024  # the kernel's send buffer per connection (not auto-tuned)
-SIOCOUTQNSD = 0x894B  # Linux: a socket's bytes queued and not yet sent
+SEND_BUFFER_BYTES = 16 * 1024  # the kernel's send buffer per connection (not auto-tuned)
+WRITE_HIGH_BYTES = 16 * 1024  # the transport's own buffer before its writer waits
 HELLO_TIMEOUT_S = 10.0  # a connection that says nothing for this long is closed
 TRANSPORT_KEY = "pliant.transport"  # where app.TransportOf puts a connection's transport
 HANG_UP_S = 1.0  # [s] from a policy close frame to closing the socket
@@ -72,34 +70,20 @@ NO_RESUME = "no avatar waits under that resume_id for this player name and token
 
 def _transport_of(ws: WebSocket) -> asyncio.Transport | None:
     """The connection's transport (app.TransportOf puts it in the scope), if known; its
-    kernel send buffer fixed at SEND_BUFFER_BYTES: auto-tuned, it grows to megabytes,
-    seconds of snapshots that a slow reader would get late (our own queue stays short:
-    `Session.behind`)."""
+    kernel send buffer fixed at SEND_BUFFER_BYTES and its own at WRITE_HIGH_BYTES:
+    auto-tuned, the first grows to megabytes, seconds of snapshots that a slow reader
+    would get late, and 64 KiB plus 128 (as the kernel counts 64) held 20 s of a
+    two-avatar room's snapshots before the skipping began (`Session.behind`)."""
     transport = ws.scope.get(TRANSPORT_KEY)
     if not isinstance(transport, asyncio.Transport):
         return None
+    with contextlib.suppress(Exception):  # 64 KiB by default: seconds of a player's snapshots
+        transport.set_write_buffer_limits(high=WRITE_HIGH_BYTES)
     sock = transport.get_extra_info("socket")
     if sock is not None:
         with contextlib.suppress(OSError):
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
     return transport
-
-
-def _fileno(transport: asyncio.Transport | None) -> int | None:
-    sock = None if transport is None else transport.get_extra_info("socket")
-    return None if sock is None else int(sock.fileno())
-
-
-def _unsent_bytes(fd: int | None) -> int:
-    """Bytes in the socket's send queue not yet sent (Linux SIOCOUTQNSD); 0 where the
-    OS cannot say."""
-    if fd is None or fd < 0:
-        return 0
-    try:
-        got = fcntl.ioctl(fd, SIOCOUTQNSD, b"\0\0\0\0")
-    except OSError:
-        return 0
-    return int(struct.unpack("i", got)[0])
 
 
 def _build_checked(desc: AvatarDescription) -> AvatarModel:
@@ -185,7 +169,6 @@ class Session:
         self._closer: asyncio.Task[None] | None = None
         self.liveness = Liveness(ws.receive)  # reads ahead during a join: is the peer there?
         self._transport = _transport_of(ws)  # looked up once: `behind` runs per snapshot
-        self._sock = _fileno(self._transport)
 
     @property
     def ready(self) -> bool:
@@ -200,21 +183,17 @@ class Session:
     def behind(self) -> bool:
         """Is this connection still writing older frames? Then the hub skips this
         snapshot for it (`skipped`), and one behind for SLOW_READER_S is dropped."""
-        if not self._socket_full():
+        if self._queue.qsize() < BEHIND_FRAMES or not self._socket_full():
             self._behind_since = None
             return False
         return True
 
     def _socket_full(self) -> bool:
-        """Does the peer not take what it was sent: bytes the transport holds, or bytes
-        the kernel holds unsent (the peer's window is closed: it does not read)? Then a
-        new snapshot would only queue behind them: a slow reader's latency would grow
-        with its buffers (64 KiB here, more in the transport). Bytes sent and not yet
-        acknowledged are a link's normal flight, not this. (Frames merely waiting for
-        the writer's turn on a busy loop are no sign of a slow reader either.)"""
+        """Does the transport hold bytes the kernel has not taken? (Frames merely waiting
+        for the writer's turn on a busy loop are no sign of a slow reader.)"""
         if self._transport is None:
-            return self._queue.qsize() >= BEHIND_FRAMES  # unknown: the queue alone says
-        return self._transport.get_write_buffer_size() > 0 or _unsent_bytes(self._sock) > 0
+            return True  # unknown: the queue alone says
+        return self._transport.get_write_buffer_size() > 0
 
     def skipped(self) -> None:
         """The hub did not send this connection a snapshot: it is behind."""

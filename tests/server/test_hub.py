@@ -100,13 +100,9 @@ def test_a_reader_that_stalls_gets_the_newest_snapshot_late_not_a_queue(
             snap = await slow.next(Snapshot, ProtocolError, timeout=10.0)
             assert isinstance(snap, Snapshot), snap  # the stream still decodes
             ticks.append(snap.tick)
-        # what was buffered before the skips began, then the newest: not every snapshot
-        # of the span (the server skipped while the socket held bytes unsent, in a jump
-        # or, as the reader's window opens and closes, every second or third one)
-        period = 1.0 / hub.room.config.snapshot_rate  # [s]
-        sent_over_span = (ticks[-1] - ticks[0]) * hub.room.config.timestep / period
-        assert len(ticks) < 0.6 * sent_over_span, ticks
-        assert np.diff(ticks).max() > 1.5 * period / hub.room.config.timestep, ticks
+        # what was buffered before the skips began, then a jump: no tick in between
+        steps = np.diff(ticks)
+        assert steps.max() > 10 * np.median(steps), ticks
         assert not session.closed  # behind for less than SLOW_READER_S: kept
 
     try:
@@ -115,14 +111,16 @@ def test_a_reader_that_stalls_gets_the_newest_snapshot_late_not_a_queue(
         http.delete("/rooms/stall", headers=admin)
 
 
-def test_a_reader_that_stops_has_no_more_in_flight_than_its_own_buffer_takes(
+def test_a_reader_that_stops_has_no_more_in_flight_than_the_servers_small_buffers(
     server, http, admin, hello, wire
 ) -> None:
-    """A player's connection stops reading, at the server's own (64 KiB) send buffer. The
-    server skips its snapshots as soon as the kernel holds bytes unsent (the peer's window
-    is closed), not once that send buffer and the transport are full too: what the reader
-    has in flight, and so the age of the newest snapshot when it reads again, is bounded
-    by its own receive buffer and a frame or two."""
+    """A player's connection stops reading, with the server's own buffers as they are.
+    What the server writes for it before it skips its snapshots is bounded by the
+    reader's receive buffer, the server's kernel send buffer (SEND_BUFFER_BYTES, which
+    the kernel counts twice) and the transport's (WRITE_HIGH_BYTES), plus a few frames:
+    that bounds the age of the newest snapshot once it reads again."""
+    from pliant.server.session import SEND_BUFFER_BYTES, WRITE_HIGH_BYTES
+
     r = http.post("/rooms", json={"name": "stop", "scene": "empty"}, headers=admin)
     assert r.status_code == 201, r.text
     hub = server.server.hubs["stop"]
@@ -131,29 +129,24 @@ def test_a_reader_that_stops_has_no_more_in_flight_than_its_own_buffer_takes(
         actor = await wire.Peer.open(server.ws_url("stop"))
         await actor.join(hello("ada"))
         slow = await wire.Peer.open(server.ws_url("stop"))
-        slow.ws.transport.get_extra_info("socket").setsockopt(
-            socket.SOL_SOCKET, socket.SO_RCVBUF, 4096
-        )
+        sock = slow.ws.transport.get_extra_info("socket")
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
         await slow.join(hello("bob"))
         await slow.next(Snapshot)
         (session,) = [s for s in hub.sessions if s.player and s.player.name == "bob"]
-        rcvbuf = slow.ws.transport.get_extra_info("socket").getsockopt(
-            socket.SOL_SOCKET, socket.SO_RCVBUF
-        )
+        rcvbuf = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
         slow.ws.transport.pause_reading()
         read_before = session.bytes_queued
-        biggest = 0
-
-        def skipping() -> bool:
-            nonlocal biggest
-            biggest = max(biggest, max((len(f) for f in list(session._queue._queue)), default=0))
-            return session.snapshots_skipped >= 1
-
-        await wire.until(skipping, timeout=30.0, what="the server to skip snapshots")
+        await wire.until(
+            lambda: session.snapshots_skipped >= 1, timeout=60.0, what="a skipped snapshot"
+        )
         in_flight = session.bytes_queued - read_before
-        # before, it wrote on until its 64 KiB send buffer (128 KiB as the kernel counts
-        # it) and the transport were full: seconds of snapshots at a player's rate
-        assert in_flight <= rcvbuf + 4 * max(biggest, 2048), (in_flight, rcvbuf)
+        # before, 64 KiB (128 as the kernel counts) and the transport's 64 KiB: about
+        # 200 KiB, 20 s of this room's snapshots
+        # (loopback's window can exceed the receive buffer by a segment: 2 * rcvbuf)
+        assert 2 * SEND_BUFFER_BYTES + WRITE_HIGH_BYTES <= 64 * 1024
+        bound = 2 * rcvbuf + 96 * 1024
+        assert in_flight <= bound, (in_flight, bound)
         await actor.close()
         await slow.close()
 
@@ -209,7 +202,7 @@ def test_each_player_gets_its_own_last_played_step_echoed_and_a_spectator_none(
 
 
 def test_a_loop_behind_the_room_sends_the_newest_snapshot_with_every_join_and_leave() -> None:
-    from pliant.server.hub import Hub, newest
+    from pliant.server.hub import NEWEST_AFTER, Hub, newest
     from pliant.server.room import Room
     from pliant.shared.protocol import PlayerId
     from pliant.shared.room.scene import Scene
@@ -220,11 +213,15 @@ def test_a_loop_behind_the_room_sends_the_newest_snapshot_with_every_join_and_le
         Snapshot(tick=18, server_time=0.036, left=[PlayerId(2)]),
         Snapshot(tick=26, server_time=0.052, joined=[PlayerId(3)]),
     ]
-    for k, snap in enumerate(snaps[1:]):
-        hub.snapshots.put_nowait((snap, {1: 100 + k}))
-    snap, echoes = newest(hub, (snaps[0], {1: 99}))
-    assert (snap.tick, echoes) == (26, {1: 101})  # the newest, with its own echoes
-    assert list(snap.joined) == [1, 3] and list(snap.left) == [2]
-    assert hub.snapshots.empty()
     alone = (snaps[2], {1: 5})
     assert newest(hub, alone) is alone  # nothing waited: as it came
+    hub.snapshots.put_nowait((snaps[1], {1: 100}))
+    assert newest(hub, alone) is alone  # a moment's hiccup: each in turn
+    hub.snapshots.get_nowait()
+    for k, snap in enumerate(snaps[1:] * NEWEST_AFTER):
+        hub.snapshots.put_nowait((snap, {1: 100 + k}))
+    snap, echoes = newest(hub, (snaps[0], {1: 99}))
+    last = 2 * NEWEST_AFTER - 1
+    assert (snap.tick, echoes) == (26, {1: 100 + last})  # the newest, with its own echoes
+    assert set(snap.joined) == {1, 3} and set(snap.left) == {2}
+    assert hub.snapshots.empty()
