@@ -78,7 +78,7 @@ def test_a_version_mismatch_is_refused_clearly(server, new_room, hello, wire) ->
     new_room("ver")
 
     async def scenario() -> tuple[Refuse, int | None, Refuse]:
-        # a Hello of protocol 2 inside a version-1 frame
+        # a Hello of protocol 3 inside a version-2 frame
         a = await wire.Peer.open(server.ws_url("ver"))
         await a.send(hello("ada", protocol_version=3))
         refused = await a.next(Refuse)
@@ -86,7 +86,7 @@ def test_a_version_mismatch_is_refused_clearly(server, new_room, hello, wire) ->
         # a frame of another version altogether
         b = await wire.Peer.open(server.ws_url("ver"))
         frame = msgpack.unpackb(encode(hello("bob")))
-        frame["v"] = 2
+        frame["v"] = PROTOCOL_VERSION + 1
         await b.send(msgpack.packb(frame))
         other = await b.next(Refuse)
         await b.close()
@@ -94,7 +94,7 @@ def test_a_version_mismatch_is_refused_clearly(server, new_room, hello, wire) ->
 
     refused, code, other = wire.run(scenario())
     assert refused.code == other.code == "version_mismatch"
-    assert "2" in refused.message and str(PROTOCOL_VERSION) in refused.message
+    assert "3" in refused.message and str(PROTOCOL_VERSION) in refused.message
     assert "version" in other.message
     assert code == 1000
 
