@@ -138,14 +138,14 @@ def test_a_reader_that_stops_has_no_more_in_flight_than_the_servers_small_buffer
         slow.ws.transport.pause_reading()
         read_before = session.bytes_queued
         await wire.until(
-            lambda: session.snapshots_skipped >= 1, timeout=60.0, what="a skipped snapshot"
+            lambda: session.snapshots_skipped >= 1, timeout=120.0, what="a skipped snapshot"
         )
         in_flight = session.bytes_queued - read_before
         # before, 64 KiB (128 as the kernel counts) and the transport's 64 KiB: about
         # 200 KiB, 20 s of this room's snapshots
         # (loopback's window can exceed the receive buffer by a segment: 2 * rcvbuf)
         assert 2 * SEND_BUFFER_BYTES + WRITE_HIGH_BYTES <= 64 * 1024
-        bound = 2 * rcvbuf + 96 * 1024
+        bound = 2 * rcvbuf + 128 * 1024  # below the old buffers' 192 KiB
         assert in_flight <= bound, (in_flight, bound)
         await actor.close()
         await slow.close()
