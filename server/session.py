@@ -58,7 +58,8 @@ log = logging.getLogger("pliant.session")
 BEHIND_FRAMES = 2
 SLOW_READER_S = 4.0  # [s] a connection behind this long without a break is dropped
 MAX_QUEUED_FRAMES = 240  # whatever else piles up (Errors, Pongs): past this, dropped too
-SEND_BUFFER_BYTES = 64 * 1024  # the kernel's send buffer per connection (not auto-tuned)
+SEND_BUFFER_BYTES = 16 * 1024  # the kernel's send buffer per connection (not auto-tuned)
+WRITE_HIGH_BYTES = 16 * 1024  # the transport's own buffer before its writer waits
 HELLO_TIMEOUT_S = 10.0  # a connection that says nothing for this long is closed
 TRANSPORT_KEY = "pliant.transport"  # where app.TransportOf puts a connection's transport
 HANG_UP_S = 1.0  # [s] from a policy close frame to closing the socket
@@ -69,12 +70,15 @@ NO_RESUME = "no avatar waits under that resume_id for this player name and token
 
 def _transport_of(ws: WebSocket) -> asyncio.Transport | None:
     """The connection's transport (app.TransportOf puts it in the scope), if known; its
-    kernel send buffer fixed at SEND_BUFFER_BYTES: auto-tuned, it grows to megabytes,
-    seconds of snapshots that a slow reader would get late (our own queue stays short:
-    `Session.behind`)."""
+    kernel send buffer fixed at SEND_BUFFER_BYTES and its own at WRITE_HIGH_BYTES:
+    auto-tuned, the first grows to megabytes, seconds of snapshots that a slow reader
+    would get late, and 64 KiB plus 128 (as the kernel counts 64) held 20 s of a
+    two-avatar room's snapshots before the skipping began (`Session.behind`)."""
     transport = ws.scope.get(TRANSPORT_KEY)
     if not isinstance(transport, asyncio.Transport):
         return None
+    with contextlib.suppress(Exception):  # 64 KiB by default: seconds of a player's snapshots
+        transport.set_write_buffer_limits(high=WRITE_HIGH_BYTES)
     sock = transport.get_extra_info("socket")
     if sock is not None:
         with contextlib.suppress(OSError):
@@ -150,6 +154,7 @@ class Session:
         self.welcome_tick: int | None = None  # snapshots of ticks after this one are ours
         self.snapshots_sent = 0
         self.snapshots_skipped = 0
+        self.bytes_queued = 0  # every frame this connection was handed to send [bytes]
         self._behind_since: float | None = None  # when the current run of skips began
         self.token: str | None = None  # the join token this connection was admitted with
         self.address = ""  # the peer's address, for logs
@@ -202,6 +207,7 @@ class Session:
     def flush_nowait(self) -> None:
         """Move what the connection queued to the writer; drop a client that cannot keep up."""
         frames = self.conn.data_to_send()
+        self.bytes_queued += sum(len(f) for f in frames)
         if self.hub is not None and frames:
             with self.hub.room.metrics.lock:
                 self.hub.room.metrics.bytes_out += sum(len(f) for f in frames)

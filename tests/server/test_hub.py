@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from pliant.shared.errors import ProtocolError
-from pliant.shared.protocol import Hello, Snapshot
+from pliant.shared.protocol import Hello, Snapshot, Upstream
 
 
 def _coarse(snap: Snapshot) -> dict[int, int]:
@@ -109,3 +109,119 @@ def test_a_reader_that_stalls_gets_the_newest_snapshot_late_not_a_queue(
         wire.run(scenario())
     finally:
         http.delete("/rooms/stall", headers=admin)
+
+
+def test_a_reader_that_stops_has_no_more_in_flight_than_the_servers_small_buffers(
+    server, http, admin, hello, wire
+) -> None:
+    """A player's connection stops reading, with the server's own buffers as they are.
+    What the server writes for it before it skips its snapshots is bounded by the
+    reader's receive buffer, the server's kernel send buffer (SEND_BUFFER_BYTES, which
+    the kernel counts twice) and the transport's (WRITE_HIGH_BYTES), plus a few frames:
+    that bounds the age of the newest snapshot once it reads again."""
+    from pliant.server.session import SEND_BUFFER_BYTES, WRITE_HIGH_BYTES
+
+    r = http.post("/rooms", json={"name": "stop", "scene": "empty"}, headers=admin)
+    assert r.status_code == 201, r.text
+    hub = server.server.hubs["stop"]
+
+    async def scenario() -> None:
+        actor = await wire.Peer.open(server.ws_url("stop"))
+        await actor.join(hello("ada"))
+        slow = await wire.Peer.open(server.ws_url("stop"))
+        sock = slow.ws.transport.get_extra_info("socket")
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        await slow.join(hello("bob"))
+        await slow.next(Snapshot)
+        (session,) = [s for s in hub.sessions if s.player and s.player.name == "bob"]
+        rcvbuf = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        slow.ws.transport.pause_reading()
+        read_before = session.bytes_queued
+        await wire.until(
+            lambda: session.snapshots_skipped >= 1, timeout=120.0, what="a skipped snapshot"
+        )
+        in_flight = session.bytes_queued - read_before
+        # before, 64 KiB (128 as the kernel counts) and the transport's 64 KiB: about
+        # 200 KiB, 20 s of this room's snapshots
+        # (loopback's window can exceed the receive buffer by a segment: 2 * rcvbuf)
+        assert 2 * SEND_BUFFER_BYTES + WRITE_HIGH_BYTES <= 64 * 1024
+        bound = 2 * rcvbuf + 128 * 1024  # below the old buffers' 192 KiB
+        assert in_flight <= bound, (in_flight, bound)
+        await actor.close()
+        await slow.close()
+
+    try:
+        wire.run(scenario())
+    finally:
+        http.delete("/rooms/stop", headers=admin)
+
+
+def test_each_player_gets_its_own_last_played_step_echoed_and_a_spectator_none(
+    server, new_room, hello, wire, avatar
+) -> None:
+    """Snapshot.echo: a player's connection gets the client step last played into its own
+    avatar (what a client measures its input latency by); bob numbers his steps 5000
+    apart from ada's, so that an echo of the other player's step shows."""
+    room = new_room("echo")
+
+    async def scenario() -> None:
+        peers = [await wire.Peer.open(server.ws_url("echo")) for _ in range(3)]
+        wa = await peers[0].join(hello("ada", mode="thin"))
+        wb = await peers[1].join(hello("bob", mode="thin"))
+        await peers[2].join(Hello("eve", mode="spectator"))
+        steps = [wa.server_step, wb.server_step + 5000]
+        sent: list[set[int]] = [set(), set()]
+        echoes: list[list[tuple[int, int]]] = [[], [], []]  # (tick, echo) per peer
+        targets = np.zeros((10, avatar.nv))
+
+        # 400 steps each, sent at once: the room plays them one a tick, at its lag
+        for k in range(40):
+            for i in range(2):
+                await peers[i].send(Upstream(steps[i] + 10 * k, targets, np.ones(10)))
+                sent[i].update(range(steps[i] + 10 * k, steps[i] + 10 * k + 10))
+
+        async def echoed() -> bool:
+            await wire.on_tick(room, lambda sim: sim.tick)
+            for i, peer in enumerate(peers):
+                for snap in peer.drain():
+                    if isinstance(snap, Snapshot):
+                        echoes[i].append((snap.tick, snap.echo))
+            return all(sum(e is not None for _, e in got) >= 20 for got in echoes[:2])
+
+        await wire.until(echoed, timeout=30.0, what="20 echoed snapshots per player")
+        for i in range(2):
+            played = [e for _, e in echoes[i] if e is not None]
+            assert set(played) <= sent[i], f"player {i} was echoed steps it did not send"
+            assert played == sorted(played)  # the room plays a player's steps in order
+            assert len(set(played)) >= 2  # it follows the steps played
+        assert echoes[2] and all(e is None for _, e in echoes[2])  # the spectator
+        for p in peers:
+            await p.close()
+
+    wire.run(scenario())
+
+
+def test_a_loop_behind_the_room_sends_the_newest_snapshot_with_every_join_and_leave() -> None:
+    from pliant.server.hub import NEWEST_AFTER, Hub, newest
+    from pliant.server.room import Room
+    from pliant.shared.protocol import PlayerId
+    from pliant.shared.room.scene import Scene
+
+    hub = Hub(Room("behind", Scene()))
+    snaps = [
+        Snapshot(tick=10, server_time=0.02, joined=[PlayerId(1)]),
+        Snapshot(tick=18, server_time=0.036, left=[PlayerId(2)]),
+        Snapshot(tick=26, server_time=0.052, joined=[PlayerId(3)]),
+    ]
+    alone = (snaps[2], {1: 5})
+    assert newest(hub, alone) is alone  # nothing waited: as it came
+    hub.snapshots.put_nowait((snaps[1], {1: 100}))
+    assert newest(hub, alone) is alone  # a moment's hiccup: each in turn
+    hub.snapshots.get_nowait()
+    for k, snap in enumerate(snaps[1:] * NEWEST_AFTER):
+        hub.snapshots.put_nowait((snap, {1: 100 + k}))
+    snap, echoes = newest(hub, (snaps[0], {1: 99}))
+    last = 2 * NEWEST_AFTER - 1
+    assert (snap.tick, echoes) == (26, {1: 100 + last})  # the newest, with its own echoes
+    assert set(snap.joined) == {1, 3} and set(snap.left) == {2}
+    assert hub.snapshots.empty()
