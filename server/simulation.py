@@ -25,6 +25,7 @@ others keep their state. Each reset is counted by player and reason (`reset_reas
 from __future__ import annotations
 
 import logging
+import math
 import weakref
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
@@ -447,13 +448,7 @@ class MainSimulation:
     def _diverged(self) -> dict[int, str]:
         """The avatars to reset now, with why: player id -> reason."""
         d = self.data
-        roots = self._root_slides()
-        if (
-            np.isfinite(d.qpos).all()
-            and np.isfinite(d.qvel).all()
-            and np.abs(d.qvel).max(initial=0.0) <= MAX_SPEED
-            and np.abs(d.qpos[roots]).max(initial=0.0) <= MAX_ROOT_TRAVEL
-        ):
+        if _all_clear(d.qpos, d.qvel, self._root_slides()):
             return {}  # the common case, checked for the whole room at once
         out = {}
         for pid, idx in self.room.avatars.items():
@@ -577,6 +572,22 @@ class MainSimulation:
         va = self.room.prop_address(name)[1]
         out: Array = self.data.qvel[va : va + 3].copy()
         return out
+
+
+def _all_clear(qpos: Array, qvel: Array, roots: npt.NDArray[np.intp]) -> bool:
+    """Whether no avatar needs a reset: every qpos finite, every |qvel| <= MAX_SPEED and
+    every root slide within MAX_ROOT_TRAVEL. Run twice a step, so without temporaries
+    of the room's size: a NaN fails every comparison (min and max propagate it), and a
+    non-finite qpos makes its sum non-finite (a finite sum can overflow only past 1e308,
+    which `_diverged`'s per-avatar check then finds harmless)."""
+    if qvel.size and not (qvel.min() >= -MAX_SPEED and qvel.max() <= MAX_SPEED):
+        return False
+    if not math.isfinite(qpos.sum()):
+        return False
+    if roots.size:
+        r = qpos[roots]
+        return bool(r.min() >= -MAX_ROOT_TRAVEL and r.max() <= MAX_ROOT_TRAVEL)
+    return True
 
 
 def _root_slides_of(room: RoomModel) -> npt.NDArray[np.intp]:

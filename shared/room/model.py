@@ -143,14 +143,35 @@ class SolverSettings:
             32 avatars in pairs: 1.8 ms off against 2.1 ms on; a 16-avatar
             crowd: 1.36 against 1.69 ms); in small rooms off costs a little
             more (8 in pairs: 0.35 against 0.29 ms), where there is time to
-            spare. Same physics up to the solver tolerance.
+            spare. Same physics up to the solver tolerance. MuJoCo 4.1.0 did not
+            change this (its single-island fast paths): on, a step took 1.12 to
+            1.19x as long in crowd 16 and 32 and pairs 32 (the same states
+            stepped both ways, min of 10, thread CPU; 2026-12-25).
+        solver: the constraint solver, Newton. PGS (projected Gauss-Seidel on
+            the dual) costs far less here: its cost grows with the constraint rows
+            (a touching crowd of 32: about 180), Newton's with the whole room's
+            DoFs (1696 at 32: the sparse Cholesky of its Hessian is most of a
+            step); the same states stepped both ways (MuJoCo 4.1.0, min of 10,
+            thread CPU): crowd 32 1.9 against 5.3 ms, pairs 32 0.9 against 2.6
+            ms. But under the `discrete` integrator PGS lets a servo-driven arm
+            through a fixed post (75 mm, at 100 or 1000 iterations; Newton 0 mm:
+            tests/server/test_simulation.py's post), so it is not an option.
+        warmstart: start the solver from the last step's accelerations (MuJoCo's
+            default). Off, Newton starts from the unconstrained accelerations:
+            in a touching room of sweeping arms the contacts change too fast for
+            the last step's answer to help, and off took fewer iterations (crowd
+            32: 5.3 against 5.8) and 4 to 8 % less of a step (crowd 16 and 32,
+            pairs 32; the same states stepped both ways). Same answer to the
+            solver's tolerance (Newton converges well inside `iterations`).
         iterations: Newton iterations at most per step (MuJoCo's 100; a
             touching room needed about 3 to 6).
-        tolerance: Newton's relative stopping tolerance (MuJoCo's 1e-8).
-        ls_iterations: line-search iterations at most (MuJoCo's 50).
+        tolerance: the relative stopping tolerance (MuJoCo's 1e-8).
+        ls_iterations: Newton's line-search iterations at most (MuJoCo's 50).
     """
 
     islands: bool = False
+    solver: mujoco.mjtSolver = mujoco.mjtSolver.mjSOL_NEWTON
+    warmstart: bool = False
     iterations: int = 100
     tolerance: float = 1e-8
     ls_iterations: int = 50
@@ -184,12 +205,14 @@ def scene_xml(scene: Scene, timestep: float = TIMESTEP, solver: SolverSettings =
     spec.compiler.usethread = False
     spec.option.timestep = timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_DISCRETE
-    spec.option.solver = mujoco.mjtSolver.mjSOL_NEWTON
+    spec.option.solver = solver.solver
     spec.option.iterations = solver.iterations
     spec.option.tolerance = solver.tolerance
     spec.option.ls_iterations = solver.ls_iterations
     if not solver.islands:
         spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ISLAND)
+    if not solver.warmstart:
+        spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_WARMSTART)
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 720
     add_scene(spec, scene)

@@ -136,6 +136,31 @@ def test_a_diverging_avatar_is_reset_alone(avatar: AvatarModel) -> None:
     np.testing.assert_allclose(sim.qpos(2), other, atol=1e-6)
 
 
+@pytest.mark.parametrize(
+    ("field", "dof", "value", "reason"),
+    [
+        ("qpos", 10, np.nan, "not_finite"),  # a hinge, not a root slide
+        ("qpos", 20, -np.inf, "not_finite"),
+        ("qvel", 30, -np.inf, "not_finite"),
+        ("qvel", 12, -150.0, "too_fast"),  # fast the other way
+        ("qvel", 12, 150.0, "too_fast"),
+        ("qpos", 1, -1500.0, "out_of_bounds"),  # the root's y slide
+    ],
+)
+def test_each_kind_of_bad_state_resets_that_avatar_alone(
+    avatar: AvatarModel, field: str, dof: int, value: float, reason: str
+) -> None:
+    # the room-wide check that runs twice a step must let none of them through
+    sim = _two_standing(avatar, 2.0)
+    other = sim.qpos(2)
+    idx = sim.index(1)
+    getattr(sim.data, field)[(idx.qpos if field == "qpos" else idx.dofs).start + dof] = value
+    sim.step()
+    assert sim.reset_reasons == {(1, reason): 1}
+    assert np.isfinite(sim.qpos(1)).all() and np.abs(sim.qvel(1)).max() < 1.0
+    np.testing.assert_allclose(sim.qpos(2), other, atol=1e-3)
+
+
 def test_a_reset_never_puts_an_avatar_inside_another(avatar: AvatarModel) -> None:
     sim = _two_standing(avatar, 0.9)
     into = np.zeros(avatar.nv)
