@@ -157,12 +157,12 @@ class SolverSettings:
             through a fixed post (75 mm, at 100 or 1000 iterations; Newton 0 mm:
             tests/server/test_simulation.py's post), so it is not an option.
         warmstart: start the solver from the last step's accelerations (MuJoCo's
-            default). Off, Newton starts from the unconstrained accelerations:
-            in a touching room of sweeping arms the contacts change too fast for
-            the last step's answer to help, and off took fewer iterations (crowd
-            32: 5.3 against 5.8) and 4 to 8 % less of a step (crowd 16 and 32,
-            pairs 32; the same states stepped both ways). Same answer to the
-            solver's tolerance (Newton converges well inside `iterations`).
+            default; kept). Off, Newton starts from the unconstrained ones: in a
+            touching room of sweeping arms that took fewer iterations (crowd 32:
+            5.1 against 6.1 a step) and 4 to 8 % less of a step (the same states
+            stepped both ways), but `pliant bench contact` moved: the thrown 9 kg
+            object went 5.4 mm into PD-WEAK's avatar (0.0 warm; the other methods
+            within 0.1 mm), past the 3 mm that every method but ONEWAY keeps.
         iterations: Newton iterations at most per step (MuJoCo's 100; a
             touching room needed about 3 to 6).
         tolerance: the relative stopping tolerance (MuJoCo's 1e-8).
@@ -171,7 +171,7 @@ class SolverSettings:
 
     islands: bool = False
     solver: mujoco.mjtSolver = mujoco.mjtSolver.mjSOL_NEWTON
-    warmstart: bool = False
+    warmstart: bool = True
     iterations: int = 100
     tolerance: float = 1e-8
     ls_iterations: int = 50
