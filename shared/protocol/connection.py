@@ -49,6 +49,16 @@ CLOSE_NORMAL = 1000
 CLOSE_GOING_AWAY = 1001
 CLOSE_ABNORMAL = 1006  # no Bye: the transport ended
 CLOSE_POLICY = 1008  # rate limits or too many errors
+SEND_A_KEY = "send a key batch"  # how the server's gap notice ends (docs/protocol.md, 5)
+
+
+def breaks_stream(msg: Error) -> bool:
+    """Whether an Error from the server means that its Upstream stream has a hole, so
+    that the client's next batch must be key-coded: `rate_limited` (frames were dropped),
+    or the notice that a delta batch did not continue (sent once per hole, also when the
+    drop fell into an episode whose `rate_limited` was already said). The browser's rule
+    is the same (web/src/refusals.js `breaksStream`)."""
+    return msg.code == ErrorCode.RATE_LIMITED or SEND_A_KEY in msg.message
 
 
 class State(enum.Enum):
@@ -107,7 +117,7 @@ class _Connection:
                 self._report(
                     ProtocolError(
                         exc.code,
-                        f"{exc.detail}: frames were dropped (rate_limited); send a key batch",
+                        f"{exc.detail}: frames were dropped (rate_limited); {SEND_A_KEY}",
                     )
                 )
             return
@@ -326,7 +336,7 @@ class ClientConnection(_Connection):
         self.welcome: Welcome | None = None
 
     def _handle(self, msg: Message, now: float) -> None:
-        if isinstance(msg, Error) and msg.code == ErrorCode.RATE_LIMITED:
+        if isinstance(msg, Error) and breaks_stream(msg):
             self.upstream.reset()  # the server dropped frames: the next batch is key-coded
         if isinstance(msg, Welcome | Refuse):
             if self.state is not State.CONNECTING or self.hello is None:

@@ -14,7 +14,12 @@ class Limits:
     """What a connection accepts from its peer before it complains, then closes.
 
     The defaults fit a client sending 50-100 Upstream batches a second (about 20 kB/s)
-    and a Ping or two: frames beyond `frames_per_s` (sustained) and `frame_burst`, or
+    and a Ping or two, including the catch-up burst of an honest client after a stall: its
+    process (or the server's event loop) was starved for up to a second or two, and the
+    frames it owes then arrive at once. `frame_burst` is therefore a second of frames at
+    the sustained rate, so that such a burst is never dropped, while a flood (a sustained
+    rate above `frames_per_s`) drains it within seconds and is dropped, then cut.
+    Frames beyond `frames_per_s` (sustained) and `frame_burst`, or
     bytes beyond `bytes_per_s` and `byte_burst`, are dropped; the first drop of an
     episode is answered with Error "rate_limited", and if drops go on for longer than
     `flood_grace_s` the connection closes. `max_errors` protocol errors within
@@ -22,7 +27,7 @@ class Limits:
     """
 
     frames_per_s: float = 200.0
-    frame_burst: float = 50.0
+    frame_burst: float = 200.0  # 1 s of frames at `frames_per_s`: a stall's catch-up
     bytes_per_s: float = 96_000.0
     byte_burst: float = 512 * 1024.0
     flood_grace_s: float = 2.0

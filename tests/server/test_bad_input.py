@@ -317,15 +317,18 @@ def test_a_flood_is_rate_limited_then_cut_off(server, room, hello, wire) -> None
         frame = encode(Ping(0.0))
 
         async def flood() -> None:
-            while True:
-                await p.offender.ws.send(frame)
-                await asyncio.sleep(0.001)  # about 1000 frames a second, 5x the limit
+            while True:  # bunches of 20: far above the limit even on a starved machine
+                for _ in range(20):
+                    await p.offender.ws.send(frame)
+                await asyncio.sleep(0.001)
 
         flooding = asyncio.create_task(flood())
         try:
-            err = await p.offender.next(Error, timeout=2.0)
+            # the events themselves are awaited (the scenario's deadline bounds them): how
+            # soon the burst allowance is spent depends on how fast this machine floods
+            err = await p.offender.next(Error, timeout=25.0)
             assert err.code == "rate_limited"
-            bye = await p.offender.next(Bye, timeout=5.0)
+            bye = await p.offender.next(Bye, timeout=25.0)
             assert bye.reason.startswith("rate_limited")
             assert await p.offender.closed() == 1008
         finally:

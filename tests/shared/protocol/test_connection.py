@@ -406,6 +406,65 @@ def test_a_delta_stream_broken_by_dropped_frames_is_told_once_and_resumes_on_a_k
     assert pump(client, server) == [batch(310)]
 
 
+def test_a_second_hole_in_one_episode_of_drops_is_mended_by_the_gap_notice_alone() -> None:
+    # A starved client bunches up twice within flood_grace_s: the second drop is part of
+    # the same episode, so no second rate_limited is said. The gap notice must then be
+    # enough for the client to send a key batch, or every delta after it is refused.
+    clock = Clock()
+    limits = Limits(frames_per_s=100, frame_burst=5, flood_grace_s=1.0)
+    client = ClientConnection(clock=clock)
+    server = ServerConnection(clock=clock, limits=limits)
+    client.send(hello())
+    pump(client, server)
+    server.send(welcome())
+    pump(server, client)
+    step = 0
+    for burst in range(2):
+        for _ in range(10):  # a bunch at once: some are dropped
+            client.send(batch(step))
+            step += 10
+        pump(client, server)
+        clock.now += 0.02
+        client.send(batch(step))  # in time, but a delta over the hole
+        step += 10
+        pump(client, server)
+        codes = [m.code for m in pump(server, client) if isinstance(m, Error)]
+        assert codes == (["rate_limited", "malformed"] if burst == 0 else ["malformed"])
+        clock.now += 0.02
+        client.send(batch(step))  # the client heard it: a key batch, and it goes through
+        assert pump(client, server) == [batch(step)]
+        step += 10
+        clock.now += 0.3  # the second burst comes within the grace of the first
+    clock.now += 0.02
+    client.send(batch(step))
+    assert pump(client, server) == [batch(step)]
+    assert server.state is State.OPEN and server.error_count == 0
+
+
+def test_an_honest_burst_after_a_one_second_stall_is_not_limited() -> None:
+    # 100 batches a second (the fastest client the limits are made for) and a Ping a
+    # second; its process stalls for 1 s, then sends what it owes at once.
+    clock = Clock()
+    client, server = handshake(clock=clock)
+    step = 0
+    for _ in range(3):
+        for _ in range(100):  # a second in time
+            clock.now += 0.01
+            client.send(batch(step))
+            step += 10
+            pump(client, server)
+        client.send(Ping(clock.now))
+        pump(client, server)
+        clock.now += 1.0  # stalled: nothing left the client
+        for _ in range(100):
+            client.send(batch(step))
+            step += 10
+        client.send(Ping(clock.now))
+        events = pump(client, server)  # all at once
+        assert len(events) == 101
+    assert server.dropped_frames == 0 and sent(server) == []
+
+
 def test_a_delta_that_continues_nothing_is_still_an_error_without_drops() -> None:
     clock = Clock()
     client, server = handshake(clock=clock)
