@@ -43,10 +43,14 @@ class Link:
         url: str,
         clock: Callable[[], float] = time.monotonic,
         slice_clock: Callable[[], float] = time.perf_counter,
+        inbound: Callable[[bytes], bytes] | None = None,
     ) -> None:
         """clock: the protocol's (timestamps, timeouts) [s]; slice_clock: the time spent
-        reading, against READ_SLICE_S [s] (a real one: it measures the work of the loop)."""
+        reading, against READ_SLICE_S [s] (a real one: it measures the work of the loop);
+        inbound: applied to each received frame before it is decoded (a load bot keeps
+        only its own avatar of each Snapshot, `client.replay`)."""
         self.url = url
+        self.inbound = inbound
         self.clock = clock
         self.slice_clock = slice_clock
         self.conn = ClientConnection(clock=clock)
@@ -89,6 +93,18 @@ class Link:
             raise ServerGone(f"cannot send on this connection: {e}") from None
         await self._flush()
 
+    async def send_frame(self, frame: bytes) -> None:
+        """Send a frame encoded by the caller (a replayed Upstream batch, `client.replay`),
+        which keeps its own stream continuous; ServerGone once the connection is closed."""
+        if self.conn.state is not State.OPEN or self.closed.is_set():
+            raise ServerGone(f"the connection to {self.url} is closed: {self.conn.close_reason}")
+        self.bytes_out += len(frame)
+        try:
+            await self.ws.send(frame)
+        except websockets.ConnectionClosed:
+            self.closed.set()
+            raise ServerGone("the server closed the connection") from None
+
     async def _flush(self) -> None:
         for frame in self.conn.data_to_send():
             self.bytes_out += len(frame)
@@ -105,7 +121,7 @@ class Link:
                 if isinstance(frame, str):
                     continue
                 self.bytes_in += len(frame)
-                self.conn.receive_data(frame)
+                self.conn.receive_data(frame if self.inbound is None else self.inbound(frame))
                 for msg in self.conn.events_received():
                     self.inbox.put_nowait(msg)
                 if self.conn.state is State.CLOSED:

@@ -10,6 +10,15 @@ sending a record to the arrival of the snapshot that shows its avatar in that st
 its fidelity (the mean angle [rad] between the snapshot's relative body rotations and the
 recorded ones of the step it shows).
 
+A replaying bot costs the load process almost nothing per batch: a stream's batches are
+encoded once (`ReplayFrames`, shared by every bot that replays that stream), as a loop
+that starts at record 0 (the seam, where the motion jumps back, is a key batch), each
+position both key-coded (the first batch of a connection, or after the server said its
+stream has a hole) and delta-coded against the position before it. What differs per bot,
+its `first_step`, is patched into the frame's msgpack map without re-encoding. Of each
+Snapshot a bot decodes only its own avatar (`own_avatar_only`): what it measures is in
+it, and decoding all N avatars in each of N bots would grow with N squared.
+
 Latency needs to know which of its steps a snapshot tick shows (the server's jitter
 buffer decides); it is found by matching the snapshot's relative body rotations (placement-
 free) against the recorded ones over a window of snapshots, as `pliant bench room` aligns
@@ -22,10 +31,12 @@ import asyncio
 import contextlib
 import math
 import time
+import weakref
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import numpy.typing as npt
 
@@ -36,7 +47,9 @@ from pliant.client.sources import make_source
 from pliant.shared.avatar import TIMESTEP, AvatarDescription, build_avatar
 from pliant.shared.config import Method
 from pliant.shared.errors import ConfigError
-from pliant.shared.protocol import Bye, Error, Hello, Ping, Pong, Snapshot, Upstream
+from pliant.shared.protocol import Bye, Error, Hello, Ping, Pong, Snapshot, Upstream, encode
+from pliant.shared.protocol.connection import breaks_stream
+from pliant.shared.protocol.upstream_encoding import UpstreamHistory
 from pliant.shared.skeleton import BONE_PARENTS
 
 Array = npt.NDArray[np.float64]
@@ -47,6 +60,11 @@ JOIN_TIMEOUT_S = 120.0  # [s] a join (the room compiles the avatar in) may take 
 ALIGN_WINDOW = 24  # snapshots per alignment
 CONTRAST = 1.6  # an alignment holds when the best step matches this much better than most
 GAP_FACTOR = 3.0  # a gap: snapshots further apart than this many snapshot periods
+#: A bot further behind its schedule than this (its process was starved) skips the
+#: records that are stale by now, as a live performer's client would, and goes on from
+#: the newest with a key batch: its catch-up burst stays within the server's frame burst
+#: (`Limits.frame_burst`, 1 s of frames) and the server's jitter buffer gets no old records.
+MAX_BEHIND_S = 0.5
 
 
 def _parents(bodies: tuple[str, ...]) -> tuple[Array, Array]:
@@ -139,19 +157,114 @@ def record_stream(
     return UpstreamStream(timestep, targets, vels, torques, rel, motion)
 
 
+def _first_step_prefix(frame: bytes) -> bytes:
+    """The frame's msgpack map re-packed with `first_step` last, without its value: the
+    prefix to which a batch's own first step is appended (`packb(step)`). Its Rice blocks
+    are copied as they are; a map's order means nothing to a decoder."""
+    wire = msgpack.unpackb(frame, raw=False)
+    del wire["first_step"]
+    packer = msgpack.Packer(use_bin_type=True)
+    parts = [packer.pack_map_header(len(wire) + 1)]
+    for key, value in wire.items():
+        parts += [packer.pack(key), packer.pack(value)]
+    parts.append(packer.pack("first_step"))
+    return b"".join(parts)
+
+
+class ReplayFrames:
+    """A stream's Upstream batches of `batch` records, encoded once: loop position j holds
+    records j*batch .. j*batch + batch - 1 (the last `length % batch` records are left
+    out), both key-coded and (j >= 1) delta-coded against position j - 1; position 0, the
+    seam, is always key-coded. `frame(position, step, key)` -> the bytes to send."""
+
+    def __init__(self, stream: UpstreamStream, batch: int) -> None:
+        if not 1 <= batch <= stream.length:
+            raise ConfigError(f"a batch of 1 to {stream.length} records, not {batch}")
+        self.batch = batch
+        self.positions = stream.length // batch
+        self.period = self.positions * batch  # records in one loop
+        ones = np.ones(batch)
+        history = UpstreamHistory()
+        self._key: list[bytes] = []
+        self._delta: list[bytes] = []
+        for j in range(self.positions):
+            rows = slice(j * batch, (j + 1) * batch)
+            msg = Upstream(
+                j * batch,
+                stream.targets[rows],
+                ones,
+                torques=stream.torques[rows],
+                target_velocities=stream.target_velocities[rows],
+            )
+            self._key.append(_first_step_prefix(encode(msg)))
+            if j == 0:
+                history.reset()  # the seam: key-coded, and the loop's stream starts here
+            self._delta.append(_first_step_prefix(encode(msg, upstream=history)))
+
+    @classmethod
+    def shared(cls, stream: UpstreamStream, batch: int) -> ReplayFrames:
+        """The frames of `stream` in batches of `batch`, made once while the stream lives:
+        the bots of one `pliant load` replay one stream and share its frames."""
+        by_batch = _SHARED.setdefault(stream, {})
+        if batch not in by_batch:
+            by_batch[batch] = cls(stream, batch)
+        return by_batch[batch]
+
+    def frame(self, position: int, step: int, key: bool) -> bytes:
+        """The batch at loop `position` numbered from `step`; `key`: key-coded even where
+        it could continue the previous position."""
+        j = position % self.positions
+        prefix = self._key[j] if key or j == 0 else self._delta[j]
+        out: bytes = prefix + msgpack.packb(step)
+        return out
+
+
+_SNAPSHOT_TYPE = msgpack.packb("Snapshot")
+
+
+def own_avatar_only(player_id: Callable[[], int | None]) -> Callable[[bytes], bytes]:
+    """A `Link` inbound filter: a Snapshot frame keeps only the avatar of `player_id()`
+    (every avatar while that is None), other frames pass as they are. The avatars left
+    out are never decoded, so their delta histories are not needed; the one kept is
+    decoded against its own (histories are per player)."""
+
+    def keep(frame: bytes) -> bytes:
+        if _SNAPSHOT_TYPE not in frame[:16]:  # the encoder writes `t` first
+            return frame
+        pid = player_id()
+        if pid is None:
+            return frame
+        try:
+            wire = msgpack.unpackb(frame, raw=False)
+            wire["bodies"] = [b for b in wire["bodies"] if b[0] == pid]
+        except Exception:  # not ours to judge: the decoder says what is wrong with it
+            return frame
+        out: bytes = msgpack.packb(wire, use_bin_type=True)
+        return out
+
+    return keep
+
+
+_SHARED: weakref.WeakKeyDictionary[UpstreamStream, dict[int, ReplayFrames]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
 @dataclass
 class ReplayStats:
     """What a replaying bot measured; times on its clock [s]."""
 
     name: str
     player_id: int | None = None
-    joined_at: float | None = None
+    started_at: float | None = None  # when it first connected
+    joined_at: float | None = None  # its first Welcome
     batches: int = 0
     snapshots: int = 0
     snapshot_times: list[float] = field(default_factory=list)
     gaps: int = 0
     longest_gap_s: float = 0.0
     errors: list[str] = field(default_factory=list)
+    skipped_steps: int = 0  # records left out because the bot was behind (MAX_BEHIND_S)
     reconnects: int = 0
     refused: str | None = None
     latencies: list[tuple[float, float]] = field(default_factory=list)  # (arrival, latency)
@@ -185,7 +298,9 @@ class ReplayBot:
         self.description = AvatarDescription()
         self.bodies = build_avatar(self.description).bodies
         self.stats = ReplayStats(name)
-        self.phase = phase
+        self.frames = ReplayFrames.shared(stream, batch)
+        self.phase = (phase % self.frames.period) // batch * batch  # a loop position's start
+        self._key_next = True  # the next batch is key-coded: a new connection, or a hole
         self._sent: dict[int, float] = {}  # own step -> when its batch was sent
         self._window: list[tuple[float, int, Array]] = []  # (arrival, tick, relative rots)
         self._offset: int | None = None
@@ -202,8 +317,9 @@ class ReplayBot:
         end = math.inf
         step = 0
         attempt = 0
+        self.stats.started_at = self.clock()
         while not self._stop.is_set() and self.clock() < end:
-            link = Link(self.url, self.clock)
+            link = Link(self.url, self.clock, inbound=own_avatar_only(self._player))
             hello = Hello(
                 self.stats.name,
                 avatar=self.description.to_dict(),
@@ -244,27 +360,32 @@ class ReplayBot:
             await link.close()
         return self.stats
 
-    def _upstream(self, step: int) -> Upstream:
-        s = self.stream
-        idx = (self.phase + step + np.arange(self.batch)) % s.length
-        return Upstream(
-            step,
-            s.targets[idx],
-            np.ones(self.batch),
-            torques=s.torques[idx],
-            target_velocities=s.target_velocities[idx],
-        )
+    def _player(self) -> int | None:
+        return self.stats.player_id
+
+    def _frame(self, step: int) -> bytes:
+        """The encoded batch of own steps step .. step + batch - 1."""
+        position = (self.phase + step) // self.batch
+        key, self._key_next = self._key_next, False
+        return self.frames.frame(position, step, key)
 
     async def _play(self, link: Link, step: int, end: float) -> int:
         h = self.stream.timestep
         reader = asyncio.create_task(self._receive(link))
+        self._key_next = True  # a new connection starts a new Upstream stream
         t0 = self.clock() - step * h
         last_ping = -1.0
         try:
             while not self._stop.is_set() and not link.closed.is_set() and self.clock() < end:
                 await self._sleep(max(t0 + (step + self.batch) * h - self.clock(), 0.0))
+                owed = int((self.clock() - t0) / h) - step  # records due and not sent
+                if owed > round(MAX_BEHIND_S / h):
+                    skip = (owed - self.batch) // self.batch * self.batch
+                    step += skip
+                    self.stats.skipped_steps += skip
+                    self._key_next = True  # the stream jumps: no delta across it
                 try:
-                    await link.send(self._upstream(step))
+                    await link.send_frame(self._frame(step))
                 except ServerGone:
                     break
                 now = self.clock()
@@ -306,6 +427,8 @@ class ReplayBot:
                 self.stats.rtt.append(now - msg.client_time)
             elif isinstance(msg, Error):
                 self.stats.errors.append(f"{msg.code}: {msg.message}")
+                if breaks_stream(msg):
+                    self._key_next = True  # frames were dropped: mend it with one key batch
 
     def _observe(self, arrival: float, snap: Snapshot) -> None:
         pid = self.stats.player_id
@@ -333,7 +456,7 @@ class ReplayBot:
             self.stats.unaligned += 1
             return
         offsets = np.arange(lo, hi + 1)
-        steps = (self.phase + ticks[None, :] + offsets[:, None]) % self.stream.length  # (O, W)
+        steps = (self.phase + ticks[None, :] + offsets[:, None]) % self.frames.period  # (O, W)
         ref = self.stream.relative[steps]  # (O, W, nb-1, 4)
         dots = np.abs(np.einsum("owbk,wbk->owb", ref, seen)).clip(0.0, 1.0)
         err = np.mean(2.0 * np.arccos(dots), axis=(1, 2))  # (O,) mean angle [rad]
