@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import resource
 import subprocess
 import sys
 import time
@@ -78,6 +79,14 @@ class LoadRun:
     floor: list[float]
     t0: float
     room_info: dict[str, Any]
+    load_cpu_s: float = float("nan")  # this process's CPU while the bots played [s]
+    load_wall_s: float = float("nan")  # ... and the wall time it took [s]
+
+
+def _cpu_s() -> float:
+    """This process's CPU time so far, every thread [s]."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 async def _ensure_room(client: httpx.AsyncClient, cfg: LoadConfig) -> None:
@@ -144,15 +153,18 @@ async def run_load(cfg: LoadConfig, stream: UpstreamStream | None = None) -> Loa
             await asyncio.sleep(start)
             return await bot.run(cfg.duration - start)
 
+        cpu0, wall0 = _cpu_s(), time.monotonic()
         try:
             stats = await asyncio.gather(*(one(i, b) for i, b in enumerate(bots)))
         finally:
             stop.set()
             await scraper
+        cpu_s, wall_s = _cpu_s() - cpu0, time.monotonic() - wall0
         info_r = await client.get(f"/rooms/{cfg.room}")
         info: dict[str, Any] = info_r.json() if info_r.status_code == 200 else {}
     out, _ = await asyncio.to_thread(floor.communicate)
-    return LoadRun(cfg, list(stats), scrapes, json.loads(out or b"[]"), t0, info)
+    floor_late = json.loads(out or b"[]")
+    return LoadRun(cfg, list(stats), scrapes, floor_late, t0, info, cpu_s, wall_s)
 
 
 def run(cfg: LoadConfig, out_dir: Path) -> dict[str, Any]:

@@ -44,9 +44,13 @@ def _bot(b: ReplayStats, t0: float) -> dict[str, Any]:
         "name": b.name,
         "player_id": b.player_id,
         "joined_after_s": None if b.joined_at is None else b.joined_at - t0,
+        "join_s": None
+        if b.joined_at is None or b.started_at is None
+        else b.joined_at - b.started_at,
         "snapshots": b.snapshots,
         "snapshot_rate_hz": (len(times) - 1) / span if span > 0 else 0.0,
         "gaps": b.gaps,
+        "skipped_steps": b.skipped_steps,
         "longest_gap_ms": 1e3 * b.longest_gap_s,
         "errors": len(b.errors),
         "first_errors": b.errors[:5],
@@ -137,6 +141,9 @@ def report(run: LoadRun) -> dict[str, Any]:
         for a, b in itertools.pairwise(sc)
         if a.cpu_s is not None and b.cpu_s is not None and b.t > a.t
     ]
+    played = sum(
+        b.snapshot_times[-1] - b.joined_at for b in run.bots if b.joined_at and b.snapshot_times
+    )
     checks = {
         "rss_growth_pct": None if growth is None else growth < TARGETS["rss_growth_pct"],
         "lateness_p999_over_floor_steps": over <= TARGETS["lateness_p999_over_floor_steps"],
@@ -156,6 +163,7 @@ def report(run: LoadRun) -> dict[str, Any]:
             "min": min((b["snapshot_rate_hz"] for b in bots), default=None),
         },
         "gaps": sum(b.gaps for b in run.bots),
+        "skipped_steps": sum(b.skipped_steps for b in run.bots),
         "errors": errors,
         "reconnects": reconnects,
         "refused": [b.name for b in run.bots if b.refused],
@@ -171,6 +179,13 @@ def report(run: LoadRun) -> dict[str, Any]:
             "cpu_pct_mean": float(np.mean(cpu)) if cpu else None,
             "rss_mb_start": _mb(first),
             "rss_mb_end": _mb(last),
+        },
+        "load_process": {
+            "what": "this load process (the bots) while they played: what one bot costs",
+            "cpu_s": run.load_cpu_s,
+            "cpu_pct_mean": 100.0 * run.load_cpu_s / run.load_wall_s if run.load_wall_s else None,
+            "bot_seconds": played,
+            "cpu_pct_per_bot": 100.0 * run.load_cpu_s / played if played > 0 else None,
         },
         "floor": {
             "what": "a loop on the 2 ms schedule doing nothing, in a process of its own",
