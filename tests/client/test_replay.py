@@ -56,3 +56,37 @@ def test_bots_of_one_stream_share_its_frames() -> None:
     assert ReplayFrames.shared(s, 10) is ReplayFrames.shared(s, 10)
     assert ReplayFrames.shared(s, 5) is not ReplayFrames.shared(s, 10)
     assert ReplayFrames.shared(stream(), 10) is not ReplayFrames.shared(s, 10)
+
+
+def test_a_bot_decodes_its_own_avatar_of_each_snapshot_and_nothing_else() -> None:
+    from pliant.client.replay import own_avatar_only
+    from pliant.shared.protocol import Ping, Snapshot
+    from pliant.shared.protocol.messages import AvatarBodies, PlayerId
+    from pliant.shared.protocol.snapshot_encoding import SnapshotHistory
+
+    def unit(q: np.ndarray) -> np.ndarray:
+        out: np.ndarray = q / np.linalg.norm(q, axis=1, keepdims=True)
+        return out
+
+    server, whole, mine = SnapshotHistory(), SnapshotHistory(), SnapshotHistory()
+    keep = own_avatar_only(lambda: 2)
+    for tick in range(12):  # key-coded first, then deltas over three frames
+        bodies = [
+            AvatarBodies(
+                PlayerId(p),
+                0.5 + 0.01 * np.sin(0.3 * tick + p + np.arange(15).reshape(5, 3)),
+                unit(1.0 + 0.1 * np.sin(0.2 * tick + p + np.arange(20).reshape(5, 4))),
+            )
+            for p in (1, 2, 3)
+        ]
+        frame = encode(Snapshot(tick, tick / 60, bodies, full=tick == 0), snapshots=server)
+        got = decode(keep(frame), snapshots=mine)
+        want = decode(frame, snapshots=whole)
+        assert isinstance(got, Snapshot) and isinstance(want, Snapshot)
+        assert [int(b.player_id) for b in got.bodies] == [2] and got.tick == tick
+        [ours] = [b for b in want.bodies if int(b.player_id) == 2]
+        assert np.array_equal(got.bodies[0].positions, ours.positions)
+        assert np.array_equal(got.bodies[0].quaternions, ours.quaternions)
+    ping = encode(Ping(1.0))
+    assert keep(ping) is ping  # other frames pass as they are
+    assert own_avatar_only(lambda: None)(frame) is frame  # before its Welcome: everything
