@@ -3,6 +3,8 @@ to exactly what encoding each batch afresh would have sent."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from pliant.client.replay import ReplayFrames, UpstreamStream
@@ -90,3 +92,48 @@ def test_a_bot_decodes_its_own_avatar_of_each_snapshot_and_nothing_else() -> Non
     ping = encode(Ping(1.0))
     assert keep(ping) is ping  # other frames pass as they are
     assert own_avatar_only(lambda: None)(frame) is frame  # before its Welcome: everything
+
+
+def test_a_starved_bot_skips_stale_records_with_a_key_batch_instead_of_a_burst() -> None:
+    import asyncio
+
+    from pliant.client.replay import MAX_BEHIND_S, ReplayBot
+
+    now = [0.0]
+    stalled = [False]
+
+    async def sleep(seconds: float) -> None:
+        now[0] += seconds
+        if not stalled[0] and now[0] > 1.0:
+            stalled[0] = True
+            now[0] += 2.0  # the process got no CPU for 2 s
+        await asyncio.sleep(0)
+
+    class Link:
+        def __init__(self) -> None:
+            self.frames: list[bytes] = []
+            self.closed = asyncio.Event()
+            self.inbox: asyncio.Queue[object] = asyncio.Queue()
+
+        async def send_frame(self, frame: bytes) -> None:
+            self.frames.append(frame)
+            now[0] += 1e-5
+
+        async def send(self, msg: object) -> None:
+            pass
+
+    s = stream(length=500)
+    bot = ReplayBot("ws://unused", s, "b", clock=lambda: now[0], sleep=sleep)
+    link = Link()
+    asyncio.run(bot._play(link, 0, 4.0))  # type: ignore[arg-type]
+    history = UpstreamHistory()
+    batches = [decode(f, upstream=history) for f in link.frames]  # the stream decodes whole
+    steps = [b.first_step for b in batches if isinstance(b, Upstream)]
+    jumps = [b - a for a, b in itertools.pairwise(steps) if b - a != 10]
+    assert len(jumps) == 1 and jumps[0] > 2.0 / 0.002 - MAX_BEHIND_S / 0.002 - 20
+    assert bot.stats.skipped_steps == jumps[0] - 10
+    import msgpack
+
+    k = next(i for i in range(1, len(steps)) if steps[i] - steps[i - 1] != 10)
+    assert msgpack.unpackb(link.frames[k])["delta"] is False  # a key batch after the jump
+    assert msgpack.unpackb(link.frames[k + 1])["delta"] is True  # and deltas on from it
