@@ -25,6 +25,7 @@ saves the costly absolute row (about a third of the bytes at 10 records per batc
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import numpy.typing as npt
@@ -90,8 +91,10 @@ class UpstreamEncoding:
 
 def quantise(x: Array, bits: int, field: str) -> IntArray:
     """floor(x * 2^bits + 0.5), checked to lie within +-MAX_FIXED."""
-    scaled = np.floor(np.asarray(x, dtype=np.float64) * float(1 << bits) + 0.5)
-    if scaled.size and float(np.abs(scaled).max()) >= MAX_FIXED:
+    scaled = np.asarray(x, dtype=np.float64) * float(1 << bits)
+    scaled += 0.5
+    np.floor(scaled, out=scaled)
+    if scaled.size and max(-float(scaled.min()), float(scaled.max())) >= MAX_FIXED:
         limit = MAX_FIXED / float(1 << bits)
         raise ProtocolError(ErrorCode.OUT_OF_RANGE, f"{field}: |value| must be below {limit:g}")
     q: IntArray = scaled.astype(np.int64)
@@ -110,11 +113,13 @@ def _residuals(q: IntArray, order: int) -> IntArray:
 
 def _integrate(r: IntArray, order: int) -> IntArray:
     """Inverse of `_residuals`."""
-    if order == 1:
-        return np.cumsum(r, axis=0)
-    if order == 2:
-        return np.cumsum(np.concatenate([r[:1], np.cumsum(r[1:], axis=0)]), axis=0)
-    return r
+    if order == 0:
+        return r
+    q = np.cumsum(r, axis=0)
+    if order == 2 and q.shape[0] > 1:
+        q[1:] -= q[0]  # the running sums of the first differences
+        np.cumsum(q, axis=0, out=q)
+    return q
 
 
 def _groups(n: int, k: int, order: int, history: int) -> list[int]:
@@ -135,14 +140,7 @@ def pack(
     quantised rows `previous` (h, k) of the stream if given.
 
     -> (the block, the last two quantised rows of the stream for the next batch)."""
-    q = quantise(x, bits, field)
-    n, k = q.shape
-    prev = _history(previous, order, k)
-    seq = np.concatenate([prev, q])
-    r = _residuals(seq, order)[prev.shape[0] :]
-    groups = _groups(n, k, order, prev.shape[0])
-    block = masked.encode(rice.zigzag(r.ravel()), groups, masked.columns(n, k), k)
-    return block, seq[-2:]
+    return pack_arrays([x], [bits], order, [field], [previous])[0]
 
 
 def unpack(
@@ -155,15 +153,112 @@ def unpack(
     previous: IntArray | None = None,
 ) -> tuple[Array, IntArray]:
     """Inverse of `pack`: -> ((n, k) float64 values on the 2^-bits grid, the new tail)."""
-    prev = _history(previous, order, k)
-    groups = _groups(n, k, order, prev.shape[0])
-    values = masked.decode(data, groups, masked.columns(n, k), k, field)
-    r = rice.unzigzag(values).reshape(n, k)
-    seq = _integrate(np.concatenate([_residuals(prev, order), r]), order)
-    if seq.size and int(np.abs(seq).max()) >= MAX_FIXED:
-        raise ProtocolError(ErrorCode.OUT_OF_RANGE, f"{field}: value outside the fixed-point range")
-    out: Array = seq[prev.shape[0] :].astype(np.float64) / float(1 << bits)
-    return out, seq[-2:]
+    return unpack_arrays([data], n, [k], [bits], order, [field], [previous])[0]
+
+
+@lru_cache(maxsize=64)
+def _scales(widths: tuple[int, ...], bits: tuple[int, ...], inverse: bool) -> Array:
+    """(K,) 2^bits (or 2^-bits) of each column of arrays side by side (read-only)."""
+    out = np.repeat([float(1 << b) for b in bits], widths)
+    if inverse:
+        out = 1.0 / out
+    out.flags.writeable = False
+    return out
+
+
+def _side_by_side(arrays: list[IntArray]) -> IntArray:
+    return arrays[0] if len(arrays) == 1 else np.concatenate(arrays, axis=1)
+
+
+def pack_arrays(
+    xs: list[Array],
+    bits: list[int],
+    order: int,
+    fields: list[str],
+    previous: list[IntArray | None],
+) -> list[tuple[bytes, IntArray]]:
+    """`pack` of several arrays of n rows each, the arithmetic done once on all of them
+    side by side (a batch's arrays cost little more than one): the same blocks."""
+    xs = [np.asarray(x, dtype=np.float64) for x in xs]
+    widths = [x.shape[1] for x in xs]
+    prevs = [_history(p, order, k) for p, k in zip(previous, widths, strict=True)]
+    h = prevs[0].shape[0]
+    if any(p.shape[0] != h for p in prevs) or any(x.shape[0] != xs[0].shape[0] for x in xs):
+        return [
+            pack_arrays([x], [b], order, [f], [p])[0]
+            for x, b, f, p in zip(xs, bits, fields, previous, strict=True)
+        ]
+    n = xs[0].shape[0]
+    scaled = _side_by_side(xs) * _scales(tuple(widths), tuple(bits), False)
+    scaled += 0.5
+    np.floor(scaled, out=scaled)
+    if scaled.size and max(-float(scaled.min()), float(scaled.max())) >= MAX_FIXED:
+        for x, b, f in zip(xs, bits, fields, strict=True):
+            quantise(x, b, f)  # raises for the first array out of range
+    q: IntArray = scaled.astype(np.int64)
+    seq = np.concatenate([_side_by_side(prevs), q]) if h else q
+    z = rice.zigzag(_residuals(seq, order)[h:])
+    out = []
+    c = 0
+    for k in widths:
+        groups = _groups(n, k, order, h)
+        values = z[:, c : c + k].ravel()
+        out.append((masked.encode(values, groups, masked.columns(n, k), k), seq[-2:, c : c + k]))
+        c += k
+    return out
+
+
+def unpack_arrays(
+    blocks: list[bytes],
+    n: int,
+    widths: list[int],
+    bits: list[int],
+    order: int,
+    fields: list[str],
+    previous: list[IntArray | None],
+) -> list[tuple[Array, IntArray]]:
+    """`unpack` of several blocks of n rows each, the arithmetic after the Rice blocks done
+    once on all of them side by side. The values come back as views of one array."""
+    prevs = [_history(p, order, k) for p, k in zip(previous, widths, strict=True)]
+    h = prevs[0].shape[0]
+    if any(p.shape[0] != h for p in prevs):
+        return [
+            unpack_arrays([d], n, [k], [b], order, [f], [p])[0]
+            for d, k, b, f, p in zip(blocks, widths, bits, fields, previous, strict=True)
+        ]
+    coded = [
+        values.reshape(n, k)
+        for values, k in zip(
+            masked.decode_columns(
+                [
+                    (data, _groups(n, k, order, h), n, k, field)
+                    for data, k, field in zip(blocks, widths, fields, strict=True)
+                ]
+            ),
+            widths,
+            strict=True,
+        )
+    ]
+    r = rice.unzigzag(_side_by_side(coded))
+    if h:  # the history's own residuals ahead of the batch's (its rows are in range)
+        r = np.concatenate([_residuals(_side_by_side(prevs), order), r])
+    seq = _integrate(r, order)
+    new = seq[h:]
+    if new.size and max(-int(new.min()), int(new.max())) >= MAX_FIXED:
+        c = 0
+        for k, field in zip(widths, fields, strict=True):
+            if int(np.abs(new[:, c : c + k]).max(initial=0)) >= MAX_FIXED:
+                raise ProtocolError(
+                    ErrorCode.OUT_OF_RANGE, f"{field}: value outside the fixed-point range"
+                )
+            c += k
+    values = new * _scales(tuple(widths), tuple(bits), True)
+    out = []
+    c = 0
+    for k in widths:
+        out.append((values[:, c : c + k], seq[-2:, c : c + k]))
+        c += k
+    return out
 
 
 class UpstreamHistory:

@@ -59,10 +59,17 @@ def encode_upstream(m: Any, w: Wire, history: up.UpstreamHistory | None) -> Comm
     if e != up.UpstreamEncoding():
         w["encoding"] = e.as_wire()
     w["delta"] = previous is not None
+    names = list(arrays)
+    packed = up.pack_arrays(
+        [values for values, _ in arrays.values()],
+        [bits for _, bits in arrays.values()],
+        e.order,
+        [f"Upstream.{name}" for name in names],
+        [None if previous is None else previous[name] for name in names],
+    )
     tails = {}
-    for name, (values, bits) in arrays.items():
-        prev = None if previous is None else previous[name]
-        w[name], tails[name] = up.pack(values, bits, e.order, f"Upstream.{name}", prev)
+    for name, (block, tail) in zip(names, packed, strict=True):
+        w[name], tails[name] = block, tail
     if history is None:
         return None
     return lambda: history.commit(m.first_step + n, e, tails)
@@ -94,12 +101,20 @@ def decode_upstream(f: Fields, history: up.UpstreamHistory | None) -> Decoded:
             raise StreamGap(
                 ErrorCode.MALFORMED, "Upstream: a delta batch that does not continue the stream"
             )
+    names = list(widths)
+    unpacked = up.unpack_arrays(
+        [as_bytes(f.get(name), f"Upstream.{name}") for name in names],
+        n,
+        [k for k, _ in widths.values()],
+        [bits for _, bits in widths.values()],
+        e.order,
+        [f"Upstream.{name}" for name in names],
+        [None if previous is None else previous[name] for name in names],
+    )
     values: dict[str, Array] = {}
     tails = {}
-    for name, (k, bits) in widths.items():
-        data = as_bytes(f.get(name), f"Upstream.{name}")
-        prev = None if previous is None else previous[name]
-        values[name], tails[name] = up.unpack(data, n, k, bits, e.order, f"Upstream.{name}", prev)
+    for name, (array, tail) in zip(names, unpacked, strict=True):
+        values[name], tails[name] = array, tail
     msg = Upstream.decoded(
         first_step,
         values["targets"],
