@@ -40,6 +40,13 @@ def register(sub: Any) -> None:
     cl.add_argument("--compare", action="store_true", help="also run each kind sampled per step")
     cl.set_defaults(run=_client)
 
+    co = bs.add_parser("codec", help="CPU time of the wire codec per Upstream batch and Snapshot")
+    co.add_argument("--out", type=Path, default=Path("out/codec"))
+    co.add_argument("--rounds", type=int, default=15, help="passes over each stream")
+    co.add_argument("--stream", type=Path, default=None, help="recorded stream (.npz) to reuse")
+    co.add_argument("--baseline", type=Path, default=None, help="an earlier codec.json")
+    co.set_defaults(run=_codec)
+
     tb = bs.add_parser("tables", help="print the README's tables from the benchmarks' JSON files")
     tb.add_argument("--out", type=Path, default=Path("out"))
     tb.set_defaults(run=_tables)
@@ -54,6 +61,15 @@ def _tables(args: argparse.Namespace) -> int:
 
     for name, text in tables(args.out).items():
         print(f"## {name}\n\n{text}\n")
+    return 0
+
+
+def _codec(args: argparse.Namespace) -> int:
+    from pliant.bench.codec import run, table
+
+    report = run(args.out, args.rounds, stream_file=args.stream, baseline=args.baseline)
+    print(table(report))
+    print(f"wrote {args.out / 'codec.json'} and {args.out / 'codec.png'}")
     return 0
 
 

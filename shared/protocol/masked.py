@@ -60,17 +60,21 @@ def encode(values: IntArray, sizes: Sequence[int], units: IntArray, n_units: int
     if sum(sizes) != v.size:
         raise ValueError(f"group sizes {list(sizes)} do not add up to {v.size} values")
     rice.check_values(v)
-    params, length = rice.plan(v, sizes)
     used = np.zeros(n_units, dtype=bool)
     used[units[v != 0]] = True
     if used.all():  # nothing to leave out: the masked form is the plain one and a mask
-        return rice.write(v, sizes, params)
+        return rice.write(v, sizes, rice.plan(v, sizes)[0])
     keep = used[units]
     kept = v[keep]
     kept_sizes = _kept_sizes(keep, sizes)
     kept_params, kept_length = rice.plan(kept, kept_sizes)
-    if 1 + (n_units + 7) // 8 + kept_length >= length:  # the plain form on a tie
-        return rice.write(v, sizes, params)
+    # Each value left out costs the plain form at least a bit more than the kept ones
+    # cost in theirs: with 8 (mask + 2) of them the masked form is shorter for sure.
+    mask_bytes = 1 + (n_units + 7) // 8
+    if v.size - kept.size < 8 * (mask_bytes + 1):
+        params, length = rice.plan(v, sizes)
+        if mask_bytes + kept_length >= length:  # the plain form on a tie
+            return rice.write(v, sizes, params)
     head = bytes([MARKER]) + np.packbits(used).tobytes()
     return head + rice.write(kept, kept_sizes, kept_params)
 

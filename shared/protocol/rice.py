@@ -15,11 +15,12 @@ Layout of an encoded block (see docs/protocol.md, "Rice block"):
 Quotients first and remainders after lets the decoder find every value with a few
 array operations instead of a loop.
 
-Cost: a block of a few hundred values is dominated by numpy's per-call overhead, not by
-its arithmetic (docs/architecture.md, "Codec cost"), so both directions work group by
-group (a block has one to three) with a handful of array calls each, and keep scalars
-in Python ints. `pliant bench codec` measures them; tests/shared/protocol/test_rice.py
-checks them against a slow reference of the layout above.
+Cost: a block of a few hundred values is dominated by numpy's per-call overhead, not
+by its arithmetic (docs/architecture.md, "What the codec pays"), so both directions
+work group by group (a block has one to three) with a handful of array calls each,
+`decode_many` does several blocks in one pass, and scalars stay Python ints.
+`pliant bench codec` measures them; tests/shared/protocol/test_rice.py checks them
+against a slow reference of the layout above.
 """
 
 from __future__ import annotations
@@ -65,14 +66,20 @@ def _plan(values: IntArray) -> tuple[int, int]:
     n = values.size
     if n == 0:
         return 0, 0
-    sums = {0: int(values.sum())}
+    total = int(values.sum())
+    m = min(max((total // n).bit_length() - 1, 0), MAX_PARAM)
+    # sum(v >> j) for j = m-2 .. m+1 in one call (the minimiser is about log2 of the
+    # mean less a half): the walk rarely leaves them
+    lo = max(m - 2, 0)
+    window = _window(lo)
+    sums: dict[int, int] = {0: total}
+    sums.update(zip(window.tolist(), (values[:, None] >> window).sum(axis=0).tolist(), strict=True))
 
-    def s(m: int) -> int:  # sum(v >> m), each at most once
-        if m not in sums:
-            sums[m] = int((values >> m).sum())
-        return sums[m]
+    def s(j: int) -> int:  # sum(v >> j), each at most once
+        if j not in sums:
+            sums[j] = int((values >> j).sum())
+        return sums[j]
 
-    m = min(max((sums[0] // n).bit_length() - 1, 0), MAX_PARAM)
     if m < MAX_PARAM and n - s(m) + s(m + 1) < 0:  # still falling: walk up
         m += 1
         while m < MAX_PARAM and n - s(m) + s(m + 1) < 0:
@@ -136,6 +143,14 @@ def encode(values: IntArray, sizes: Sequence[int]) -> bytes:
         raise ValueError(f"group sizes {list(sizes)} do not add up to {v.size} values")
     check_values(v)
     return write(v, sizes, plan(v, sizes)[0])
+
+
+@lru_cache(maxsize=MAX_PARAM + 1)
+def _window(lo: int) -> IntArray:
+    """lo .. lo+3, the shifts `_plan` sums at once (read-only)."""
+    out = np.arange(lo, lo + 4, dtype=np.int64)
+    out.flags.writeable = False
+    return out
 
 
 @lru_cache(maxsize=MAX_PARAM + 1)
@@ -230,7 +245,8 @@ def _layout(key: tuple[tuple[int, int], ...]) -> tuple[IntArray, IntArray, IntAr
     those values (all read-only)."""
     params = np.repeat([p for p, _ in key], [s for _, s in key]).astype(np.int64)
     coded = [(p, s) for p, s in key if p and s]
-    weights = np.concatenate([np.tile(_weights(p), s) for p, s in coded] or [np.zeros(0)])
+    empty = np.zeros(0, dtype=np.int64)
+    weights = np.concatenate([np.tile(_weights(p), s) for p, s in coded] or [empty])
     starts = np.cumsum(np.concatenate([[0], params[params > 0]]))[:-1]
     which = np.flatnonzero(params > 0)
     out = (params, weights.astype(np.int64), starts.astype(np.int64), which)
