@@ -59,7 +59,9 @@ class Link:
 
     async def connect(self, hello: Hello, timeout: float = 30.0) -> Welcome:
         try:
-            self.ws = await websockets.connect(self.url, max_size=2**20, open_timeout=timeout)
+            self.ws = await websockets.connect(  # no permessage-deflate: `pliant bench codec`
+                self.url, max_size=2**20, open_timeout=timeout, compression=None
+            )
         except (OSError, websockets.InvalidURI, websockets.InvalidHandshake) as e:
             raise ServerGone(f"cannot reach {self.url}: {e}") from None
         self._reader = asyncio.create_task(self._read())

@@ -32,6 +32,7 @@ def uvicorn_config(app: FastAPI, host: str, port: int, **options: Any) -> uvicor
     settings: dict[str, Any] = {
         "ws": "websockets-sansio",
         "ws_max_size": WS_MAX_SIZE,
+        "ws_per_message_deflate": False,  # frames are entropy-coded: `pliant bench codec`
         "log_level": "warning",
         "timeout_graceful_shutdown": server.config.shutdown_grace_s / 2,
     }
