@@ -124,20 +124,20 @@ def _case(
 
 
 def deflate(frames: list[bytes], rounds: int) -> dict[str, float]:
-    """What permessage-deflate (RFC 7692, the websockets defaults: 15-bit window, context
-    kept between messages) makes of a stream of frames: mean bytes, and the CPU time of
-    compressing and decompressing one frame [us]."""
+    """What permessage-deflate (RFC 7692, as websockets negotiates it by default: 12-bit
+    windows, memory level 5, context kept between messages) makes of a stream of frames:
+    mean bytes, and the CPU time of compressing and decompressing one frame [us]."""
     sizes: list[int] = []
     packed: list[bytes] = []
 
     def compress() -> int:
-        c = zlib.compressobj(zlib.Z_DEFAULT_COMPRESSION, zlib.DEFLATED, -15, 8)
+        c = zlib.compressobj(zlib.Z_DEFAULT_COMPRESSION, zlib.DEFLATED, -12, 5)
         packed[:] = [(c.compress(f) + c.flush(zlib.Z_SYNC_FLUSH))[:-4] for f in frames]
         sizes[:] = [len(p) for p in packed]
         return len(frames)
 
     def decompress() -> int:
-        d = zlib.decompressobj(-15)
+        d = zlib.decompressobj(-12)
         for p in packed:
             d.decompress(p + b"\x00\x00\xff\xff")
         return len(frames)

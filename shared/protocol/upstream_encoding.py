@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -166,7 +167,10 @@ def _scales(widths: tuple[int, ...], bits: tuple[int, ...], inverse: bool) -> Ar
     return out
 
 
-def _side_by_side(arrays: list[IntArray]) -> IntArray:
+_A = TypeVar("_A", Array, IntArray)
+
+
+def _side_by_side(arrays: list[_A]) -> _A:
     return arrays[0] if len(arrays) == 1 else np.concatenate(arrays, axis=1)
 
 
