@@ -151,7 +151,7 @@ def test_a_reader_that_stops_has_no_more_in_flight_than_the_servers_small_buffer
         await slow.close()
 
     try:
-        wire.run(scenario())
+        wire.run(scenario(), timeout=180.0)  # the until() below waits up to 120 s
     finally:
         http.delete("/rooms/stop", headers=admin)
 
