@@ -16,41 +16,57 @@ from pliant.server.simulation import OUT_OF_BOUNDS, MainSimulation
 from pliant.shared.protocol import AvatarBodies, ContactEvent, PlayerId, PropPose, Snapshot
 
 MIN_CONTACT_FORCE = 1.0  # [N] lighter touches are not reported
+MAX_CONTACT_EVENTS = 256  # per snapshot: the strongest per (player, body), the first by id
 #: [m] no avatar body beyond this goes into a snapshot (half of what 10 position bits carry)
 MAX_SNAPSHOT_POSITION = 8192.0
 
 
 def contact_events(sim: MainSimulation) -> list[ContactEvent]:
-    """The strongest contact per (player, body) this tick.
+    """The strongest contact per (player, body) this tick, sorted by (player, body); at
+    most MAX_CONTACT_EVENTS. Contacts with the floor and with oneself are left out.
 
-    Contacts with the floor and with oneself are left out.
-    """
+    Vectorised over the tick's contacts: only `mj_contactForce` runs per contact (a
+    touching crowd of 32 has about 30 after the filter), and a ContactEvent is built
+    per reported (player, body) only."""
     m, d = sim.model, sim.data
     n = d.ncon
     if n == 0:
         return []
     geoms = d.contact.geom[:n]  # (n, 2)
     owner = sim.room.geom_player[geoms]  # (n, 2) player ids, -1 for the world and props
-    keep = (owner[:, 0] != owner[:, 1]) & (geoms != sim.room.floor).all(axis=1)
-    pos = d.contact.pos[:n]
-    best: dict[tuple[int, int], tuple[float, np.ndarray]] = {}
-    force = np.zeros(6)
-    for i in np.flatnonzero(keep):
-        mujoco.mj_contactForce(m, d, int(i), force)
-        f = float(np.linalg.norm(force[:3]))
-        if f < MIN_CONTACT_FORCE:
-            continue
-        for g, p in zip(geoms[i], owner[i], strict=True):
-            if p < 0:
-                continue
-            body = int(m.geom_bodyid[g]) - sim.room.avatars[int(p)].bodies.start
-            key = (int(p), body)
-            if key not in best or best[key][0] < f:
-                best[key] = (f, pos[i])
+    keep = np.flatnonzero((owner[:, 0] != owner[:, 1]) & (geoms != sim.room.floor).all(axis=1))
+    if keep.size == 0:
+        return []
+    wrench = np.empty((keep.size, 6))
+    for j, i in enumerate(keep.tolist()):
+        mujoco.mj_contactForce(m, d, i, wrench[j])
+    force = np.sqrt((wrench[:, :3] ** 2).sum(axis=1))  # (k,) [N]
+    # NaN fails both tests: a diverging tick reports no contact rather than a bad frame
+    strong = (force >= MIN_CONTACT_FORCE) & np.isfinite(d.contact.pos[keep]).all(axis=1)
+    if not strong.any():
+        return []
+    keep, force = keep[strong], force[strong]
+    # one row per (contact, side) that is an avatar's: its player, body and force
+    side_owner = owner[keep].ravel()  # (2k,) contact 0 side 0, contact 0 side 1, ...
+    mine = side_owner >= 0
+    player = side_owner[mine]
+    body_id = m.geom_bodyid[geoms[keep].ravel()[mine]]
+    start = np.array([sim.room.avatars[int(p)].bodies.start for p in player], dtype=np.int64)
+    body = body_id - start
+    f = np.repeat(force, 2)[mine]
+    row = np.repeat(keep, 2)[mine]  # the contact of each row, in MuJoCo's order
+    # the strongest per (player, body), the first contact of the tick on a tie
+    order = np.lexsort((row, -f, body, player))
+    player, body, f, row = player[order], body[order], f[order], row[order]
+    first = np.ones(player.size, dtype=bool)
+    first[1:] = (player[1:] != player[:-1]) | (body[1:] != body[:-1])
+    pos = d.contact.pos[row[first]].tolist()
     return [
-        ContactEvent(PlayerId(p), b, f, (float(x[0]), float(x[1]), float(x[2])))
-        for (p, b), (f, x) in sorted(best.items())
-    ][:256]
+        ContactEvent.of_simulation(p, b, x, (q[0], q[1], q[2]))
+        for p, b, x, q in zip(
+            player[first].tolist(), body[first].tolist(), f[first].tolist(), pos, strict=True
+        )
+    ][:MAX_CONTACT_EVENTS]
 
 
 def build_snapshot(sim: MainSimulation, joined: list[int], left: list[int]) -> Snapshot:

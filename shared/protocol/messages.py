@@ -353,6 +353,20 @@ class ContactEvent:
             arr = check_array(pos, "ContactEvent.position", (3,))
             _set(self, "position", (float(arr[0]), float(arr[1]), float(arr[2])))
 
+    @classmethod
+    def of_simulation(
+        cls, player_id: int, body: int, force: float, position: tuple[float, float, float]
+    ) -> ContactEvent:
+        """From the server's own contact arrays, without the value checks (as
+        `AvatarBodies.of_simulation`): Python ints and finite floats by construction
+        (`server/snapshot.py`); checking them was a third of a crowd's snapshot build."""
+        obj = object.__new__(cls)
+        _set(obj, "player_id", PlayerId(player_id))
+        _set(obj, "body", body)
+        _set(obj, "force", force)
+        _set(obj, "position", position)
+        return obj
+
 
 @dataclass(frozen=True, eq=False)
 class Snapshot(_ArrayEquality):
