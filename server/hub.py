@@ -13,7 +13,7 @@ import numpy as np
 
 from pliant.server.reports import FailureLog, ResetReport
 from pliant.server.room import Room
-from pliant.shared.protocol import Snapshot, broadcast
+from pliant.shared.protocol import ServerConnection, Snapshot, broadcast
 from pliant.shared.protocol.snapshot_fields import AvatarCache
 from pliant.shared.protocol.snapshot_interest import view
 
@@ -42,20 +42,59 @@ class Hub:
     views: dict[Session, dict[int, int]] = field(default_factory=dict)
 
 
-def send_snapshot(hub: Hub, snap: Snapshot) -> None:
-    """One snapshot to every open connection of the room.
+@dataclass
+class Viewer:
+    """One connection to send a snapshot to: whose eyes (`player_id`; None for a
+    spectator), whether it gets its first snapshot (`fresh`: full), and how coarsely it
+    was last sent each player (`last`, for the bands' hysteresis)."""
 
-    A connection gets snapshots of ticks after its Welcome only (an older one may
-    predate its own avatar), and its first one is `full`: all avatars key-coded. Each
-    player's connection gets the other avatars as coarse as their distance from its
-    own avatar allows (`snapshot_interest.view`); a spectator's, all at full steps. A
-    connection still writing older frames is skipped (`Session.behind`): under overload
-    it gets the newest snapshot late, never a queue of old ones.
-    Connections that see the snapshot alike share its encoding, and an avatar coded
-    alike for two streams is coded once."""
+    conn: ServerConnection
+    player_id: int | None
+    fresh: bool
+    last: dict[int, int] = field(default_factory=dict)
+
+
+def encode_views(snap: Snapshot, viewers: list[Viewer]) -> list[dict[int, int]]:
+    """Queue `snap` on every viewer's connection, each avatar as coarse as its distance
+    from the viewer's own root allows (`snapshot_interest.view`; a spectator: all at full
+    steps). Viewers that see the snapshot alike share one encoding (`broadcast`), and an
+    avatar coded alike for two streams is coded once (the shared AvatarCache).
+    -> per viewer, how coarsely it was sent each player. Raises what an encoding raised,
+    after the other groups went out."""
     roots = np.array([b.positions[0] for b in snap.bodies]).reshape(-1, 3)  # (A, 3)
     index = {int(b.player_id): i for i, b in enumerate(snap.bodies)}
-    groups: dict[tuple[bool, tuple[int, ...]], list[Session]] = {}
+    ids = [int(b.player_id) for b in snap.bodies]
+    groups: dict[tuple[bool, tuple[int, ...]], list[ServerConnection]] = {}
+    views: list[dict[int, int]] = []
+    for v in viewers:
+        mine = None if v.player_id is None else index.get(v.player_id)
+        coarse = view(
+            None if mine is None else roots[mine], roots, [v.last.get(pid) for pid in ids]
+        )
+        views.append(dict(zip(ids, coarse, strict=True)))
+        groups.setdefault((v.fresh, coarse), []).append(v.conn)
+    avatars: AvatarCache = {}
+    failed: Exception | None = None
+    for (fresh, coarse), group in groups.items():
+        message = dataclasses.replace(snap, full=fresh or snap.full, coarse=coarse)
+        try:
+            broadcast(message, group, avatars)
+        except Exception as e:  # one kind of frame failed: the others still go out
+            failed = e
+    if failed is not None:
+        raise failed
+    return views
+
+
+def send_snapshot(hub: Hub, snap: Snapshot) -> None:
+    """One snapshot to every open connection of the room (`encode_views`).
+
+    A connection gets snapshots of ticks after its Welcome only (an older one may
+    predate its own avatar), and its first one is `full`: all avatars key-coded. A
+    connection still writing older frames is skipped (`Session.behind`): under overload
+    it gets the newest snapshot late, never a queue of old ones."""
+    viewers: list[Viewer] = []
+    sessions: list[Session] = []
     views: dict[Session, dict[int, int]] = {}
     skipped = 0
     for s in hub.sessions:
@@ -67,26 +106,17 @@ def send_snapshot(hub: Hub, snap: Snapshot) -> None:
             if s in hub.views:
                 views[s] = hub.views[s]
             continue
-        mine = None if s.player is None or s.spectator else index.get(s.player.player_id)
-        last = hub.views.get(s, {})
-        coarse = view(
-            None if mine is None else roots[mine],
-            roots,
-            [last.get(int(b.player_id)) for b in snap.bodies],
-        )
-        views[s] = {int(b.player_id): c for b, c in zip(snap.bodies, coarse, strict=True)}
-        groups.setdefault((s.snapshots_sent == 0, coarse), []).append(s)
+        own = None if s.player is None or s.spectator else int(s.player.player_id)
+        viewers.append(Viewer(s.conn, own, s.snapshots_sent == 0, hub.views.get(s, {})))
+        sessions.append(s)
+    try:
+        sent = encode_views(snap, viewers)
+        views.update(zip(sessions, sent, strict=True))
+    except Exception:
+        hub.failures.failed(hub.room, "encoding a snapshot", time.monotonic())
     hub.views = views
-    avatars: AvatarCache = {}
-    for (fresh, coarse), group in groups.items():
-        message = dataclasses.replace(snap, full=fresh or snap.full, coarse=coarse)
-        try:
-            broadcast(message, [s.conn for s in group], avatars)
-        except Exception:  # one kind of frame failed: the others still go out
-            hub.failures.failed(hub.room, "encoding a snapshot", time.monotonic())
-    for group in groups.values():
-        for s in group:
-            s.snapshots_sent += 1
+    for s in sessions:
+        s.snapshots_sent += 1
     if skipped:
         with hub.room.metrics.lock:
             hub.room.metrics.snapshots_skipped += skipped

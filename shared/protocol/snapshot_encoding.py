@@ -28,6 +28,7 @@ delta needs previous frames of the same coarseness.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -75,16 +76,19 @@ class SnapshotEncoding:
 
 @dataclass(frozen=True, eq=False)
 class Frame:
-    """One avatar's quantised state in a stream; `key` is its content, as bytes."""
+    """One avatar's quantised state in a stream; `values` its (7 nb,) integers as coded
+    (positions row-major, then quaternions), `key` its content as bytes."""
 
     positions: IntArray  # (nb, 3)
     quaternions: IntArray  # (nb, 4)
     coarse: int = 0  # the grid: 2^-(bits - coarse)
+    values: IntArray = field(init=False, repr=False)
     key: bytes = field(init=False)
 
     def __post_init__(self) -> None:
-        content = self.positions.tobytes() + self.quaternions.tobytes()
-        object.__setattr__(self, "key", bytes([self.coarse]) + content)
+        values = np.concatenate([self.positions.ravel(), self.quaternions.ravel()])
+        object.__setattr__(self, "values", values)
+        object.__setattr__(self, "key", bytes([self.coarse]) + values.tobytes())
 
 
 class SnapshotHistory:
@@ -144,29 +148,37 @@ class SnapshotHistory:
         self._frames = {pid: list(fs) for pid, fs in other._frames.items()}
 
 
-def _groups(nb: int) -> list[int]:
-    return [3, 3 * (nb - 1), 4 * nb]
+@functools.cache
+def _groups(nb: int) -> tuple[int, ...]:
+    return (3, 3 * (nb - 1), 4 * nb)
 
 
+@functools.cache
 def _units(nb: int) -> IntArray:
     """The unit of each value for the mask (`masked`): each body's position, then each
-    body's quaternion (2 nb units)."""
+    body's quaternion (2 nb units). Cached per nb, read-only."""
     body = np.arange(nb, dtype=np.int64)
-    return np.concatenate([np.repeat(body, 3), nb + np.repeat(body, 4)])
+    units = np.concatenate([np.repeat(body, 3), nb + np.repeat(body, 4)])
+    units.flags.writeable = False
+    return units
 
 
-def _prediction(previous: list[Frame], mode: int, nb: int) -> tuple[IntArray, IntArray]:
-    """The prediction of `mode` from the last frames (previous[-1] the newest)."""
+def _prediction(previous: list[Frame], mode: int, nb: int) -> IntArray:
+    """The (7 nb,) prediction of `mode` from the last frames (previous[-1] the newest);
+    KEY: zeros (the root offset of the other positions is the caller's)."""
     if mode == KEY:
-        return np.zeros((nb, 3), np.int64), np.zeros((nb, 4), np.int64)
-    weights = _WEIGHTS[mode]  # of f[-1], f[-2], ...
-    p = sum(w * previous[-1 - i].positions for i, w in enumerate(weights))
-    q = sum(w * previous[-1 - i].quaternions for i, w in enumerate(weights))
-    return np.asarray(p, np.int64), np.asarray(q, np.int64)
+        return np.zeros(7 * nb, np.int64)
+    k = min(len(previous), MAX_MODE)
+    history = np.stack([f.values for f in previous[::-1][:k]])  # (k, 7 nb), newest first
+    pred: IntArray = _WEIGHTS[mode - 1, :k] @ history
+    return pred
 
 
-_WEIGHTS = {DELTA1: (1,), DELTA2: (2, -1), DELTA3: (3, -3, 1)}
-"""Extrapolation of order mode - 1: constant, linear, quadratic."""
+_WEIGHTS = np.array([[1, 0, 0], [2, -1, 0], [3, -3, 1]], dtype=np.int64)
+"""Row mode - 1: the weights of f[-1], f[-2], f[-3] in the extrapolation of order
+mode - 1 (constant, linear, quadratic)."""
+_WILD = 1 << 25
+"""A residual this large is a wild extrapolation: beyond Rice's range."""
 
 
 def check_coarse(coarse: object, field: str) -> int:
@@ -189,7 +201,8 @@ def encode_avatar(
 
     With history, the delta mode is the one whose residuals have the smallest sum of
     magnitudes (the lowest on a tie): a smooth motion codes best against the quadratic
-    extrapolation, a jerky or coarse one against a lower order."""
+    extrapolation, a jerky or coarse one against a lower order. A mode with a residual
+    of 2^25 or more is never picked; when every one has, the frame is a key frame."""
     nb = positions.shape[0]
     p = quantise(positions, encoding.position_bits - coarse, "Snapshot.bodies.positions")
     quat = np.array(quaternions, dtype=np.float64)
@@ -197,20 +210,22 @@ def encode_avatar(
     flip = (quat * previous[-1].quaternions).sum(axis=1) < 0 if previous else quat[:, 0] < 0
     quat[flip] *= -1.0
     q = quantise(quat, encoding.quaternion_bits - coarse, "Snapshot.bodies.quaternions")
-    candidates = range(DELTA1, min(len(previous), MAX_MODE) + 1) if previous else (KEY,)
-    residual, mode, cost = np.zeros(0, np.int64), KEY, -1
-    for candidate in candidates:
-        pred_p, pred_q = _prediction(previous, candidate, nb)
-        if candidate == KEY:
-            pred_p[1:] = p[0]
-        r = np.concatenate([(p - pred_p).ravel(), (q - pred_q).ravel()])
-        if int(np.abs(r).max()) >= 1 << 25:  # a wild extrapolation: beyond Rice's range
-            continue
-        total = int(np.abs(r).sum())
-        if cost < 0 or total < cost:
-            residual, mode, cost = r, candidate, total
+    frame = Frame(p, q, coarse)
+    mode, residual = KEY, None
+    if previous:  # every delta mode the history allows, at once: (k, 7 nb) residuals
+        k = min(len(previous), MAX_MODE)
+        history = np.stack([f.values for f in previous[::-1][:k]])  # newest first
+        candidates = frame.values - _WEIGHTS[:k, :k] @ history
+        size = np.abs(candidates)
+        cost = np.where(size.max(axis=1) < _WILD, size.sum(axis=1), -1)
+        if (cost >= 0).any():  # the cheapest, the lowest mode on a tie
+            best = int(np.argmin(np.where(cost >= 0, cost, np.iinfo(np.int64).max)))
+            mode, residual = best + 1, candidates[best]
+    if residual is None:  # no history, or every extrapolation wild: a key frame
+        residual = frame.values.copy()
+        residual[3 : 3 * nb] -= np.tile(p[0], nb - 1)
     payload = masked.encode(rice.zigzag(residual), _groups(nb), _units(nb), 2 * nb)
-    return mode, payload, Frame(p, q, coarse)
+    return mode, payload, frame
 
 
 def decode_avatar(
@@ -227,14 +242,11 @@ def decode_avatar(
             ErrorCode.MALFORMED, f"Snapshot.bodies: mode {mode} delta without a previous frame"
         )
     coded = masked.decode(payload, _groups(nb), _units(nb), 2 * nb, "Snapshot.bodies")
-    residual = rice.unzigzag(coded)
-    pred_p, pred_q = _prediction(previous, mode, nb)
-    dp = residual[: 3 * nb].reshape(nb, 3)
-    dq = residual[3 * nb :].reshape(nb, 4)
-    p = pred_p + dp
+    values = _prediction(previous, mode, nb) + rice.unzigzag(coded)
+    p = values[: 3 * nb].reshape(nb, 3)
     if mode == KEY:
         p[1:] += p[0]
-    q = pred_q + dq
+    q = values[3 * nb :].reshape(nb, 4)
     if int(np.abs(p).max()) >= MAX_FIXED:
         raise ProtocolError(ErrorCode.OUT_OF_RANGE, "Snapshot.bodies: position out of range")
     if int(np.abs(q).max()) > 2 << (encoding.quaternion_bits - coarse):
