@@ -38,6 +38,7 @@ def test_every_subcommand_is_registered() -> None:
         "browser",
         "avatars",
         "client",
+        "codec",
     }
 
 

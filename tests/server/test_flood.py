@@ -27,6 +27,7 @@ import pytest
 from pliant.client.replay import ReplayBot, UpstreamStream, record_stream
 from pliant.server.app import BackgroundServer
 from pliant.server.config import ServerConfig
+from pliant.server.session import HANG_UP_S
 from pliant.shared.protocol import Limits
 
 ROOM = "lobby"
@@ -184,8 +185,18 @@ def test_a_flood_of_valid_frames_is_cut_by_the_limit_and_hurts_nobody_else(
     # starved too, falls behind its snapshots and is cut for that (MAX_QUEUED_FRAMES).
     assert seen["welcome"], seen
     assert seen["errors"] and set(seen["errors"]) == {"rate_limited"}, seen  # type: ignore[arg-type]
-    reason = str(seen["bye"])
-    assert reason.startswith(("rate_limited", "the client does not keep up")), seen
+    if seen["bye"] is None:
+        # the server hung up HANG_UP_S after its Bye with the flood unread, and the reset
+        # made the flooder's kernel drop the Bye: its sync client's reader cannot run while
+        # its sender is blocked on the full socket (websockets.sync holds one lock for
+        # both). Without permessage-deflate it floods fast enough for that every run. It
+        # was still cut by the flood rule: within flood_grace_s and the hang-up of it.
+        # (1008 where its client read the close frame but not, in time, the Bye before it)
+        assert seen["close_code"] in (1008, 1006), json.dumps(seen)
+        assert float(seen["flood_s"]) <= limits.flood_grace_s + HANG_UP_S + 2.0, json.dumps(seen)  # type: ignore[arg-type]
+    else:
+        reason = str(seen["bye"])
+        assert reason.startswith(("rate_limited", "the client does not keep up")), seen
     # 1008, or 1006 where the flooder, starved, had not read the close frame when the
     # server hung up (1 s after it, with the flood unread: a reset; docs/protocol.md)
     assert seen["close_code"] in (1008, 1006), seen
