@@ -100,21 +100,20 @@ class Link:
         which keeps its own stream continuous; ServerGone once the connection is closed."""
         if self.conn.state is not State.OPEN or self.closed.is_set():
             raise ServerGone(f"the connection to {self.url} is closed: {self.conn.close_reason}")
+        await self._write(frame)
+
+    async def _flush(self) -> None:
+        for frame in self.conn.data_to_send():
+            await self._write(frame)
+
+    async def _write(self, frame: bytes) -> None:
+        """One frame on the socket, counted; ServerGone if the server has closed it."""
         self.bytes_out += len(frame)
         try:
             await self.ws.send(frame)
         except websockets.ConnectionClosed:
             self.closed.set()
             raise ServerGone("the server closed the connection") from None
-
-    async def _flush(self) -> None:
-        for frame in self.conn.data_to_send():
-            self.bytes_out += len(frame)
-            try:
-                await self.ws.send(frame)
-            except websockets.ConnectionClosed:
-                self.closed.set()
-                raise ServerGone("the server closed the connection") from None
 
     async def _read(self) -> None:
         started = self.slice_clock()

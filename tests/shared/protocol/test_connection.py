@@ -370,18 +370,23 @@ def test_application_rejections_and_text_frames_count_like_bad_frames() -> None:
     assert conn.error_count == 2 and conn.state is State.OPEN
 
 
-def test_a_delta_stream_broken_by_dropped_frames_is_told_once_and_resumes_on_a_key_batch() -> None:
-    # A client whose frames bunched up (a stalled loop) loses some to the limits; its next
-    # deltas cannot continue what the server holds. That is not the client's fault: it is
-    # told once, not counted towards too_many_errors, and its next key batch goes on.
+def joined(limits: Limits) -> tuple[Clock, ClientConnection, ServerConnection]:
+    """A client and a server with `limits`, on one clock, past Hello and Welcome."""
     clock = Clock()
-    limits = Limits(frames_per_s=100, frame_burst=5, flood_grace_s=1.0)
     client = ClientConnection(clock=clock)
     server = ServerConnection(clock=clock, limits=limits)
     client.send(hello())
     pump(client, server)
     server.send(welcome())
     pump(server, client)
+    return clock, client, server
+
+
+def test_a_delta_stream_broken_by_dropped_frames_is_told_once_and_resumes_on_a_key_batch() -> None:
+    # A client whose frames bunched up (a stalled loop) loses some to the limits; its next
+    # deltas cannot continue what the server holds. That is not the client's fault: it is
+    # told once, not counted towards too_many_errors, and its next key batch goes on.
+    clock, client, server = joined(Limits(frames_per_s=100, frame_burst=5, flood_grace_s=1.0))
     for first in range(0, 100, 10):  # ten delta-coded batches at once: five are dropped
         client.send(batch(first))
     assert len(pump(client, server)) == 4  # Hello took the fifth token
@@ -410,14 +415,7 @@ def test_a_second_hole_in_one_episode_of_drops_is_mended_by_the_gap_notice_alone
     # A starved client bunches up twice within flood_grace_s: the second drop is part of
     # the same episode, so no second rate_limited is said. The gap notice must then be
     # enough for the client to send a key batch, or every delta after it is refused.
-    clock = Clock()
-    limits = Limits(frames_per_s=100, frame_burst=5, flood_grace_s=1.0)
-    client = ClientConnection(clock=clock)
-    server = ServerConnection(clock=clock, limits=limits)
-    client.send(hello())
-    pump(client, server)
-    server.send(welcome())
-    pump(server, client)
+    clock, client, server = joined(Limits(frames_per_s=100, frame_burst=5, flood_grace_s=1.0))
     step = 0
     for burst in range(2):
         for _ in range(10):  # a bunch at once: some are dropped
