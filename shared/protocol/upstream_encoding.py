@@ -174,6 +174,25 @@ def _side_by_side(arrays: list[_A]) -> _A:
     return arrays[0] if len(arrays) == 1 else np.concatenate(arrays, axis=1)
 
 
+def _histories(
+    previous: list[IntArray | None], order: int, widths: list[int]
+) -> list[IntArray] | None:
+    """Each array's history rows (`_history`), or None where their row counts differ (the
+    arrays are then coded one by one: side by side needs one history length)."""
+    prevs = [_history(p, order, k) for p, k in zip(previous, widths, strict=True)]
+    return prevs if all(p.shape[0] == prevs[0].shape[0] for p in prevs) else None
+
+
+def _columns(widths: list[int], tails: IntArray) -> list[tuple[int, slice, IntArray]]:
+    """(width, its columns, its tail rows) of each array side by side in `tails`' columns."""
+    out = []
+    c = 0
+    for k in widths:
+        out.append((k, slice(c, c + k), tails[:, c : c + k]))
+        c += k
+    return out
+
+
 def pack_arrays(
     xs: list[Array],
     bits: list[int],
@@ -185,14 +204,13 @@ def pack_arrays(
     side by side (a batch's arrays cost little more than one): the same blocks."""
     xs = [np.asarray(x, dtype=np.float64) for x in xs]
     widths = [x.shape[1] for x in xs]
-    prevs = [_history(p, order, k) for p, k in zip(previous, widths, strict=True)]
-    h = prevs[0].shape[0]
-    if any(p.shape[0] != h for p in prevs) or any(x.shape[0] != xs[0].shape[0] for x in xs):
+    prevs = _histories(previous, order, widths)
+    if prevs is None or any(x.shape[0] != xs[0].shape[0] for x in xs):
         return [
             pack_arrays([x], [b], order, [f], [p])[0]
             for x, b, f, p in zip(xs, bits, fields, previous, strict=True)
         ]
-    n = xs[0].shape[0]
+    n, h = xs[0].shape[0], prevs[0].shape[0]
     scaled = _side_by_side(xs) * _scales(tuple(widths), tuple(bits), False)
     scaled += 0.5
     np.floor(scaled, out=scaled)
@@ -202,14 +220,10 @@ def pack_arrays(
     q: IntArray = scaled.astype(np.int64)
     seq = np.concatenate([_side_by_side(prevs), q]) if h else q
     z = rice.zigzag(_residuals(seq, order)[h:])
-    out = []
-    c = 0
-    for k in widths:
-        groups = _groups(n, k, order, h)
-        values = z[:, c : c + k].ravel()
-        out.append((masked.encode(values, groups, masked.columns(n, k), k), seq[-2:, c : c + k]))
-        c += k
-    return out
+    return [
+        (masked.encode(z[:, cols].ravel(), _groups(n, k, order, h), masked.columns(n, k), k), tail)
+        for k, cols, tail in _columns(widths, seq[-2:])
+    ]
 
 
 def unpack_arrays(
@@ -223,13 +237,13 @@ def unpack_arrays(
 ) -> list[tuple[Array, IntArray]]:
     """`unpack` of several blocks of n rows each, the arithmetic after the Rice blocks done
     once on all of them side by side. The values come back as views of one array."""
-    prevs = [_history(p, order, k) for p, k in zip(previous, widths, strict=True)]
-    h = prevs[0].shape[0]
-    if any(p.shape[0] != h for p in prevs):
+    prevs = _histories(previous, order, widths)
+    if prevs is None:
         return [
             unpack_arrays([d], n, [k], [b], order, [f], [p])[0]
             for d, k, b, f, p in zip(blocks, widths, bits, fields, previous, strict=True)
         ]
+    h = prevs[0].shape[0]
     coded = [
         values.reshape(n, k)
         for values, k in zip(
@@ -249,20 +263,13 @@ def unpack_arrays(
     seq = _integrate(r, order)
     new = seq[h:]
     if new.size and max(-int(new.min()), int(new.max())) >= MAX_FIXED:
-        c = 0
-        for k, field in zip(widths, fields, strict=True):
-            if int(np.abs(new[:, c : c + k]).max(initial=0)) >= MAX_FIXED:
+        for (_, cols, _), field in zip(_columns(widths, seq[-2:]), fields, strict=True):
+            if int(np.abs(new[:, cols]).max(initial=0)) >= MAX_FIXED:
                 raise ProtocolError(
                     ErrorCode.OUT_OF_RANGE, f"{field}: value outside the fixed-point range"
                 )
-            c += k
     values = new * _scales(tuple(widths), tuple(bits), True)
-    out = []
-    c = 0
-    for k in widths:
-        out.append((values[:, c : c + k], seq[-2:, c : c + k]))
-        c += k
-    return out
+    return [(values[:, cols], tail) for _, cols, tail in _columns(widths, seq[-2:])]
 
 
 class UpstreamHistory:
