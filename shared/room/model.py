@@ -156,6 +156,8 @@ class SolverSettings:
             ms. But under the `discrete` integrator PGS lets a servo-driven arm
             through a fixed post (75 mm, at 100 or 1000 iterations; Newton 0 mm:
             tests/server/test_simulation.py's post), so it is not an option.
+            CG costs more than Newton: it ran into the 100-iteration cap
+            (crowd 32: 9.5 against 4.4 ms a step, pairs 32 4.6 against 2.3).
         warmstart: start the solver from the last step's accelerations (MuJoCo's
             default; kept). Off, Newton starts from the unconstrained ones: in a
             touching room of sweeping arms that took fewer iterations (crowd 32:
