@@ -7,8 +7,9 @@ other foot, planted too in the performer's motion, can hover up to 30 mm
 - **Stance** (`stance`): a foot whose sole (after the root shift) is below
   `STANCE_HEIGHT` and whose centre moves slower than `STANCE_SPEED`
   horizontally is planted, as `pliant bench motion` counts it, a little wider;
-  so is a foot in the frames next to a stance (it lands a frame early and lifts
-  off a frame late) and between two stances less than `STANCE_GAP` apart.
+  so is a foot within `STANCE_NEAR` of a stance (a frame at least: it lands a
+  little early and lifts off a little late) and between two stances less than
+  `STANCE_GAP` apart.
 - **Drop** (`ramped_drops`): a planted foot is to come down by its sole
   height; around a stance the drop ramps at `RAMP_SPEED` at most, before the
   stance (a landing foot is brought down a little early) and after it (a foot
@@ -20,9 +21,27 @@ other foot, planted too in the performer's motion, can hover up to 30 mm
   orientation as far as `ROTATION_WEIGHT` lets it) move the foot down by its
   drop. Per input frame, not per tick: a full leg solve at every tick was
   tried and tripled the client's time.
+- **Smooth corrections** (`smoothing_weights`, used by `sampling.TargetStream`):
+  what the legs changed (the planted frame minus the frame as fit to the floor) is
+  averaged over the frames within a few `SMOOTHING` and follows a C2 B-spline
+  between them, while the performer's own motion keeps its Catmull-Rom spline
+  through the frames. The changes are not smooth per frame: a straight leg needs
+  0.15 rad of knee for the 9 mm that a hovering foot comes down (the walk's left
+  landing: knee corrections 0, 0.04, 0.04, 0.15, 0 rad on consecutive frames), and
+  a foot's drop stops ramping in one frame where it reaches the floor. Through
+  Catmull-Rom that put up to 400 rad/s^2 into the landing knee's target (90 without
+  planting); the x1000 tracking servos lag each joint by its own acceleration over
+  its own gain, the lags do not cancel at the foot, and the planted foot rang about
+  its target by up to 1.6 mm at the frame rate, in the air (1 mm above the floor,
+  no contact in the tracking or the main simulation): the walk's planted main foot
+  slid 65 mm/s against its target's 31, the CMU clip's 134 against 98 (`pliant
+  bench motion`). Smoothed, the soles of planted targets stand up to 4.6 mm above
+  the floor where the legs' change was a one-frame spike (about 2 mm before).
 """
 
 from __future__ import annotations
+
+import math
 
 import mujoco
 import numpy as np
@@ -37,6 +56,8 @@ STANCE_HEIGHT = 0.035  # [m] a sole below this (after the root shift) may be pla
 STANCE_SPEED = 0.3  # [m/s] ... if its foot moves slower than this horizontally
 RAMP_SPEED = 0.5  # [m/s] fastest change of a foot's drop around a stance
 STANCE_GAP = 0.1  # [s] a foot off its stance for less than this stays planted
+STANCE_NEAR = 0.03  # [s] a foot this close to a stance is brought down (a frame at least)
+SMOOTHING = 0.01  # [s] Gaussian width over the frames of the legs' corrections
 DAMPING = 1e-4  # [m^2] of the damped least-squares steps
 ROTATION_WEIGHT = 0.2  # [m/rad] 1 rad of foot rotation costs as much as 0.2 m of slide
 ITERATIONS = 4  # steps per leg and input frame, at most
@@ -49,6 +70,17 @@ def stance(soles: Array, speeds: Array) -> npt.NDArray[np.bool_]:
     (..., 2) [m/s] of the feet -> (..., 2) bool."""
     out: npt.NDArray[np.bool_] = (soles < STANCE_HEIGHT) & (speeds < STANCE_SPEED)
     return out
+
+
+def smoothing_weights(period: float, width: float = SMOOTHING) -> Array:
+    """(2 n + 1,) Gaussian weights of the frames k - n .. k + n (summing to 1) of a
+    width [s] at a frame period [s]; n covers three widths, one frame at least."""
+    if not (math.isfinite(period) and period > 0 and math.isfinite(width) and width > 0):
+        raise ValueError(f"period = {period!r} and width = {width!r} must be positive [s]")
+    n = max(1, math.ceil(3.0 * width / period))
+    x = period * np.arange(-n, n + 1, dtype=np.float64) / width
+    w: Array = np.exp(-0.5 * x * x)
+    return w / w.sum()
 
 
 def ramped_drops(goal: Array, times: Array, t: float, sole: Array) -> Array:

@@ -234,6 +234,17 @@ def catmull_rom_weights(u: float) -> Array:
     return 0.5 * np.array([-u3 + 2 * u2 - u, 3 * u3 - 5 * u2 + 2, -3 * u3 + 4 * u2 + u, u3 - u2])
 
 
+def bspline_weights(u: float) -> Array:
+    """Weights of the four control points of a uniform cubic B-spline segment at u in [0, 1].
+
+    Unlike Catmull-Rom it does not pass through its control points (at a point it gives
+    (p[k-1] + 4 p[k] + p[k+1]) / 6), but it is twice continuously differentiable: its
+    acceleration never jumps at a control point."""
+    u2, u3 = u * u, u * u * u
+    v = 1.0 - u
+    return np.array([v * v * v, 3 * u3 - 6 * u2 + 4, -3 * u3 + 3 * u2 + 3 * u + 1, u3]) / 6.0
+
+
 def compose_world(pose: Pose) -> dict[str, Array]:
     """World orientation of every bone for this pose (absent bones count as identity)."""
     world: dict[str, Array] = {}

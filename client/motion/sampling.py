@@ -13,11 +13,19 @@ from pliant.client.motion.plant import (
     RAMP_SPEED,
     STANCE_GAP,
     STANCE_HEIGHT,
+    STANCE_NEAR,
     LegPlanter,
     ramped_drops,
+    smoothing_weights,
     stance,
 )
-from pliant.client.motion.pose import FramedSource, MotionSource, Pose, catmull_rom_weights
+from pliant.client.motion.pose import (
+    FramedSource,
+    MotionSource,
+    Pose,
+    bspline_weights,
+    catmull_rom_weights,
+)
 from pliant.client.motion.qpos_pose import pose_angles
 from pliant.client.motion.soles import FloorFit
 from pliant.shared.avatar import AvatarModel
@@ -78,13 +86,18 @@ class TargetStream:
     `FramedSource` (a clip, a BVH, a three-point track; 60 to 120 Hz against
     a 500 Hz step) is converted, fit to the floor and planted at its own
     frames only, and the steps in between are a Catmull-Rom spline through
-    those frames (unclamped): at a frame time the target is exactly that of
-    converting the frame, and velocities stay continuous across frames.
-    Between frames a planted sole may dip about a millimetre below the floor
-    or rise above it (the spline is in joint space); the feet's contacts
-    engage only 1 mm inside a surface (`FOOT_MARGIN`), so such a dip does not
-    touch it. The drops of the feet ramp around a stance, over the frames
-    within `RAMP_SPEED` reach. Any other source (live VMC) is sampled at every
+    those frames as fit to the floor (unclamped) plus a C2 cubic B-spline
+    through what planting changed in the legs, averaged over the frames
+    (`plant.smoothing_weights`): without planting, at a frame time the target
+    is exactly that of converting the frame, and velocities stay continuous
+    across frames; the legs' changes are smoothed because they are not smooth
+    per frame (see `plant`: through Catmull-Rom they made the planted feet of
+    the tracking simulation ring about their targets). Between frames a
+    planted sole may dip about a millimetre below the floor or rise above it
+    (the spline is in joint space); the feet's contacts engage only 1 mm
+    inside a surface (`FOOT_MARGIN`), so such a dip does not touch it, and a
+    deeper one lifts the root (`_kept_above`). The drops of the feet ramp
+    around a stance, over the frames within `RAMP_SPEED` reach. Any other source (live VMC) is sampled at every
     step, and a pose it returns again (the same object: the input has not
     changed) is not converted again; its stance comes from the pose before
     it, its drops ramp causally. `per_step=True` samples a framed source at
@@ -114,20 +127,28 @@ class TargetStream:
         )
         self._reach = 0  # frames on each side whose stance reaches a frame's drops
         self._gap = 0  # frames: stances closer than this are one
+        self._near = 1  # frames: a foot this close to a stance comes down
+        self._smoothing = np.ones(1)  # (2 n + 1,) weights of the legs' changes, frames k-n..k+n
         if self.framed is not None:
             p = self.framed.frame_period
             if not (math.isfinite(p) and p > 0):
                 raise ValueError(f"frame period = {p!r} must be positive [s]")
-            self._reach = math.ceil(STANCE_HEIGHT / RAMP_SPEED / p) if plant else 0
-            self._gap = max(2, math.ceil(STANCE_GAP / p)) if plant else 0
-        kept = max(_FRAMES_KEPT, 2 * (self._reach + self._gap) + 10)
+            if plant:
+                self._near = max(1, round(STANCE_NEAR / p))
+                self._reach = math.ceil(STANCE_HEIGHT / RAMP_SPEED / p) + self._near
+                self._gap = max(2, math.ceil(STANCE_GAP / p))
+                self._smoothing = smoothing_weights(p)
+        n = len(self._smoothing) // 2
+        kept = max(_FRAMES_KEPT, 2 * (self._reach + self._gap + self._near + n) + 12)
         self._frames = _Cache(kept)  # input frame -> unclamped q (nv,)
         self._fitted = _Cache(kept)  # input frame -> _Fitted
         self._stances = _Cache(kept)  # input frame -> (2,) planted feet
         self._goals = _Cache(kept)  # input frame -> (2,) drop wanted [m]
         self._planted = _Cache(kept)  # input frame -> unclamped q (nv,), feet planted
+        self._changes = _Cache(kept)  # input frame -> (nv,) the legs' change, smoothed
         self._last: tuple[Pose, Array] | None = None  # the last pose converted, its q
-        self._segment: tuple[int, Array] | None = None  # frame k, then q of k-1..k+2 (4, nv)
+        # frame k, then the frames k-1..k+2 fit to the floor (4, nv) and the legs' changes
+        self._segment: tuple[int, Array, Array] | None = None
         # the last live pose: its time [s], fitted frame, drops [m] and final q
         self._live: tuple[float, _Fitted, Array, Array] | None = None
         # t, then q(t) clamped, q(t+h) unclamped and clamped
@@ -204,6 +225,15 @@ class TargetStream:
                 near = self._frames.get(k - 1)
                 if near is None:
                     near = self._frames.get(k + 1)
+                if near is None and self._frames:
+                    # continue from the nearest frame converted, through the frames
+                    # between: a frame converted on its own may start on another Euler
+                    # branch (a looping clip's frames before 0 are its last ones)
+                    j = min(self._frames, key=lambda i: abs(i - k))
+                    s = 1 if k > j else -1
+                    for i in range(j + s, k, s):
+                        self._frame(i)
+                    near = self._frames.get(k - s)
                 q = self._convert(self.framed.frame_pose(k), near)
             self._frames.put(k, q)
         return q
@@ -229,18 +259,20 @@ class TargetStream:
         return g
 
     def _goal(self, k: int) -> Array:
-        """(2,) the drop frame k wants [m]: a foot planted at k or at a frame next to it
-        (landing or lifting off: it reaches the floor a frame early, leaves it a frame
-        late), or between two stances less than `STANCE_GAP` apart (a foot hovering
-        about `STANCE_HEIGHT` would otherwise bob up and down), comes down to the floor,
-        another not at all."""
+        """(2,) the drop frame k wants [m]: a foot planted at k or within `STANCE_NEAR`
+        of it (a frame at least: landing or lifting off, it reaches the floor a little
+        early, leaves it a little late, so that the smoothing of the legs' changes
+        does not leave it above the floor), or between two stances less than
+        `STANCE_GAP` apart (a foot hovering about `STANCE_HEIGHT` would otherwise bob
+        up and down), comes down to the floor, another not at all."""
         g = self._goals.get(k)
         if g is None:
-            near = self._stance(k - 1) | self._stance(k) | self._stance(k + 1)
+            m = self._near
+            near = np.any([self._stance(k + j) for j in range(-m, m + 1)], axis=0)
             g = self._gap
             if g > 0 and not near.all():  # a lift shorter than STANCE_GAP is no lift
-                before = np.any([self._stance(k - j) for j in range(2, g + 1)], axis=0)
-                after = np.any([self._stance(k + j) for j in range(2, g + 1)], axis=0)
+                before = np.any([self._stance(k - j) for j in range(m + 1, g + 1)], axis=0)
+                after = np.any([self._stance(k + j) for j in range(m + 1, g + 1)], axis=0)
                 near = near | (before & after)
             g = np.where(near, np.maximum(self._fit_frame(k).soles - CLEARANCE, 0.0), 0.0)
             self._goals.put(k, g)
@@ -265,9 +297,24 @@ class TargetStream:
             self._planted.put(k, q)
         return q
 
+    def _change(self, k: int) -> Array:
+        """(nv,) what planting changes in frame k's legs, averaged over the frames around
+        it (`plant.smoothing_weights`; cached)."""
+        c = self._changes.get(k)
+        if c is None:
+            w = self._smoothing
+            n = len(w) // 2
+            c = np.zeros(self.avatar.nv)
+            if self.planter is not None:
+                for j, wj in enumerate(w, start=k - n):
+                    c += wj * (self._planted_frame(j) - self._fit_frame(j).q)
+            self._changes.put(k, c)
+        return c
+
     def _spline(self, t: float) -> Array:
-        """Unclamped q (nv,) at stream time t [s] from the four planted input frames around it
-        (a new array)."""
+        """Unclamped q (nv,) at stream time t [s]: a Catmull-Rom spline through the four
+        input frames around it as fit to the floor, plus a cubic B-spline through the
+        legs' smoothed changes at those frames (a new array)."""
         assert self.framed is not None
         x = (self.t0 + t) / self.framed.frame_period
         k = math.floor(x)
@@ -275,14 +322,17 @@ class TargetStream:
             k += 1
         u = x - k
         if u < _ON_FRAME:
-            return self._planted_frame(k).copy()
+            u = 0.0
         seg = self._segment
         if seg is None or seg[0] != k:
-            qk = self._planted_frame(k)  # converted first: its neighbours continue from it
-            q1, q2 = self._planted_frame(k + 1), self._planted_frame(k + 2)
-            q0 = self._planted_frame(k - 1)
-            seg = self._segment = (k, np.stack([q0, qk, q1, q2]))  # (4, nv)
+            self._planted_frame(k)  # converted first: its neighbours continue from it
+            ks = (k - 1, k, k + 1, k + 2)
+            fitted = np.stack([self._fit_frame(j).q for j in ks])  # (4, nv)
+            changes = np.stack([self._change(j) for j in ks])  # (4, nv)
+            seg = self._segment = (k, fitted, changes)
         out: Array = catmull_rom_weights(u) @ seg[1]
+        if self.planter is not None:
+            out += bspline_weights(u) @ seg[2]
         return self._kept_above(out)
 
     def _kept_above(self, q: Array) -> Array:

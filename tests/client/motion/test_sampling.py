@@ -133,8 +133,15 @@ def test_a_live_pose_that_did_not_change_is_converted_once(
     for k in range(30):
         q, _ = stream.at_step(k)
     assert live.reads >= 30 and len(calls) == 3
-    third = TargetStream(clip, avatar, TIMESTEP).at(2 * clip.frame_time)[0]
-    np.testing.assert_allclose(q, third, rtol=0, atol=1e-12)  # the live pose's own targets
+    framed = TargetStream(clip, avatar, TIMESTEP)
+    third = framed.at(2 * clip.frame_time)[0]
+    assert framed.planter is not None
+    legs = np.concatenate(framed.planter.legs)
+    rest = np.setdiff1d(np.arange(avatar.nv), legs)
+    np.testing.assert_allclose(q[rest], third[rest], rtol=0, atol=1e-12)  # the pose's own
+    # the planted legs: the framed path averages what planting changes over the frames
+    # around (`plant.smoothing_weights`), the live one plants each pose as it comes
+    np.testing.assert_allclose(q[legs], third[legs], rtol=0, atol=0.01)
 
 
 def test_a_faster_framed_source_has_the_same_frames_closer_together(avatar: AvatarModel) -> None:
