@@ -80,7 +80,8 @@ def smoothing_weights(period: float, width: float = SMOOTHING) -> Array:
     n = max(1, math.ceil(3.0 * width / period))
     x = period * np.arange(-n, n + 1, dtype=np.float64) / width
     w: Array = np.exp(-0.5 * x * x)
-    return w / w.sum()
+    out: Array = w / w.sum()
+    return out
 
 
 def ramped_drops(goal: Array, times: Array, t: float, sole: Array) -> Array:

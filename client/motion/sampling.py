@@ -97,13 +97,13 @@ class TargetStream:
     (the spline is in joint space); the feet's contacts engage only 1 mm
     inside a surface (`FOOT_MARGIN`), so such a dip does not touch it, and a
     deeper one lifts the root (`_kept_above`). The drops of the feet ramp
-    around a stance, over the frames within `RAMP_SPEED` reach. Any other source (live VMC) is sampled at every
-    step, and a pose it returns again (the same object: the input has not
-    changed) is not converted again; its stance comes from the pose before
-    it, its drops ramp causally. `per_step=True` samples a framed source at
-    every step too (the reference the framed path is tested against, with
-    `plant=False`). A framed source with `frame_qpos(k)` (joint coordinates of frame k,
-    as three-point's IK solves them) is read through it: no Euler round trip.
+    around a stance, over the frames within `RAMP_SPEED` reach. Any other source
+    (live VMC) is sampled at every step, and a pose it returns again (the same
+    object: the input has not changed) is not converted again; its stance comes from
+    the pose before it, its drops ramp causally. `per_step=True` samples a framed
+    source at every step too (the reference the framed path is tested against, with
+    `plant=False`). A framed source with `frame_qpos(k)` (joint coordinates of frame
+    k, as three-point's IK solves them) is read through it: no Euler round trip.
     """
 
     def __init__(

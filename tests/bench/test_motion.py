@@ -52,15 +52,11 @@ def test_pliant_follows_its_tracking_simulation_with_the_floor_over_a_bundled_cl
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 14: a landing foot rings about its target (+-1.5 mm, ~30 ms period) "
-    "under the tracking servo and the floor's friction; the walk slips 65 mm/s against "
-    "its input's 31 (2026-12-25); met only while the target's slip was read off the "
-    "wire's rounding (104 mm/s)",
-)
 def test_a_planted_foot_slips_no_more_than_its_input_over_a_bundled_clip(
     walk: tuple[dict[str, Any], MainSimulation],
 ) -> None:
+    """The walk's planted main foot slid 65 mm/s against its input's 31 while the legs'
+    planting changes went through a spline that passes through every frame (a landing
+    foot rang about its target, `client/motion/plant.py`); smoothed, 41 against 30."""
     metrics, _ = walk
     assert metrics["slip_mm_s"] <= metrics["target_slip_mm_s"] + 20.0

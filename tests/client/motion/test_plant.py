@@ -5,12 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from pliant.client.driver import MethodDriver
 from pliant.client.motion.library import builtin_clip
 from pliant.client.motion.plant import LegPlanter, ramped_drops, stance
 from pliant.client.motion.pose import Clip
 from pliant.client.motion.sampling import CLEARANCE, TargetStream
 from pliant.client.motion.soles import FloorFit
 from pliant.shared.avatar import TIMESTEP, AvatarModel
+from pliant.shared.config import Method
 from pliant.shared.rotations import IDENTITY
 
 # what `pliant bench motion` calls planted: sole below 30 mm, foot slower than 0.25 m/s
@@ -109,3 +111,60 @@ def test_a_fast_landing_never_dips_into_the_floor_between_frames(avatar: AvatarM
     soles, _ = _soles(avatar, qs)
     assert (soles < 0.002).mean() > 0.2  # the run's feet do meet the floor
     assert lowest.min() > -1e-6  # [m] and no collider of a target ever goes into it
+
+
+def _leg_accelerations(avatar: AvatarModel, clip: Clip, plant: bool) -> np.ndarray:
+    """(n - 2, k) second differences [rad/s^2] of the legs' hinge targets over a clip."""
+    stream = TargetStream(clip, avatar, TIMESTEP, plant=plant)
+    n = round(clip.duration / TIMESTEP)
+    qs = np.array([stream.at_step(k)[0] for k in range(n)])
+    legs = [
+        i
+        for i, d in enumerate(avatar.dofs)
+        if d.kind == "hinge" and d.bone.endswith(("UpperLeg", "LowerLeg", "Foot"))
+    ]
+    out: np.ndarray = np.diff(qs[:, legs], 2, axis=0) / TIMESTEP**2
+    return out
+
+
+@pytest.mark.parametrize("name", ["walk", "dance"])
+def test_planting_adds_little_acceleration_to_the_legs(avatar: AvatarModel, name: str) -> None:
+    """What planting changes per frame is not smooth (a straight leg needs 0.15 rad of
+    knee for a hovering foot's 9 mm); through a spline that passes through every frame
+    it doubled the walk's leg accelerations (RMS 80 rad/s^2 against the performer's 40,
+    up to 880 at a landing knee), and the tracking servos' lags made the planted feet
+    ring (below). Smoothed over the frames, it adds a fifth at most."""
+    clip = builtin_clip(name, avatar.description.skeleton, loop=False)
+    planted = _leg_accelerations(avatar, clip, plant=True)
+    flat = _leg_accelerations(avatar, clip, plant=False)
+    assert np.sqrt(np.mean(planted**2)) < 1.3 * np.sqrt(np.mean(flat**2))
+
+
+def test_a_planted_foot_of_the_tracking_simulation_does_not_ring(avatar: AvatarModel) -> None:
+    """The client's own loop over the walk (`MethodDriver`: the wire's rounding, PLIANT's
+    x1000 tracking simulation on the floor): a planted foot slides no more than its target
+    (the targets before the rounding) does, plus `pliant bench motion`'s allowance of
+    20 mm/s. It rang about its target by up to 1.6 mm at the frame rate, in the air: 66
+    mm/s against the target's 31."""
+    clip = builtin_clip("walk", avatar.description.skeleton, loop=False)
+    driver = MethodDriver(avatar, Method.PLIANT, clip, TIMESTEP)
+    stream = TargetStream(clip, avatar, TIMESTEP)
+    n = round(clip.duration / TIMESTEP)
+    targets, tracked = [], []
+    for k in range(n):
+        driver.next()
+        q = driver.tracking_qpos
+        assert q is not None
+        tracked.append(q)
+        targets.append(stream.at_step(k)[0])
+    soles, feet = _soles(avatar, np.array(targets))
+    _, tracked_feet = _soles(avatar, np.array(tracked))
+    speed = np.linalg.norm(np.gradient(feet, TIMESTEP, axis=0), axis=2)  # (n, 2)
+    planted = (soles < BENCH_HEIGHT) & (speed < BENCH_SPEED)
+    assert planted.mean() > 0.3
+
+    def slip(x: np.ndarray) -> float:  # [m/s] mean horizontal speed of the planted feet
+        v = np.linalg.norm(np.gradient(x[:, :, :2], TIMESTEP, axis=0), axis=2)
+        return float(v[planted].mean())
+
+    assert slip(tracked_feet) <= slip(feet) + 0.020
