@@ -132,7 +132,7 @@ def test_planting_adds_little_acceleration_to_the_legs(avatar: AvatarModel, name
     """What planting changes per frame is not smooth (a straight leg needs 0.15 rad of
     knee for a hovering foot's 9 mm); through a spline that passes through every frame
     it doubled the walk's leg accelerations (RMS 80 rad/s^2 against the performer's 40,
-    up to 880 at a landing knee), and the tracking servos' lags made the planted feet
+    at most 880 against 390), and the tracking servos' lags made the planted feet
     ring (below). Smoothed over the frames, it adds a fifth at most."""
     clip = builtin_clip(name, avatar.description.skeleton, loop=False)
     planted = _leg_accelerations(avatar, clip, plant=True)
