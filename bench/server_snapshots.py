@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from pliant.server.hub import Viewer, encode_views
+from pliant.server.hub import Seen, Viewer, encode_views
 from pliant.shared.protocol import (
     AvatarBodies,
     ClientConnection,
@@ -68,7 +68,7 @@ def encode_cost(pos: Array, quat: Array, viewers: int, players: bool) -> dict[st
     (its coarse view); else all are spectators."""
     steps, avatars = pos.shape[:2]
     conns = [open_connection() for _ in range(viewers)]
-    last: list[dict[int, int]] = [{} for _ in range(viewers)]
+    last: list[Seen] = [Seen() for _ in range(viewers)]
     times: list[float] = []
     nbytes = 0
     for i in range(steps):
@@ -82,7 +82,7 @@ def encode_cost(pos: Array, quat: Array, viewers: int, players: bool) -> dict[st
             for v, c in enumerate(conns)
         ]
         t0 = time.perf_counter()
-        last = encode_views(snap, vs)
+        last = encode_views(snap, vs, i)
         t1 = time.perf_counter()
         for c in conns:
             frames = c.data_to_send()

@@ -15,7 +15,8 @@ from pliant.server.reports import FailureLog, ResetReport
 from pliant.server.room import Room
 from pliant.shared.protocol import ServerConnection, Snapshot, broadcast
 from pliant.shared.protocol.snapshot_fields import AvatarCache
-from pliant.shared.protocol.snapshot_interest import view
+from pliant.shared.protocol.snapshot_interest import OTHERS, view
+from pliant.shared.protocol.snapshot_rate import carried
 
 if TYPE_CHECKING:
     from pliant.server.session import Session
@@ -41,54 +42,89 @@ class Hub:
     player_tokens: dict[int, str | None] = field(default_factory=dict)
     resets: ResetReport = field(default_factory=ResetReport)
     failures: FailureLog = field(default_factory=FailureLog)
-    # per connection, how coarsely it was last sent each player (snapshot_interest)
-    views: dict[Session, dict[int, int]] = field(default_factory=dict)
+    # per connection, how coarsely and when it was last sent each player
+    views: dict[Session, Seen] = field(default_factory=dict)
+    sequence: int = 0  # snapshots of the room sent so far (snapshot_rate's turns)
+
+
+@dataclass
+class Seen:
+    """What one connection was sent of each player: how coarsely (`coarse`, for the
+    bands' hysteresis) and the room's snapshot sequence that last carried it
+    (`carried_at`, for snapshot_rate's turns)."""
+
+    coarse: dict[int, int] = field(default_factory=dict)
+    carried_at: dict[int, int] = field(default_factory=dict)
 
 
 @dataclass
 class Viewer:
     """One connection to send a snapshot to: whose eyes (`player_id`; None for a
-    spectator), whether it gets its first snapshot (`fresh`: full), and how coarsely it
-    was last sent each player (`last`, for the bands' hysteresis); a player's `echo`, the
-    client step last played into its own avatar (Snapshot.echo)."""
+    spectator), whether it gets its first snapshot (`fresh`: full), what it was sent of
+    each player so far (`seen`); a player's `echo`, the client step last played into its
+    own avatar (Snapshot.echo)."""
 
     conn: ServerConnection
     player_id: int | None
     fresh: bool
-    last: dict[int, int] = field(default_factory=dict)
+    seen: Seen = field(default_factory=Seen)
     echo: int | None = None  # the client step last played into its own avatar
 
 
-def encode_views(snap: Snapshot, viewers: list[Viewer]) -> list[dict[int, int]]:
-    """Queue `snap` on every viewer's connection, each avatar as coarse as its distance
-    from the viewer's own root allows (`snapshot_interest.view`; a spectator: all at full
-    steps). Viewers that see the snapshot alike share one encoding (`broadcast`), and an
-    avatar coded alike for two streams is coded once (the shared AvatarCache).
-    -> per viewer, how coarsely it was sent each player. Raises what an encoding raised,
-    after the other groups went out."""
+def encode_views(snap: Snapshot, viewers: list[Viewer], sequence: int = 0) -> list[Seen]:
+    """Queue `snap`, the room's snapshot number `sequence`, on every viewer's connection:
+    the avatars whose turn it is for that viewer (`snapshot_rate.carried`: its own
+    always, the others every other snapshot; a `fresh` viewer all), each as coarse as its
+    distance from the viewer's own root allows (`snapshot_interest.view`), and every
+    avatar but the viewer's own at least `OTHERS` coarse (a spectator: all). Viewers that see the snapshot alike share one encoding
+    (`broadcast`), and an avatar coded alike for two streams is coded once (the shared
+    AvatarCache). -> per viewer, what it has been sent of each player. Raises what an
+    encoding raised, after the other groups went out."""
     roots = np.array([b.positions[0] for b in snap.bodies]).reshape(-1, 3)  # (A, 3)
     index = {int(b.player_id): i for i, b in enumerate(snap.bodies)}
     ids = [int(b.player_id) for b in snap.bodies]
-    groups: dict[tuple[bool, tuple[int, ...], int | None], list[ServerConnection]] = {}
-    views: list[dict[int, int]] = []
+    Key = tuple[bool, tuple[bool, ...], tuple[int, ...], int | None]
+    groups: dict[Key, list[ServerConnection]] = {}
+    seen: list[Seen] = []
     for v in viewers:
         mine = None if v.player_id is None else index.get(v.player_id)
-        coarse = view(
-            None if mine is None else roots[mine], roots, [v.last.get(pid) for pid in ids]
+        full = v.fresh or snap.full
+        sent = (
+            (True,) * len(ids) if full else carried(sequence, ids, v.player_id, v.seen.carried_at)
         )
-        views.append(dict(zip(ids, coarse, strict=True)))
-        groups.setdefault((v.fresh, coarse, v.echo), []).append(v.conn)
+        coarse = view(
+            None if mine is None else roots[mine],
+            roots,
+            [v.seen.coarse.get(pid) for pid in ids],
+            own=mine,
+            least=OTHERS,
+        )
+        seen.append(
+            Seen(
+                {
+                    p: c if s else v.seen.coarse.get(p, c)
+                    for p, c, s in zip(ids, coarse, sent, strict=True)
+                },
+                {
+                    p: sequence if s else v.seen.carried_at[p]
+                    for p, s in zip(ids, sent, strict=True)
+                },
+            )
+        )
+        kept = tuple(c for c, s in zip(coarse, sent, strict=True) if s)
+        groups.setdefault((full, sent, kept, v.echo), []).append(v.conn)
     avatars: AvatarCache = {}
     failed: Exception | None = None
-    for (fresh, coarse, echo), group in groups.items():
-        message = dataclasses.replace(snap, full=fresh or snap.full, coarse=coarse, echo=echo)
+    for (full, sent, coarse, echo), group in groups.items():
+        bodies = [b for b, s in zip(snap.bodies, sent, strict=True) if s]
+        message = dataclasses.replace(snap, bodies=bodies, full=full, coarse=coarse, echo=echo)
         try:
             broadcast(message, group, avatars)
         except Exception as e:  # one kind of frame failed: the others still go out
             failed = e
     if failed is not None:
         raise failed
-    return views
+    return seen
 
 
 def send_snapshot(hub: Hub, snap: Snapshot, echoes: dict[int, int] | None = None) -> None:
@@ -102,7 +138,7 @@ def send_snapshot(hub: Hub, snap: Snapshot, echoes: dict[int, int] | None = None
     echoes = echoes or {}
     viewers: list[Viewer] = []
     sessions: list[Session] = []
-    views: dict[Session, dict[int, int]] = {}
+    views: dict[Session, Seen] = {}
     skipped = 0
     for s in hub.sessions:
         if not s.ready or s.welcome_tick is None or snap.tick <= s.welcome_tick:
@@ -115,14 +151,16 @@ def send_snapshot(hub: Hub, snap: Snapshot, echoes: dict[int, int] | None = None
             continue
         own = None if s.player is None or s.spectator else int(s.player.player_id)
         echo = None if own is None else echoes.get(own)
-        viewers.append(Viewer(s.conn, own, s.snapshots_sent == 0, hub.views.get(s, {}), echo))
+        fresh = s.snapshots_sent == 0
+        viewers.append(Viewer(s.conn, own, fresh, hub.views.get(s, Seen()), echo))
         sessions.append(s)
     try:
-        sent = encode_views(snap, viewers)
+        sent = encode_views(snap, viewers, hub.sequence)
         views.update(zip(sessions, sent, strict=True))
     except Exception:
         hub.failures.failed(hub.room, "encoding a snapshot", time.monotonic())
     hub.views = views
+    hub.sequence += 1
     for s in sessions:
         s.snapshots_sent += 1
     if skipped:

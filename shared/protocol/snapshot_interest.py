@@ -24,6 +24,12 @@ NEAR_M = 2.0
 """[m] avatars nearer than this come with the encoding's full steps."""
 HYSTERESIS = 0.1
 """A band changes once the distance is this fraction past its edge."""
+OTHERS = 1
+"""The least coarseness the server sends any avatar but a player's own (a spectator:
+every avatar): 2x the encoding's steps, 0.98 mm and 1.9 mrad at most at the default
+bits. The others come at 30 Hz (`snapshot_rate`), and a receiver's interpolation between
+their samples is millimetres off (docs/protocol.md 4.3.3), so their finer steps bought
+nothing one could see."""
 
 
 def band(distance: float, near: float = NEAR_M) -> int:
@@ -49,13 +55,19 @@ def view(
     roots: Array,
     previous: Sequence[int | None] | None = None,
     near: float = NEAR_M,
+    *,
+    own: int | None = None,
+    least: int = 0,
 ) -> tuple[int, ...]:
     """Per avatar, its coarseness for a viewer at `eye` (3,) [m]; roots (A, 3) [m] the
     avatars' root bodies; `previous` the last view of the same avatars (None for one not
-    seen before, or for all). No eye
-    (a spectator, whose place the server does not know): full steps for all."""
+    seen before, or for all). No eye (a spectator, whose place the server does not know):
+    the bands' full steps for all. Every avatar but the `own`-th is at least `least`
+    coarse (the server's OTHERS)."""
     if eye is None:
-        return (0,) * len(roots)
-    d: list[float] = np.linalg.norm(roots - eye, axis=1).tolist()  # (A,)
-    prev = previous if previous is not None and len(previous) == len(d) else None
-    return tuple(coarseness(x, None if prev is None else prev[i], near) for i, x in enumerate(d))
+        bands = [0] * len(roots)
+    else:
+        d: list[float] = np.linalg.norm(roots - eye, axis=1).tolist()  # (A,)
+        prev = previous if previous is not None and len(previous) == len(d) else None
+        bands = [coarseness(x, None if prev is None else prev[i], near) for i, x in enumerate(d)]
+    return tuple(c if i == own else max(c, least) for i, c in enumerate(bands))

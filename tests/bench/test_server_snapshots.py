@@ -1,22 +1,21 @@
 """bench/server_snapshots.py: the per-viewer encode it times is the hub's, and its bytes
-are what the viewers get."""
+are what the viewers get: at most 3 kB/s per avatar for 16 lively dancers in view."""
 
 from __future__ import annotations
 
-from pliant.bench.server_snapshots import SKIP, encode_cost
-from pliant.shared.protocol.bandwidth import lively_dancers, measure_snapshots
+from pliant.bench.server_snapshots import encode_cost
+from pliant.shared.protocol.bandwidth import lively_dancers
+
+TARGET_KBPS = 3.0  # issue 13: per avatar at 60 Hz, 16 avatars in view
 
 
-def test_spectators_get_one_streams_bytes_and_players_no_more() -> None:
-    pos, quat = lively_dancers(4, seconds=0.25)
-    spectators = encode_cost(pos, quat, viewers=3, players=False)
-    players = encode_cost(pos, quat, viewers=4, players=True)
-    # a spectator's stream is the one connection of measure_snapshots, less the first SKIP
-    alone = measure_snapshots(pos, quat, rate=60.0)
-    head = measure_snapshots(pos[:SKIP], quat[:SKIP], rate=60.0)
-    seconds = (pos.shape[0] - SKIP) / 60.0
-    expected = (alone.nbytes - head.nbytes) / 4 / seconds / 1e3
-    assert abs(spectators["kBps_per_avatar"] - expected) < 1e-9
-    # the dancers stand metres apart: players get the far ones coarse, never more bytes
-    assert players["kBps_per_avatar"] < spectators["kBps_per_avatar"]
+def test_sixteen_lively_dancers_cost_each_viewer_at_most_3_kBps_per_avatar() -> None:
+    """Bytes are deterministic for fixed states. Every avatar at full steps at 60 Hz
+    cost 4.05 (a spectator) and 3.91 kB/s (a player); the others at 30 Hz and 2x
+    coarser bring both under 3."""
+    pos, quat = lively_dancers(16, seconds=1.0)
+    spectators = encode_cost(pos, quat, viewers=2, players=False)
+    players = encode_cost(pos, quat, viewers=16, players=True)
+    assert spectators["kBps_per_avatar"] <= TARGET_KBPS
+    assert players["kBps_per_avatar"] <= TARGET_KBPS
     assert spectators["encode_us"] > 0 and players["encode_us"] > 0

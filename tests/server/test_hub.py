@@ -1,5 +1,7 @@
-"""The snapshot fan-out (server/hub.py): each player's connection gets the others as coarse
-as their distance allows, a spectator everything at full steps, over real websockets."""
+"""The snapshot fan-out (server/hub.py): each player's connection gets its own avatar in
+every snapshot at full steps and the others every other snapshot, as coarse as their
+distance allows (at least OTHERS), a spectator every avatar every other snapshot at
+OTHERS, over real websockets."""
 
 from __future__ import annotations
 
@@ -26,22 +28,27 @@ def test_far_avatars_come_coarse_to_players_and_full_to_spectators(
     assert r.status_code == 201, r.text
 
     async def seen_by(peer: Any) -> dict[int, int]:
-        """The coarseness of each avatar in the peer's next snapshots once all three show
-        (and their frames decoded against the peer's own history)."""
+        """The coarseness of each avatar in the peer's next snapshots once all three
+        showed (the others come every other snapshot; their frames decoded against the
+        peer's own history)."""
+        seen: dict[int, int] = {}
         for _ in range(200):
             snap = await peer.next(Snapshot)
-            if len(snap.bodies) == 3 and snap.tick > peer.welcome.server_step + 50:
-                return _coarse(snap)
-        raise AssertionError("no snapshot with all three avatars")
+            if snap.tick > peer.welcome.server_step + 50:
+                seen.update(_coarse(snap))
+                if len(seen) == 3:
+                    return seen
+        raise AssertionError("no snapshots with all three avatars")
 
     async def scenario() -> None:
         peers = [await wire.Peer.open(server.ws_url("far")) for _ in range(4)]
         a, b, c = [(await p.join(hello(n))).player_id for p, n in zip(peers, "abc", strict=False)]
         await peers[3].join(Hello("eve", mode="spectator"))
-        # NEAR_M = 2 m: 2 to 4 m twice as coarse, 8 m and beyond 2^3 times
+        # NEAR_M = 2 m: 2 to 4 m twice as coarse, 8 m and beyond 2^3 times; one's own at
+        # full steps, the others at least OTHERS = 1 coarse
         assert await seen_by(peers[0]) == {a: 0, b: 1, c: 3}
         assert await seen_by(peers[2]) == {a: 3, b: 3, c: 0}
-        assert await seen_by(peers[3]) == {a: 0, b: 0, c: 0}  # a spectator: no place known
+        assert await seen_by(peers[3]) == {a: 1, b: 1, c: 1}  # a spectator: no place known
         for p in peers:
             await p.close()
 
@@ -225,3 +232,50 @@ def test_a_loop_behind_the_room_sends_the_newest_snapshot_with_every_join_and_le
     assert (snap.tick, echoes) == (26, {1: 100 + last})  # the newest, with its own echoes
     assert set(snap.joined) == {1, 3} and set(snap.left) == {2}
     assert hub.snapshots.empty()
+
+
+def test_a_players_own_avatar_comes_in_every_snapshot_the_others_every_other(
+    server, http, admin, hello, wire
+) -> None:
+    """snapshot_rate over real websockets: in a player's stream its own avatar is in every
+    snapshot, each other avatar in every other one (never missing from two in a row); a
+    spectator gets every avatar every other snapshot, half of them in each."""
+    spawns = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]]
+    r = http.post(
+        "/rooms", json={"name": "turns", "scene": "empty", "spawns": spawns}, headers=admin
+    )
+    assert r.status_code == 201, r.text
+
+    async def stream(peer: Any, n: int = 30) -> list[set[int]]:
+        """The players in each of the peer's next `n` snapshots, after the joins."""
+        got: list[set[int]] = []
+        while len(got) < n:
+            snap = await peer.next(Snapshot)
+            if snap.tick > peer.welcome.server_step + 50:
+                got.append({int(b.player_id) for b in snap.bodies})
+        return got
+
+    async def scenario() -> None:
+        peers = [await wire.Peer.open(server.ws_url("turns")) for _ in range(5)]
+        ids = [(await p.join(hello(n))).player_id for p, n in zip(peers, "abcd", strict=False)]
+        await peers[4].join(Hello("eve", mode="spectator"))
+        everyone = set(ids)
+        for peer, own in ((peers[0], ids[0]), (peers[3], ids[3]), (peers[4], None)):
+            got = await stream(peer)
+            for pid in everyone - {own}:
+                missing = [pid not in s for s in got]
+                assert any(missing), f"{pid} came in every snapshot"
+                assert not any(a and b for a, b in zip(missing, missing[1:])), (
+                    f"{pid} missing from two snapshots in a row"
+                )
+            if own is not None:
+                assert all(own in s for s in got)  # its own: every snapshot
+            else:  # 4 avatars in turns: 2 a snapshot while none is late
+                assert sum(len(s) for s in got) <= 2 * len(got) + 8  # + late ones
+        for p in peers:
+            await p.close()
+
+    try:
+        wire.run(scenario())
+    finally:
+        http.delete("/rooms/turns", headers=admin)
