@@ -90,3 +90,56 @@ def test_the_page_watches_a_token_room_only_with_its_token(tmp_path: Path, chrom
                 " && window.pliant.state.snapshots > 5",
                 timeout=60_000,
             )
+
+
+
+# The page's own playback (window.pliant.buffer, what each frame draws) sampled every
+# 4 ms across the snapshots it holds: each avatar's body positions.
+SAMPLED = """() => {
+  const e = window.pliant.buffer.entries;
+  const out = [];
+  for (let t = e[2].time; t < e[e.length - 3].time; t += 0.004) {
+    const room = window.pliant.buffer.sample(t);
+    out.push(Object.fromEntries([...room.avatars].map(([k, p]) => [k, Array.from(p.positions)])));
+  }
+  const carried = e.map((x) => (x.carried ? [...x.carried] : null)); // null: a page without it
+  return { out, carried };
+}"""
+
+
+def test_an_avatar_sent_every_other_snapshot_moves_smoothly_not_held_then_jumping(
+    room_with_bots: ServerProcess, chromium_page
+) -> None:
+    """A spectator gets each avatar every other snapshot (snapshot_rate). The page plays
+    each between the two snapshots that carried it: sampled every 4 ms, an avatar that
+    moves within 44 ms is in a new pose at every sample. Holding the last pose until the
+    next carrying snapshot (the page before) showed the same pose for 33 ms, then a
+    jump: about 7 samples of 8 held."""
+    with chromium_page({"width": 640, "height": 480}) as (page, errors):
+        page.goto(f"{room_with_bots.url}/?room=watch")
+        page.wait_for_function(
+            "() => window.pliant && window.pliant.state.snapshots > 90"
+            " && window.pliant.state.players.length == 2"
+            " && window.pliant.buffer.entries.length > 40",
+            timeout=90_000,
+        )
+        got = page.evaluate(SAMPLED)
+    assert not errors, errors
+    # the stream is what the rate rule sends: every avatar absent from some snapshots
+    if all(c is not None for c in got["carried"]):
+        carried = [set(c) for c in got["carried"]]
+        players = set().union(*carried)
+        assert len(players) == 2
+        assert all(any(p not in c for c in carried) for p in players)
+    samples = got["out"]
+    held = moving = 0
+    for k in range(5, len(samples) - 6):  # sample k to k + 1, 4 ms
+        for pid, pose in samples[k].items():
+            span = [samples[k + d].get(pid) for d in (-5, 1, 6)]  # 44 ms around it
+            if None in span or span[0] == span[2]:
+                continue  # not there, or standing still over more than a carrying interval
+            moving += 1
+            held += pose == span[1]
+    print(f"held {held} of {moving} samples of a moving avatar")
+    assert moving >= 200, f"too few samples of moving avatars: {moving}"
+    assert held <= 0.05 * moving, f"{held} of {moving} samples held a moving avatar's pose"

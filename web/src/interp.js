@@ -1,6 +1,8 @@
 // Smooth playback of snapshots: the page draws the room as it was `delay` seconds before the
-// newest snapshot, interpolating between the two snapshots around that moment (positions
-// lerped, quaternions slerped). No three.js here, so node can test it.
+// newest snapshot, interpolating each avatar between the two snapshots around that moment
+// that carried it (positions lerped, quaternions slerped): the server sends the other
+// avatars every other snapshot (docs/protocol.md 4.3.3), so `delay` must be at least one
+// carrying interval (1/30 s) plus the network's jitter. No three.js here, so node can test it.
 
 /**
  * @typedef {object} Pose
@@ -10,8 +12,10 @@
  * @typedef {object} Entry
  * @property {number} time [s] server time of the snapshot
  * @property {number} tick
- * @property {Map<number, Pose>} avatars player id -> pose
+ * @property {Map<number, Pose>} avatars player id -> pose (the last one carried)
  * @property {Map<string, Pose>} props prop name -> pose (one body)
+ * @property {Set<number>} carried the players this snapshot carried
+ * @property {Set<string>} carriedProps the props it carried
  */
 
 /**
@@ -158,7 +162,14 @@ export class SnapshotBuffer {
     for (const p of snapshot.props) {
       props.set(p.name, { positions: p.position, quaternions: normalise(p.quaternion.slice()) });
     }
-    const entry = { time: snapshot.server_time, tick: snapshot.tick, avatars, props };
+    const entry = {
+      time: snapshot.server_time,
+      tick: snapshot.tick,
+      avatars,
+      props,
+      carried: new Set(snapshot.bodies.map((b) => b.player_id)),
+      carriedProps: new Set(snapshot.props.map((p) => p.name)),
+    };
     if (previous && entry.time === previous.time) this.entries.pop();
     this.entries.push(entry);
     const oldest = entry.time - this.keep;
@@ -175,9 +186,11 @@ export class SnapshotBuffer {
   }
 
   /**
-   * The room at server time `time`: interpolated between the snapshots around it; the
-   * oldest before them, the newest after (held, not extrapolated). A player who is only in
-   * the later snapshot (joined) is drawn as it is there; one only in the earlier (left) not.
+   * The room at server time `time`: each avatar (and prop) interpolated between the two
+   * snapshots around `time` that carried it; the oldest before them, the newest after
+   * (held, not extrapolated), and an avatar whose next carrying snapshot has not come yet
+   * holds its last pose. A player who is only in the later snapshot (joined) is drawn as
+   * it is there; one only in the earlier (left) not.
    * @param {number} time [s]
    * @returns {{avatars: Map<number, Pose>, props: Map<string, Pose>, tick: number} | null}
    */
@@ -195,26 +208,51 @@ export class SnapshotBuffer {
     const b = e[i];
     const t = (time - a.time) / (b.time - a.time);
     return {
-      avatars: blend(a.avatars, b.avatars, t),
-      props: blend(a.props, b.props, t),
+      avatars: blend(e, i, time, (x) => x.avatars, (x) => x.carried),
+      props: blend(e, i, time, (x) => x.props, (x) => x.carriedProps),
       tick: t < 0.5 ? a.tick : b.tick,
     };
   }
 }
 
 /**
+ * Each key of entries[i] (e[i - 1].time <= time < e[i].time) interpolated between the
+ * latest entry at or before `time` and the first after it that carried it, looking only
+ * as far as the key is in the room (a leave or a full snapshot without it ends its track).
  * @template K
- * @param {Map<K, Pose>} a
- * @param {Map<K, Pose>} b
- * @param {number} t
+ * @param {Entry[]} e
+ * @param {number} i
+ * @param {number} time
+ * @param {(x: Entry) => Map<K, Pose>} poses
+ * @param {(x: Entry) => Set<K>} carried
  * @returns {Map<K, Pose>}
  */
-function blend(a, b, t) {
+function blend(e, i, time, poses, carried) {
   /** @type {Map<K, Pose>} */
   const out = new Map();
-  for (const [key, pb] of b) {
-    const pa = a.get(key);
-    out.set(key, pa ? interpolatePose(pa, pb, t) : pb);
+  for (const [key, pose] of poses(e[i])) {
+    let before = -1;
+    for (let j = i - 1; j >= 0 && poses(e[j]).has(key); j--) {
+      if (carried(e[j]).has(key)) {
+        before = j;
+        break;
+      }
+    }
+    let after = -1;
+    for (let j = i; j < e.length && poses(e[j]).has(key); j++) {
+      if (carried(e[j]).has(key)) {
+        after = j;
+        break;
+      }
+    }
+    if (before < 0 || after < 0) {
+      // joined since (drawn as it came), or its next sample has not come: its last pose
+      out.set(key, before < 0 ? pose : /** @type {Pose} */ (poses(e[before]).get(key)));
+      continue;
+    }
+    const pa = /** @type {Pose} */ (poses(e[before]).get(key));
+    const pb = /** @type {Pose} */ (poses(e[after]).get(key));
+    out.set(key, interpolatePose(pa, pb, (time - e[before].time) / (e[after].time - e[before].time)));
   }
   return out;
 }

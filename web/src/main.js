@@ -207,7 +207,7 @@ function refreshOverlay() {
 
 /** @type {HTMLAnchorElement} */ (document.getElementById("perform-link")).href =
   `/perform?room=${encodeURIComponent(room)}`;
-/** @type {any} */ (window).pliant = { state, view, worker };
+/** @type {any} */ (window).pliant = { state, view, worker, buffer }; // tests read the buffer
 geometry.refresh();
 worker.postMessage({
   t: "start",

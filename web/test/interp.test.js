@@ -49,6 +49,27 @@ test("positions lerp and quaternions slerp between two snapshots", () => {
   assert.equal(b.sample(2.0)?.avatars.get(7)?.positions[0], 1);
 });
 
+test("an avatar carried every other snapshot moves smoothly between its samples", () => {
+  // 60 Hz snapshots; avatar 7 (own) in every one, avatar 9 in every other, both moving at 1 m/s
+  const b = new SnapshotBuffer();
+  for (let i = 0; i < 12; i++) {
+    const t = 1 + i / 60;
+    /** @type {Record<number, [number[], number[]]>} */
+    const bodies = { 7: [[t, 0, 1], I] };
+    if (i % 2 === 0) bodies[9] = [[t, 2, 1], I];
+    b.push(snap(t, bodies, { full: i === 0 }));
+  }
+  // between 1 + 2/60 and 1 + 8/60: 9 is where it was, not held and then jumping
+  for (let k = 0; k <= 60; k++) {
+    const t = 1 + 2 / 60 + (k / 60) * (6 / 60);
+    const x = b.sample(t)?.avatars.get(9)?.positions[0] ?? NaN;
+    assert.ok(Math.abs(x - t) < 1e-9, `at ${t}: ${x}`);
+  }
+  // after its newest sample (1 + 10/60) and before the next: its last pose, held
+  assert.equal(b.sample(1 + 10.5 / 60)?.avatars.get(9)?.positions[0], 1 + 10 / 60);
+  assert.ok(Math.abs((b.sample(1 + 10.5 / 60)?.avatars.get(7)?.positions[0] ?? NaN) - (1 + 10.5 / 60)) < 1e-9);
+});
+
 test("slerp takes the short way when the signs differ", () => {
   const out = slerpRows(Float64Array.from(I), Float64Array.from([-1, 0, 0, 0]), 0.5, new Float64Array(4));
   assert.ok(Math.abs(Math.abs(out[0]) - 1) < 1e-12);
