@@ -38,6 +38,12 @@ SKIP = 4  # snapshots before the timing (the first is full, the next three fill 
 
 def open_connection() -> ServerConnection:
     """A server connection in state OPEN, as after a spectator's handshake."""
+    return open_pair()[1]
+
+
+def open_pair() -> tuple[ClientConnection, ServerConnection]:
+    """Both ends of a spectator's connection after its handshake (the client has its
+    Welcome): feed the server's frames to the client to decode its snapshots."""
     client, server = ClientConnection(), ServerConnection()
     client.send(Hello(player_name="bench", mode="spectator"))
     for frame in client.data_to_send():
@@ -57,8 +63,10 @@ def open_connection() -> ServerConnection:
             torque_limits=np.zeros(0),
         )
     )
-    server.data_to_send()
-    return server
+    for frame in server.data_to_send():
+        client.receive_data(frame)
+    client.events_received()
+    return client, server
 
 
 def encode_cost(pos: Array, quat: Array, viewers: int, players: bool) -> dict[str, Any]:

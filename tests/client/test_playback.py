@@ -35,6 +35,27 @@ def test_an_avatar_carried_every_other_snapshot_moves_between_its_samples() -> N
     assert play.sample(1 + 10.5 / 60)[9][0][0, 0] == 1 + 10 / 60
 
 
+def test_between_four_samples_it_follows_the_curve_through_them_a_quadratic_exactly() -> None:
+    def x(t: float) -> float:
+        return 3 * (t - 1) ** 2 - (t - 1)
+
+    play = Playback()
+    for i in range(12):
+        t = 1 + i / 60
+        bodies = {7: (0.0, ONE)}
+        if i % 2 == 0:
+            bodies[9] = (x(t), -Z90 if i == 4 else Z90)  # a sign flip changes nothing
+        play.push(_snap(t, bodies, full=i == 0))
+    for t in np.linspace(1 + 2 / 60, 1 + 8 / 60, 31):
+        pos, quat = play.sample(float(t))[9]
+        assert abs(pos[0, 0] - x(float(t))) < 1e-9
+        np.testing.assert_allclose(np.abs(quat), np.abs(Z90), atol=1e-12)
+    straight = Playback(curve=False)
+    for i in range(0, 12, 2):
+        straight.push(_snap(1 + i / 60, {9: (x(1 + i / 60), ONE)}, full=i == 0))
+    assert abs(straight.sample(1 + 5 / 60)[9][0][0, 0] - x(1 + 5 / 60)) > 1e-4  # a chord
+
+
 def test_quaternions_slerp_and_take_the_short_way() -> None:
     half = slerp(ONE, Z90, 0.5)
     np.testing.assert_allclose(half, [[np.cos(np.pi / 8), 0, 0, np.sin(np.pi / 8)]], atol=1e-12)

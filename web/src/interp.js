@@ -1,8 +1,11 @@
 // Smooth playback of snapshots: the page draws the room as it was `delay` seconds before the
 // newest snapshot, interpolating each avatar between the two snapshots around that moment
-// that carried it (positions lerped, quaternions slerped): the server sends the other
-// avatars every other snapshot (docs/protocol.md 4.3.3), so `delay` must be at least one
-// carrying interval (1/30 s) plus the network's jitter. No three.js here, so node can test it.
+// that carried it: on the cubic Hermite curve whose velocities come from the samples either
+// side (Catmull-Rom; quaternion components alike, then normalised), or lerped and slerped
+// where one of those is missing. The server sends the other avatars every other snapshot
+// (docs/protocol.md 4.3.3), so `delay` should be at least two carrying intervals (2/30 s) plus
+// the network's jitter (one for the straight line). client/playback.py does the same in
+// Python. No three.js here, so node can test it.
 
 /**
  * @typedef {object} Pose
@@ -127,6 +130,51 @@ export function interpolatePose(a, b, t) {
 }
 
 /**
+ * The pose at `time` between samples 1 and 2 of four (times `t`, poses `p`), on the cubic
+ * Hermite curve whose velocity at each inner sample is the slope between its neighbours;
+ * quaternion components alike, their signs first aligned with sample 1's, then normalised.
+ * @param {number[]} t 4 times [s]
+ * @param {Pose[]} p 4 poses
+ * @param {number} time
+ * @returns {Pose}
+ */
+export function hermitePose(t, p, time) {
+  const n = p[1].positions.length;
+  if (p.some((x) => x.positions.length !== n)) return interpolatePose(p[1], p[2], (time - t[1]) / (t[2] - t[1]));
+  const h = t[2] - t[1];
+  const u = (time - t[1]) / h;
+  const w1 = 2 * u ** 3 - 3 * u ** 2 + 1; // the two ends
+  const w2 = -2 * u ** 3 + 3 * u ** 2;
+  const v1 = (u ** 3 - 2 * u ** 2 + u) * h; // their velocities
+  const v2 = (u ** 3 - u ** 2) * h;
+  /** @param {Float64Array[]} a 4 arrays of one length @returns {Float64Array} */
+  const curve = (a) => {
+    const out = new Float64Array(a[1].length);
+    for (let k = 0; k < out.length; k++) {
+      const m1 = (a[2][k] - a[0][k]) / (t[2] - t[0]);
+      const m2 = (a[3][k] - a[1][k]) / (t[3] - t[1]);
+      out[k] = w1 * a[1][k] + v1 * m1 + w2 * a[2][k] + v2 * m2;
+    }
+    return out;
+  };
+  const q1 = p[1].quaternions;
+  /** @param {Float64Array} q @returns {Float64Array} q's rows, signed as q1's */
+  const aligned = (q) => {
+    const out = q.slice();
+    for (let i = 0; i < q.length; i += 4) {
+      if (q[i] * q1[i] + q[i + 1] * q1[i + 1] + q[i + 2] * q1[i + 2] + q[i + 3] * q1[i + 3] < 0) {
+        for (let k = 0; k < 4; k++) out[i + k] = -q[i + k];
+      }
+    }
+    return out;
+  };
+  return {
+    positions: curve(p.map((x) => x.positions)),
+    quaternions: normalise(curve([aligned(p[0].quaternions), q1, aligned(p[2].quaternions), aligned(p[3].quaternions)])),
+  };
+}
+
+/**
  * The snapshots of the last `keep` seconds, and the room at any moment between them.
  */
 export class SnapshotBuffer {
@@ -216,6 +264,25 @@ export class SnapshotBuffer {
 }
 
 /**
+ * The first entry from `j` on in direction `step` (-1, 1) that carried `key`, looking only
+ * as far as `key` is in the room; -1 if none.
+ * @template K
+ * @param {Entry[]} e
+ * @param {number} j
+ * @param {number} step
+ * @param {K} key
+ * @param {(x: Entry) => Map<K, Pose>} poses
+ * @param {(x: Entry) => Set<K>} carried
+ * @returns {number}
+ */
+function carriedNext(e, j, step, key, poses, carried) {
+  for (; j >= 0 && j < e.length && poses(e[j]).has(key); j += step) {
+    if (carried(e[j]).has(key)) return j;
+  }
+  return -1;
+}
+
+/**
  * Each key of entries[i] (e[i - 1].time <= time < e[i].time) interpolated between the
  * latest entry at or before `time` and the first after it that carried it, looking only
  * as far as the key is in the room (a leave or a full snapshot without it ends its track).
@@ -231,20 +298,8 @@ function blend(e, i, time, poses, carried) {
   /** @type {Map<K, Pose>} */
   const out = new Map();
   for (const [key, pose] of poses(e[i])) {
-    let before = -1;
-    for (let j = i - 1; j >= 0 && poses(e[j]).has(key); j--) {
-      if (carried(e[j]).has(key)) {
-        before = j;
-        break;
-      }
-    }
-    let after = -1;
-    for (let j = i; j < e.length && poses(e[j]).has(key); j++) {
-      if (carried(e[j]).has(key)) {
-        after = j;
-        break;
-      }
-    }
+    const before = carriedNext(e, i - 1, -1, key, poses, carried);
+    const after = carriedNext(e, i, 1, key, poses, carried);
     if (before < 0 || after < 0) {
       // joined since (drawn as it came), or its next sample has not come: its last pose
       out.set(key, before < 0 ? pose : /** @type {Pose} */ (poses(e[before]).get(key)));
@@ -252,7 +307,21 @@ function blend(e, i, time, poses, carried) {
     }
     const pa = /** @type {Pose} */ (poses(e[before]).get(key));
     const pb = /** @type {Pose} */ (poses(e[after]).get(key));
-    out.set(key, interpolatePose(pa, pb, (time - e[before].time) / (e[after].time - e[before].time)));
+    const first = carriedNext(e, before - 1, -1, key, poses, carried);
+    const last = carriedNext(e, after + 1, 1, key, poses, carried);
+    if (first < 0 || last < 0) {
+      out.set(key, interpolatePose(pa, pb, (time - e[before].time) / (e[after].time - e[before].time)));
+      continue;
+    }
+    const at = [first, before, after, last];
+    out.set(
+      key,
+      hermitePose(
+        at.map((j) => e[j].time),
+        at.map((j) => /** @type {Pose} */ (poses(e[j]).get(key))),
+        time,
+      ),
+    );
   }
   return out;
 }

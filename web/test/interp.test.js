@@ -70,6 +70,25 @@ test("an avatar carried every other snapshot moves smoothly between its samples"
   assert.ok(Math.abs((b.sample(1 + 10.5 / 60)?.avatars.get(7)?.positions[0] ?? NaN) - (1 + 10.5 / 60)) < 1e-9);
 });
 
+test("between four samples the avatar follows the curve through them: a quadratic exactly", () => {
+  const b = new SnapshotBuffer();
+  const x = (/** @type {number} */ t) => 3 * (t - 1) ** 2 - (t - 1);
+  for (let i = 0; i < 12; i++) {
+    const t = 1 + i / 60;
+    /** @type {Record<number, [number[], number[]]>} */
+    const bodies = { 7: [[0, 0, 1], I] };
+    if (i % 2 === 0) bodies[9] = [[x(t), 2, 1], Z90];
+    b.push(snap(t, bodies, { full: i === 0 }));
+  }
+  // samples of 9 at 0, 2, .., 10 / 60: the curve from 2/60 to 8/60
+  for (let k = 0; k <= 30; k++) {
+    const t = 1 + 2 / 60 + (k / 30) * (6 / 60);
+    const pose = b.sample(t)?.avatars.get(9);
+    assert.ok(Math.abs((pose?.positions[0] ?? NaN) - x(t)) < 1e-9, `at ${t}`);
+    assert.ok(Math.abs((pose?.quaternions[3] ?? NaN) - Math.SQRT1_2) < 1e-12);
+  }
+});
+
 test("slerp takes the short way when the signs differ", () => {
   const out = slerpRows(Float64Array.from(I), Float64Array.from([-1, 0, 0, 0]), 0.5, new Float64Array(4));
   assert.ok(Math.abs(Math.abs(out[0]) - 1) < 1e-12);
