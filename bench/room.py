@@ -17,7 +17,10 @@ tracking simulation. Everything is measured from what crosses the wire:
   estimate kept as a cross-check: the step whose pose best matches the avatar in a
   window of snapshots (it finds no lag while the avatar does not follow its input,
   as in a hug's embrace, and spurious ones near such phases);
-- up_kBps_per_client, down_kBps_per_avatar: payload bytes per second.
+- up_kBps_per_client, down_kBps_per_avatar: payload bytes per second of the motion
+  (a bot that falls behind real time reads low); `down_kBps_per_avatar_at_rate`: the
+  bytes per snapshot received times the snapshot rate (what a reader that keeps up gets;
+  the Welcome included).
 """
 
 from __future__ import annotations
@@ -72,6 +75,14 @@ class Trace:
     errors: list[float]
     latencies: list[float]  # [s] echo: arrival - when the echoed step was made
     aligned: list[float]  # [s] pose alignment (the cross-check)
+
+
+def at_rate(
+    bytes_in: list[int], snapshots: list[int], avatars: int, rate: float = 60.0
+) -> float | None:
+    """[kB/s per avatar] each reader's bytes per snapshot received times `rate`, averaged."""
+    per = [b / n * rate / avatars / 1e3 for b, n in zip(bytes_in, snapshots, strict=True) if n]
+    return float(np.mean(per)) if per else None
 
 
 def latency_summary(lat_ms: Array) -> dict[str, float | None]:
@@ -259,6 +270,11 @@ def analyse(
         "latency_breakdown_ms": breakdown(bots),
         "up_kBps_per_client": float(np.mean(ups)) if ups else None,
         "down_kBps_per_avatar": float(np.mean(downs)) if downs else None,
+        "down_kBps_per_avatar_at_rate": at_rate(
+            [b.link.bytes_in for b in bots if b.link is not None],
+            [len(b.stats.snapshot_log) for b in bots if b.link is not None],
+            n_avatars,
+        ),
         "snapshots_per_s": len(log) / seconds,
     }
     return report, traces

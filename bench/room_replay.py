@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from pliant.bench.room import BUDGETS, WARMUP_S, JitterPoll, latency_summary
+from pliant.bench.room import BUDGETS, WARMUP_S, JitterPoll, at_rate, latency_summary
 from pliant.bench.serverproc import ServerProcess
 from pliant.client.replay import ReplayBot, ReplayStats, record_stream
 from pliant.shared.room.model import Placement
@@ -50,6 +50,9 @@ def analyse_replay(stats: list[ReplayStats], links: list[Any], seconds: float) -
         "unaligned_windows": sum(st.unaligned for st in stats),
         "up_kBps_per_client": float(np.mean([lk.bytes_out for lk in links])) / seconds / 1e3,
         "down_kBps_per_avatar": float(np.mean([lk.bytes_in for lk in links])) / seconds / 1e3 / n,
+        "down_kBps_per_avatar_at_rate": at_rate(
+            [lk.bytes_in for lk in links], [st.snapshots for st in stats], n
+        ),
         "snapshots_per_s": float(np.mean([st.snapshots for st in stats])) / seconds,
         "gaps": sum(st.gaps for st in stats),
         "errors": sorted({e for st in stats for e in st.errors})[:10],

@@ -76,10 +76,11 @@ def encode_views(snap: Snapshot, viewers: list[Viewer], sequence: int = 0) -> li
     the avatars whose turn it is for that viewer (`snapshot_rate.carried`: its own
     always, the others every other snapshot; a `fresh` viewer all), each as coarse as its
     distance from the viewer's own root allows (`snapshot_interest.view`), and every
-    avatar but the viewer's own at least `OTHERS` coarse (a spectator: all). Viewers that see the snapshot alike share one encoding
-    (`broadcast`), and an avatar coded alike for two streams is coded once (the shared
-    AvatarCache). -> per viewer, what it has been sent of each player. Raises what an
-    encoding raised, after the other groups went out."""
+    avatar but the viewer's own at least `OTHERS` coarse (a spectator: all). Viewers that
+    see the snapshot alike share one encoding (`broadcast`), and an avatar coded alike for
+    two streams is coded once (the shared AvatarCache). -> per viewer, what it has been
+    sent of each player. Raises what an encoding raised, after the other groups went
+    out."""
     roots = np.array([b.positions[0] for b in snap.bodies]).reshape(-1, 3)  # (A, 3)
     index = {int(b.player_id): i for i, b in enumerate(snap.bodies)}
     ids = [int(b.player_id) for b in snap.bodies]

@@ -5,6 +5,7 @@ OTHERS, over real websockets."""
 
 from __future__ import annotations
 
+import itertools
 import socket
 from typing import Any
 
@@ -265,7 +266,7 @@ def test_a_players_own_avatar_comes_in_every_snapshot_the_others_every_other(
             for pid in everyone - {own}:
                 missing = [pid not in s for s in got]
                 assert any(missing), f"{pid} came in every snapshot"
-                assert not any(a and b for a, b in zip(missing, missing[1:])), (
+                assert not any(a and b for a, b in itertools.pairwise(missing)), (
                     f"{pid} missing from two snapshots in a row"
                 )
             if own is not None:

@@ -92,7 +92,6 @@ def test_the_page_watches_a_token_room_only_with_its_token(tmp_path: Path, chrom
             )
 
 
-
 # The page's own playback (window.pliant.buffer, what each frame draws) sampled every
 # 4 ms across the snapshots it holds: each avatar's body positions.
 SAMPLED = """() => {

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 from pliant.shared.protocol.snapshot_rate import EVERY, carried
 
 
@@ -30,7 +32,8 @@ def test_a_spectator_gets_every_avatar_every_other_snapshot() -> None:
     stream = _stream([1, 2, 3, 4], own=None, sequences=list(range(10, 30)))
     assert all(sum(s) == 2 for s in stream[1:])
     for i in range(4):
-        assert all(a != b for a, b in zip([s[i] for s in stream][1:], [s[i] for s in stream][2:]))
+        turns = [s[i] for s in stream[1:]]
+        assert all(a != b for a, b in itertools.pairwise(turns))  # alternating
 
 
 def test_a_new_avatar_comes_at_once() -> None:
