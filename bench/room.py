@@ -2,8 +2,9 @@
 
 The server runs in a child process; the bots run here, each with its own
 tracking simulation. Everything is measured from what crosses the wire:
-- max_penetration_mm: the avatars are rebuilt from each snapshot (joint
-  angles from the body poses) in a local copy of the room and MuJoCo's
+- max_penetration_mm: the avatars are rebuilt from each snapshot that carries
+  them all (joint angles from the body poses; the first bot's stream has the
+  others every other snapshot) in a local copy of the room and MuJoCo's
   collision detection measures how deep they interpenetrate;
 - fidelity_rad_rms: in the no-contact phases, each bot's own tracking
   simulation against its avatar as the room's snapshots show it (the cost
@@ -187,6 +188,8 @@ def analyse(
             q = qpos_from_bodies(avatar, body.positions, body.quaternions, places[pid], near[pid])
             near[pid] = q
             d.qpos[room.avatars[pid].qpos] = q
+        if not set(places) <= {int(b.player_id) for b in snap.bodies}:
+            continue  # the others come every other snapshot: measured where all are exact
         mujoco.mj_forward(m, d)
         for c in d.contact[: d.ncon]:
             p1, p2 = room.geom_player[c.geom1], room.geom_player[c.geom2]
