@@ -71,7 +71,9 @@ def test_two_bots_play_the_scene_and_a_third_is_unaffected(
     # no interpenetration beyond a few millimetres
     assert report["max_penetration_mm"] < 10.0
     # the touched avatar gives way: its upper body moves although its input stands still
-    seen = _bodies(bots[0], other)
+    # (as its own player sees it: every snapshot, full steps; the others' streams carry
+    # it every other snapshot)
+    seen = _bodies(bots[1], other)
     torso = np.array([p[avatar.bodies.index("upperChest")] for _, p, _ in seen])
     head = np.array([p[avatar.bodies.index("head")] for _, p, _ in seen])
     give = max(
@@ -136,8 +138,8 @@ def test_an_abrupt_disconnect_mid_contact_leaves_the_room_running(server: Server
     info = server.room("drop")
     held = [p for p in info["players"] if p["id"] == actor.player_id]
     assert held and not held[0]["connected"]  # frozen, waiting for its owner (resume_s)
-    late = other.stats.snapshot_log[-1][1]
-    assert any(int(b.player_id) == actor.player_id for b in late.bodies)
+    late = [snap for _, snap in other.stats.snapshot_log[-2:]]  # the others: every other one
+    assert any(int(b.player_id) == actor.player_id for snap in late for b in snap.bodies)
     assert not other.stats.errors
 
 

@@ -247,14 +247,17 @@ def test_a_players_own_avatar_comes_in_every_snapshot_the_others_every_other(
     )
     assert r.status_code == 201, r.text
 
-    async def stream(peer: Any, n: int = 30) -> list[set[int]]:
-        """The players in each of the peer's next `n` snapshots, after the joins."""
+    async def stream(peer: Any, everyone: set[int], n: int = 30) -> list[set[int]]:
+        """The players in each of the peer's next `n` snapshots once two in a row showed
+        all of `everyone` (every join went through: joins take their time)."""
         got: list[set[int]] = []
-        while len(got) < n:
-            snap = await peer.next(Snapshot)
-            if snap.tick > peer.welcome.server_step + 50:
-                got.append({int(b.player_id) for b in snap.bodies})
-        return got
+        while len(got) < n + 2:
+            snap = await peer.next(Snapshot, ProtocolError)
+            assert isinstance(snap, Snapshot), snap  # every frame decodes
+            got.append({int(b.player_id) for b in snap.bodies})
+            if len(got) == 2 and got[0] | got[1] != everyone:
+                got = got[1:]  # not everyone there yet
+        return got[2:]
 
     async def scenario() -> None:
         peers = [await wire.Peer.open(server.ws_url("turns")) for _ in range(5)]
@@ -262,12 +265,12 @@ def test_a_players_own_avatar_comes_in_every_snapshot_the_others_every_other(
         await peers[4].join(Hello("eve", mode="spectator"))
         everyone = set(ids)
         for peer, own in ((peers[0], ids[0]), (peers[3], ids[3]), (peers[4], None)):
-            got = await stream(peer)
+            got = await stream(peer, everyone)
             for pid in everyone - {own}:
                 missing = [pid not in s for s in got]
                 assert any(missing), f"{pid} came in every snapshot"
                 assert not any(a and b for a, b in itertools.pairwise(missing)), (
-                    f"{pid} missing from two snapshots in a row"
+                    f"{pid} missing from two snapshots in a row: {got}"
                 )
             if own is not None:
                 assert all(own in s for s in got)  # its own: every snapshot
