@@ -3,15 +3,23 @@
 What a performer's client computes each step, and the one loop that `Player`, the bots
 and the benchmarks all run: sample the motion source, put the target, its velocity and
 k_stiff on the wire's fixed-point grid (`UpstreamEncoding`: 2^-11 rad, 2^-7 rad/s,
-2^-8), then, for PLIANT in full mode, step the tracking simulation on exactly those
-numbers and put its feedforward torque, clamped to the avatar's bounds as the server
-clamps it, on the grid too (2^-4 N m), carrying each step's rounding into the next
-(error feedback): the torque the server applies then adds up to the tracking
-simulation's within half a step at all times, instead of drifting by a rounding error
-each step. Over the hug actor's motion in free space through the codec (a probe, 1-3
-s), the main simulation followed the tracking simulation to 1.1e-5 rad RMS this way,
-6.8e-5 with plain rounding, 8.9e-5 when the client tracked on unquantised numbers;
-5.2e-6 with no quantisation at all; the bytes on the wire did not change.
+2^-8), then, for PLIANT in full mode, step the tracking simulation on the performer's
+own (unrounded) target and velocity, compute its feedforward torque against the main
+servos on the grid's target (what the server's servos get), clamp it to the avatar's
+bounds as the server clamps it and put it on the grid too (2^-4 N m), carrying each
+step's rounding into the next (error feedback): the torque the server applies then adds
+up to the tracking simulation's within half a step at all times, instead of drifting by
+a rounding error each step. Over the hug actor's motion in free space through the codec
+(a probe, 1-3 s), the main simulation followed the tracking simulation to 1.1e-5 rad RMS
+with the feedback, 6.8e-5 with plain rounding; 5.2e-6 with no quantisation at all.
+
+The tracking simulation used to follow the grid's target itself: a moving target
+crosses a grid line (0.49 mrad or mm) every few steps, the x1000 servos followed each
+such stair, and the torque (the root's force most) jumped by up to hundreds of newtons
+from one step to the next. On the bundled clips that was most of the Upstream: the
+punch 56 kB/s (torques 779 bytes of a 10-record batch), now 41 (475); the walk 54 ->
+38; `pliant bench motion` the same to 3e-6 rad (fidelity 5.2e-5 and 5.2e-5 on the
+walk, RMS, max and slips within 0.3 deg and 2.3 mm/s).
 
 The server decodes the same numbers bit for bit (encoding a value on the grid is
 lossless), so the two ends act on the same command, and a benchmark that feeds
@@ -124,7 +132,7 @@ class MethodDriver:
         clamped = False
         if self.tracker is not None:
             tracking_q = self.tracker.tracking.data.qpos.copy()
-            rec = self.tracker.step(target, k, velocity)
+            rec = self.tracker.step(q, k, qd, main_target=target)
             lo, hi = self.avatar.torque_bounds  # as the server clamps it
             clamped = bool(np.any((rec.torque < lo) | (rec.torque > hi)))
             want = np.minimum(np.maximum(rec.torque, lo), hi) + self._torque_residual

@@ -61,13 +61,17 @@ class PliantTracker:
         target: Array,
         k_stiff: KStiff = UNIT_K_STIFF,
         target_velocity: Array | None = None,
+        main_target: Array | None = None,
     ) -> TrackingRecord:
         """Advance the tracking simulation one step and return the main simulation's record.
 
-        target, target_velocity: (nv,); k_stiff: checked by whoever made it (a KStiff)."""
+        target, target_velocity: (nv,) what the tracking simulation follows; k_stiff:
+        checked by whoever made it (a KStiff); main_target: (nv,) the target the main
+        simulation's servos get (default `target`), e.g. `target` on the wire's grid."""
         target = np.asarray(target, dtype=np.float64)
+        main = target if main_target is None else np.asarray(main_target, dtype=np.float64)
         ts = self.tracking.step(target, target_velocity)
-        tau = self.solver.torque(ts.q, ts.v, ts.v_next, target, k_stiff)
-        rec = TrackingRecord(self.step_index, target.copy(), tau, k_stiff, ts.q)
+        tau = self.solver.torque(ts.q, ts.v, ts.v_next, main, k_stiff)
+        rec = TrackingRecord(self.step_index, main.copy(), tau, k_stiff, ts.q)
         self.step_index += 1
         return rec

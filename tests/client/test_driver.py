@@ -1,12 +1,15 @@
-"""The client step: every value on the wire's grid, the tracking simulation run on exactly
-those values, and the torque's rounding carried so that nothing is lost over time."""
+"""The client step: every value on the wire's grid, the tracking simulation run on the
+performer's own (unrounded) values with the main servos' part of the torque on the grid's,
+and the torque's rounding carried so that nothing is lost over time."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from pliant.client.driver import MethodDriver
+from pliant.client.motion.sampling import TargetStream
 from pliant.client.scenarios import role_motion
+from pliant.client.sources import make_source
 from pliant.shared.avatar import TIMESTEP, AvatarModel
 from pliant.shared.config import Method, check_k_stiff
 from pliant.shared.control.tracker import PliantTracker
@@ -26,6 +29,7 @@ def test_the_step_is_on_the_grid_and_its_torque_adds_up_to_the_trackers(
     drv = MethodDriver(avatar, Method.PLIANT, motion, TIMESTEP, use_target_velocity=True)
     twin = PliantTracker(avatar, use_target_velocity=True)  # fed what the driver tracked on
     twin.reset(drv.initial_qpos)
+    performer = TargetStream(role_motion("hug", "actor", avatar), avatar, TIMESTEP)
     lo, hi = avatar.torque_bounds
     k = check_k_stiff(2.7)
     sent, wanted = np.zeros(avatar.nv), np.zeros(avatar.nv)
@@ -37,7 +41,8 @@ def test_the_step_is_on_the_grid_and_its_torque_adds_up_to_the_trackers(
         assert _on_grid(cmd.torque, e.torque_bits)
         assert cmd.k_stiff == round(2.7 * 256) / 256
         np.testing.assert_array_equal(cmd.tracking_q, twin.tracking.data.qpos)
-        rec = twin.step(cmd.target, cmd.k_stiff, cmd.target_velocity)
+        q, qd = performer.at_step(i)
+        rec = twin.step(q, cmd.k_stiff, qd, main_target=cmd.target)
         sent += cmd.torque
         wanted += np.minimum(np.maximum(rec.torque, lo), hi)
         # error feedback: the sum of what is sent never strays half a step from the wanted
@@ -49,3 +54,22 @@ def test_a_thin_or_pd_driver_tracks_nothing(avatar: AvatarModel) -> None:
     for method, tracks in ((Method.PLIANT, False), (Method.PD_WEAK, True)):
         cmd = MethodDriver(avatar, method, motion, TIMESTEP, tracks=tracks).next()
         assert cmd.torque is None and cmd.tracking_q is None
+
+
+def test_the_torque_carries_no_staircase_of_the_grid(avatar: AvatarModel) -> None:
+    """The tracking simulation follows the performer's own targets, not their rounding: on
+    the grid (2^-11 rad or m) a moving target steps by a grid line every few steps, the
+    x1000 servos followed each step, and the root's force jumped by hundreds of newtons
+    from one 2 ms step to the next (the walk: median |second difference| of the torques
+    2.2 N m, p99 500; Upstream 54 kB/s, mostly torques). The torque is now as smooth as
+    the motion (0.12 N m) and the main simulation follows as closely (`bench motion`)."""
+    drv = MethodDriver(
+        avatar, Method.PLIANT, make_source("clip:walk", avatar), TIMESTEP, use_target_velocity=True
+    )
+    torques = []
+    for _ in range(400):
+        cmd = drv.next()
+        assert cmd.torque is not None
+        torques.append(cmd.torque)
+    d2 = np.abs(np.diff(np.asarray(torques)[50:], 2, axis=0))
+    assert float(np.median(d2)) < 0.5, float(np.median(d2))
