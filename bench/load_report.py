@@ -54,6 +54,7 @@ def _bot(b: ReplayStats, t0: float) -> dict[str, Any]:
         "longest_gap_ms": 1e3 * b.longest_gap_s,
         "errors": len(b.errors),
         "first_errors": b.errors[:5],
+        "error_times_s": [round(t - t0, 3) for t in b.error_times],
         "reconnects": b.reconnects,
         "refused": b.refused,
         "latency_ms": {"p50": _ms(_pct(lat, 50)), "p99": _ms(_pct(lat, 99)), "n": len(lat)},
@@ -67,7 +68,7 @@ def _series(scrapes: list[Scrape], t0: float) -> dict[str, list[float | None]]:
         k: []
         for k in (
             "t", "players", "realtime_factor", "lateness_p99_ms", "bytes_in_kBps",
-            "bytes_out_kBps", "cpu_pct", "rss_mb",
+            "bytes_out_kBps", "cpu_pct", "rss_mb", "resets",
         )
     }  # fmt: skip
 
@@ -88,6 +89,7 @@ def _series(scrapes: list[Scrape], t0: float) -> dict[str, list[float | None]]:
         cpu = None if a.cpu_s is None or b.cpu_s is None else 100.0 * (b.cpu_s - a.cpu_s) / dt
         out["cpu_pct"].append(cpu)
         out["rss_mb"].append(None if b.rss_bytes is None else b.rss_bytes / 2**20)
+        out["resets"].append(fin(b.resets - scrapes[0].resets))  # since the run's start
     return out
 
 

@@ -264,6 +264,7 @@ class ReplayStats:
     gaps: int = 0
     longest_gap_s: float = 0.0
     errors: list[str] = field(default_factory=list)
+    error_times: list[float] = field(default_factory=list)  # when each of `errors` came
     skipped_steps: int = 0  # records left out because the bot was behind (MAX_BEHIND_S)
     reconnects: int = 0
     refused: str | None = None
@@ -334,13 +335,13 @@ class ReplayBot:
                     self._resume = None
                     continue
                 self.stats.refused = e.code
-                self.stats.errors.append(f"refused: {e.code}")
+                self._error(f"refused: {e.code}")
                 break
             except ServerGone as e:
                 await link.close()
                 attempt += 1
                 if attempt > 6 or self.clock() >= end:
-                    self.stats.errors.append(f"cannot join: {e}")
+                    self._error(f"cannot join: {e}")
                     break
                 await self._sleep(min(0.25 * 2**attempt, 4.0))
                 continue
@@ -359,6 +360,10 @@ class ReplayBot:
                     await link.send(Bye("done"))
             await link.close()
         return self.stats
+
+    def _error(self, what: str) -> None:
+        self.stats.errors.append(what)
+        self.stats.error_times.append(self.clock())
 
     def _player(self) -> int | None:
         return self.stats.player_id
@@ -426,7 +431,7 @@ class ReplayBot:
             elif isinstance(msg, Pong):
                 self.stats.rtt.append(now - msg.client_time)
             elif isinstance(msg, Error):
-                self.stats.errors.append(f"{msg.code}: {msg.message}")
+                self._error(f"{msg.code}: {msg.message}")
                 if breaks_stream(msg):
                     self._key_next = True  # frames were dropped: mend it with one key batch
 

@@ -62,6 +62,7 @@ def create_app(
     cfg = config or ServerConfig()
     server = Server(cfg, clock, limits)
     beat = LoopBeat()
+    server.loop_stalled = beat.stalled  # the rate limits forgive the loop's own stalls
     need_admin = admin_check(cfg.admin_key)
 
     @contextlib.asynccontextmanager

@@ -35,19 +35,29 @@ BEAT_S = 0.25  # [s] how often the loop stamps its heartbeat
 
 class LoopBeat:
     """The event loop's heartbeat: `run()` (a task on the loop) stamps the time every
-    `BEAT_S`; `lag(now)` from any thread says how long ago the last stamp was [s]."""
+    `BEAT_S`; `lag(now)` from any thread says how long ago the last stamp was [s];
+    `stalled()` how long, in all, the loop has been late so far [s] (every beat's lag,
+    the current one included): the time in which it could read no socket, which the
+    rate limits do not hold against a connection (shared/protocol/limits.py)."""
 
     def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
         self.clock = clock
         self.last = clock()
+        self._stalled = 0.0  # the lags of the beats so far [s]
 
     async def run(self) -> None:
         while True:
-            self.last = self.clock()
+            now = self.clock()
+            self._stalled += self.lag(now)
+            self.last = now
             await asyncio.sleep(BEAT_S)
 
     def lag(self, now: float) -> float:
         return max(0.0, now - self.last - BEAT_S)
+
+    def stalled(self) -> float:
+        """[s] the loop's lateness so far, monotone (on the loop's thread)."""
+        return self._stalled + self.lag(self.clock())
 
 
 def health(hubs: Mapping[str, Hub], loop_lag_s: float | None = None) -> tuple[int, dict[str, Any]]:

@@ -48,6 +48,9 @@ class Server:
         self.config = config
         self.clock = clock
         self.limits = limits or Limits()
+        #: [s] the event loop's lateness so far (app.py sets its heartbeat's): frames a
+        #: connection sent while the loop could not read are not held against its limits
+        self.loop_stalled: Callable[[], float] | None = None
         self.hubs: dict[str, Hub] = {}
         self.avatars = AvatarCache()
         self.gate = ConnectionGate(

@@ -140,14 +140,19 @@ class Session:
         clock: Callable[[], float],
         limits: Limits | None = None,
         answered: Callable[[], None] | None = None,
+        stalled: Callable[[], float] | None = None,
     ):
         """answered: called once when the handshake is over (Welcome, Refuse, or the
-        connection ended first): the server's count of open handshakes."""
+        connection ended first): the server's count of open handshakes. stalled: [s] the
+        event loop's lateness so far (`LoopBeat.stalled`): what a client sent while the
+        loop could read nothing arrives at once afterwards, and is not held against its
+        rate limits (an honest client's frames, delayed by the server's own stall, were
+        rate_limited in the soak)."""
         self.ws = ws
         self.hub = hub
         self.avatars = avatars
         self.clock = clock
-        self.conn = ServerConnection(clock=clock, limits=limits or Limits())
+        self.conn = ServerConnection(clock=clock, limits=limits or Limits(), stalled=stalled)
         self.player: Player | None = None
         self.generation = 0  # the player's generation when this connection got it
         self.spectator = False

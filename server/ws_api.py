@@ -56,6 +56,7 @@ def ws_router(server: Server) -> APIRouter:
             server.clock,
             server.limits,
             answered=server.gate.answered,
+            stalled=server.loop_stalled,
         )
         session.address = address
         if hub is not None:

@@ -73,7 +73,7 @@ class _Connection:
     _incoming: tuple[type[Message], ...] = ()
     _outgoing: tuple[type[Message], ...] = ()
 
-    def __init__(self, clock: Clock, limits: Limits | None):
+    def __init__(self, clock: Clock, limits: Limits | None, stalled: Clock | None = None):
         self.state = State.CONNECTING
         self.close_reason: str | None = None
         self.close_code: int | None = None
@@ -89,6 +89,8 @@ class _Connection:
             self._frames = TokenBucket(limits.frames_per_s, limits.frame_burst, now)
             self._bytes = TokenBucket(limits.bytes_per_s, limits.byte_burst, now)
         self._errors = ErrorWindow(self._limits.max_errors, self._limits.error_window_s)
+        self._stalled = stalled  # [s] so far that the reader's loop could not read (limits.py)
+        self._stalled_seen = stalled() if stalled is not None else 0.0
         self._flood_start: float | None = None
         self._last_drop = -float("inf")
         self._gap = False  # frames were dropped since the last Upstream that decoded
@@ -218,8 +220,12 @@ class _Connection:
     def _within_limits(self, size: int, now: float) -> bool:
         if self._frames is None or self._bytes is None:
             return True
-        self._frames.refill(now)
-        self._bytes.refill(now)
+        stalled = 0.0
+        if self._stalled is not None:
+            total = self._stalled()
+            stalled, self._stalled_seen = max(0.0, total - self._stalled_seen), total
+        self._frames.refill(now, stalled)
+        self._bytes.refill(now, stalled)
         if self._frames.tokens >= 1.0 and self._bytes.tokens >= size:
             self._frames.tokens -= 1.0
             self._bytes.tokens -= size
@@ -249,8 +255,17 @@ class ServerConnection(_Connection):
     _incoming = CLIENT_TO_SERVER
     _outgoing = SERVER_TO_CLIENT
 
-    def __init__(self, *, clock: Clock = time.monotonic, limits: Limits | None = None):
-        super().__init__(clock, limits or Limits())
+    def __init__(
+        self,
+        *,
+        clock: Clock = time.monotonic,
+        limits: Limits | None = None,
+        stalled: Clock | None = None,
+    ):
+        """stalled: seconds so far in which the shell's loop could not read (the server's
+        loop heartbeat's lateness, a monotone count): frames that waited in the socket
+        meanwhile are not held against the rate limits (`TokenBucket`)."""
+        super().__init__(clock, limits or Limits(), stalled)
         self.hello: Hello | None = None
 
     def _report(self, exc: ProtocolError) -> None:

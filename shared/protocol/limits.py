@@ -46,23 +46,48 @@ class Limits:
             raise ConfigError(f"Limits.error_window_s must be > 0, got {self.error_window_s}")
 
 
+#: [s] tokens earned by a stall stay usable at least this long after it (TokenBucket).
+MIN_EXTRA_S = 1.0
+
+
 class TokenBucket:
-    """`rate` tokens per second, at most `burst` saved; starts full."""
+    """`rate` tokens per second, at most `burst` saved; starts full.
+
+    A stall of the reader (`refill(now, stalled)`: seconds in which the reader could not
+    read at all, its event loop busy elsewhere) earns tokens beyond `burst`: what the peer
+    sent meanwhile waited in the socket and arrives at once when reading resumes, a burst
+    made by the reader's own scheduling, not by the peer. Those tokens, `rate` per second
+    stalled, are the ones a reader that had kept up would have refilled while reading the
+    same frames as they came; they expire `max(stalled, 1 s)` after the stall (by then
+    its backlog is read), so no peer saves them up for later.
+    """
 
     def __init__(self, rate: float, burst: float, now: float):
         self.rate = rate
         self.burst = burst
         self.tokens = burst
         self._last = now
+        self._extra = 0.0  # tokens allowed above `burst`, earned by stalls
+        self._extra_until = now
 
-    def refill(self, now: float) -> None:
-        """Add the tokens earned since the last call (a clock going back adds none)."""
-        self.tokens = min(self.burst, self.tokens + max(0.0, now - self._last) * self.rate)
+    def refill(self, now: float, stalled: float = 0.0) -> None:
+        """Add the tokens earned since the last call (a clock going back adds none);
+        `stalled` [s]: how much of that time the reader was stalled (see the class)."""
+        elapsed = max(0.0, now - self._last)
+        if stalled > 0.0:
+            if now >= self._extra_until:
+                self._extra = 0.0
+            self._extra += min(stalled, elapsed) * self.rate
+            self._extra_until = max(self._extra_until, now + max(stalled, MIN_EXTRA_S))
+        elif self._extra and now >= self._extra_until:
+            self._extra = 0.0
+        cap = self.burst + self._extra
+        self.tokens = min(cap, self.tokens + elapsed * self.rate)
         self._last = max(self._last, now)
 
-    def allow(self, cost: float, now: float) -> bool:
+    def allow(self, cost: float, now: float, stalled: float = 0.0) -> bool:
         """Take `cost` tokens if there are enough."""
-        self.refill(now)
+        self.refill(now, stalled)
         if self.tokens < cost:
             return False
         self.tokens -= cost

@@ -226,3 +226,49 @@ def test_a_flood_of_valid_frames_is_cut_by_the_limit_and_hurts_nobody_else(
         f"health responder p50 {took[len(took) // 2] * 1e3:.1f} ms max {took[-1] * 1e3:.1f} ms; "
         f"/healthz on the loop max {loop[-1] * 1e3 if loop else float('nan'):.1f} ms"
     )
+
+
+STALL_LIMITS = Limits(frames_per_s=80.0, frame_burst=40.0)  # a bot sends about 51 a second
+
+
+@pytest.fixture(scope="module")
+def stalling() -> Iterator[BackgroundServer]:
+    """The service with a frame burst of half a second of a bot's frames."""
+    cfg = ServerConfig(rooms=((ROOM, "empty"),))
+    with BackgroundServer(cfg, limits=STALL_LIMITS) as bg:
+        yield bg
+
+
+def test_the_servers_own_stall_does_not_rate_limit_an_honest_client(
+    stalling: BackgroundServer, stream: UpstreamStream
+) -> None:
+    # The server's event loop blocks for 4 s (a garbage collection, a busy loop: what
+    # the soak saw): the bot keeps its schedule, its 200 batches wait in the socket and
+    # are read at once when the loop runs again, far above the frame burst. That burst
+    # is the server's making: it must not cost the client an Error or its stream.
+    loop = stalling.server.hubs[ROOM].task.get_loop()
+    stall_s = 4.0
+
+    async def scenario() -> ReplayBot:
+        bot = ReplayBot(stalling.ws_url(ROOM), stream, "patient")
+        playing = asyncio.create_task(bot.run(3600.0))
+        while bot.stats.snapshots < 60 and not playing.done():
+            await asyncio.sleep(0.02)  # joined and playing (events the bot counts)
+        assert not playing.done(), bot.stats.errors
+        batches = bot.stats.batches
+        done = threading.Event()
+        loop.call_soon_threadsafe(lambda: (time.sleep(stall_s), done.set()))
+        while not done.is_set():
+            await asyncio.sleep(0.02)
+        assert bot.stats.batches - batches > 2 * STALL_LIMITS.frame_burst  # they waited
+        after = bot.stats.snapshots + 120  # the backlog read, and 2 s more of play
+        while bot.stats.snapshots < after and not playing.done():
+            await asyncio.sleep(0.02)
+        bot.stop()
+        await playing
+        return bot
+
+    bot = asyncio.run(asyncio.wait_for(scenario(), 120.0))
+    st = bot.stats
+    assert st.errors == [] and st.reconnects == 0, st.errors
+    assert stalling.server.hubs[ROOM].room.metrics.rejected == 0  # nothing dropped

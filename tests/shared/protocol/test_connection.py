@@ -475,3 +475,78 @@ def test_a_delta_that_continues_nothing_is_still_an_error_without_drops() -> Non
     server.receive_data(frame)
     [err] = sent(server)
     assert isinstance(err, Error) and err.code == "malformed" and server.error_count == 1
+
+
+def _flood_after_stall(stalled: Clock | None) -> tuple[ServerConnection, int]:
+    """An honest client at 50 batches a second; the server's loop stalls for 6 s (it reads
+    nothing), then reads the 300 batches that waited in the socket at once. -> the
+    server's connection and how many of those batches it let through."""
+    clock = Clock()
+    limits = Limits(frames_per_s=100, frame_burst=100)
+    client = ClientConnection(clock=clock)
+    server = ServerConnection(clock=clock, limits=limits, stalled=stalled)
+    client.send(hello())
+    pump(client, server)
+    server.send(welcome())
+    pump(server, client)
+    server.data_to_send()
+    step = 0
+    for _ in range(50):  # a second of reading as the batches come
+        clock.now += 0.02
+        client.send(batch(step))
+        step += 10
+        pump(client, server)
+    backlog = []
+    for _ in range(300):  # the client keeps its schedule; the server reads none of it
+        client.send(batch(step))
+        step += 10
+        backlog += client.data_to_send()
+    clock.now += 6.0
+    if stalled is not None:
+        stalled.now += 6.0  # the loop's heartbeat was 6 s late
+    passed = 0
+    for frame in backlog:  # read back to back, as the loop does after its stall
+        server.receive_data(frame)
+        passed += len(server.events_received())
+    return server, passed
+
+
+def test_a_backlog_that_waited_out_the_servers_own_stall_is_not_rate_limited() -> None:
+    stalled = Clock()
+    stalled.now = 0.0
+    server, passed = _flood_after_stall(stalled)
+    assert passed == 300 and server.dropped_frames == 0
+    assert sent(server) == []
+    # without the stall's count the same backlog is cut down to the frame burst: the
+    # server's own scheduling made the burst, and held it against the client
+    unforgiving, passed = _flood_after_stall(None)
+    assert passed == 100 and unforgiving.dropped_frames == 200
+    assert sent(unforgiving)[0] == Error("rate_limited", "frames dropped")
+
+
+def test_a_stall_forgives_no_more_than_the_limit_allows_over_it() -> None:
+    # a flooder gets through after a stall what the rate limit allows over the stall's
+    # time, not more; and the allowance is not saved up for later
+    clock, stalled = Clock(), Clock()
+    stalled.now = 0.0
+    limits = Limits(frames_per_s=100, frame_burst=20, flood_grace_s=1.0)
+    client = ClientConnection(clock=clock)
+    server = ServerConnection(clock=clock, limits=limits, stalled=stalled)
+    client.send(hello())
+    pump(client, server)
+    server.send(welcome())
+    server.data_to_send()
+    frame = encode(Ping(0.0))
+    clock.now += 2.0
+    stalled.now += 2.0
+    passed = 0
+    for _ in range(1000):  # 1000 frames waited out a 2 s stall: 20 + 2 s x 100 pass
+        server.receive_data(frame)
+        passed += len(server.events_received())
+    assert passed == 219  # (Hello took a token)
+    assert sent(server) == [Error("rate_limited", "frames dropped")]
+    clock.now += 5.0  # long after: idle, the bucket is back to its burst, no more
+    for _ in range(100):
+        server.receive_data(frame)
+        passed += len(server.events_received())
+    assert passed == 239
