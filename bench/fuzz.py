@@ -298,7 +298,7 @@ async def fuzz(
             "errors": st.errors,
             "reconnects": st.reconnects,
             "fidelity_before_rad": float(np.mean(before)) if before else None,
-            "unaligned_windows": st.unaligned,
+            "snapshots_without_echo": st.no_echo,
             "fidelity_during_rad": float(np.mean(during)) if during else None,
             "fidelity_series": [(t - attack_start, e) for t, e in st.fidelity],
         },

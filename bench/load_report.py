@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from pliant.bench.load import FLOOR_STEP_S, LoadRun
-from pliant.bench.scrape import Scrape, bucket_delta, bucket_quantile
+from pliant.bench.scrape import Scrape, bucket_bounds, bucket_delta, bucket_quantile
 from pliant.client.replay import ReplayStats
 
 SOAK_SETTLE_S = 300.0  # [s] RSS growth is measured after the first 5 minutes
@@ -58,7 +58,7 @@ def _bot(b: ReplayStats, t0: float) -> dict[str, Any]:
         "reconnects": b.reconnects,
         "refused": b.refused,
         "latency_ms": {"p50": _ms(_pct(lat, 50)), "p99": _ms(_pct(lat, 99)), "n": len(lat)},
-        "unaligned_windows": b.unaligned,
+        "snapshots_without_echo": b.no_echo,
         "fidelity_rad": float(np.mean([e for _, e in b.fidelity])) if b.fidelity else None,
     }
 
@@ -121,6 +121,19 @@ def _rss_growth(scrapes: list[Scrape], t0: float) -> tuple[float | None, str]:
     return 100.0 * (end - base) / base, f"from {base / 2**20:.1f} MB to {end / 2**20:.1f} MB"
 
 
+def _lateness_met(lo: float, hi: float, target: float) -> bool | None:
+    """Whether p99.9 [steps over the floor], known to lie in (lo, hi] (a histogram bucket),
+    is within `target`: True if all the bucket is, False if none of it is, None where the
+    bucket straddles the target or nothing was observed (the buckets cannot say)."""
+    if math.isnan(hi) or math.isnan(lo):
+        return None
+    if hi <= target:
+        return True
+    if lo >= target:
+        return False
+    return None
+
+
 def report(run: LoadRun) -> dict[str, Any]:
     cfg, t0 = run.config, run.t0
     bots = [_bot(b, t0) for b in run.bots]
@@ -130,9 +143,10 @@ def report(run: LoadRun) -> dict[str, Any]:
     lateness = bucket_delta(first.lateness_buckets, last.lateness_buckets) if first and last else {}
     floor = np.array(run.floor) if run.floor else np.array([math.nan])
     h = float(run.room_info.get("timestep", FLOOR_STEP_S))
-    late_p999 = bucket_quantile(lateness, 0.999)
+    late_lo, late_p999 = bucket_bounds(lateness, 0.999)
     floor_p999 = float(np.percentile(floor, 99.9))
     over = (late_p999 - floor_p999) / h if math.isfinite(late_p999) else math.inf
+    over_lo = (late_lo - floor_p999) / h
     growth, growth_note = _rss_growth(sc, t0)
     resets = (last.resets - first.resets) if first and last else None
     errors = sum(len(b.errors) for b in run.bots)
@@ -148,11 +162,15 @@ def report(run: LoadRun) -> dict[str, Any]:
     )
     checks = {
         "rss_growth_pct": None if growth is None else growth < TARGETS["rss_growth_pct"],
-        "lateness_p999_over_floor_steps": over <= TARGETS["lateness_p999_over_floor_steps"],
+        "lateness_p999_over_floor_steps": _lateness_met(
+            over_lo, over, TARGETS["lateness_p999_over_floor_steps"]
+        ),
         "reconnects": reconnects == 0,
-        "resets": resets == 0,
+        "resets": None if resets is None or not math.isfinite(resets) else resets == 0,
         "errors": errors == 0,
     }
+    verdicts = list(checks.values())
+    checks["all"] = False if False in verdicts else None if None in verdicts else True
     return {
         "config": {k: v for k, v in cfg.__dict__.items() if k != "admin_key"},
         "machine": {"cpus": os.cpu_count(), "load_average_end": list(os.getloadavg())},
@@ -176,6 +194,8 @@ def report(run: LoadRun) -> dict[str, Any]:
             "realtime_factor_median": float(np.median(rtf)) if rtf else None,
             "tick_lateness_p99_ms": _ms(bucket_quantile(lateness, 0.99)),
             "tick_lateness_p999_ms": _ms(late_p999),
+            # the histogram's bucket that holds p99.9: above its lower bound, at most its upper
+            "tick_lateness_p999_bucket_ms": [_ms(late_lo), _ms(late_p999)],
             # past the histogram's last bucket (50 ms): the figure is only a lower bound
             "tick_lateness_p999_beyond_buckets": late_p999 == math.inf,
             "cpu_pct_mean": float(np.mean(cpu)) if cpu else None,
@@ -223,6 +243,9 @@ def plot(rep: dict[str, Any], path: Path) -> None:
     fig, ax = plt.subplots(3, 2, figsize=(12, 9), sharex=True)
     ax[0, 0].plot(t, arr(s["players"]))
     ax[0, 0].set_ylabel("players")
+    resets = ax[0, 0].twinx()
+    resets.step(t, arr(s["resets"]), color="C3", where="post")
+    resets.set_ylabel("avatar resets so far", color="C3")
     ax[0, 1].plot(t, arr(s["lateness_p99_ms"]), label="tick lateness p99 (per scrape)")
     floor = rep["floor"]["lateness_p999_ms"]
     if floor is not None:

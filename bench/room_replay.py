@@ -1,8 +1,8 @@
 """`pliant bench room --bots N` for N > 2: bots that replay one recorded Upstream stream
 (`pliant.client.replay`, as `pliant load` uses them), each from its own phase, on a grid
 where nobody touches. They run no tracking simulation of their own, so that 16 fit beside
-the server on a 2-core machine; their latency and fidelity come from matching the
-snapshots' relative body rotations against the recorded ones (`ReplayBot._align`)."""
+the server on a 2-core machine; their latency and fidelity are taken at the step each
+snapshot echoes (`Snapshot.echo`, `ReplayBot._observe`)."""
 
 from __future__ import annotations
 
@@ -47,7 +47,7 @@ def analyse_replay(stats: list[ReplayStats], links: list[Any], seconds: float) -
         "fidelity_rad_rms": float(np.sqrt(np.mean(np.square(errs)))) if errs else None,
         "latency_ms": latency_summary(lat_ms),
         "latency_samples": len(lat),
-        "unaligned_windows": sum(st.unaligned for st in stats),
+        "snapshots_without_echo": sum(st.no_echo for st in stats),
         "up_kBps_per_client": float(np.mean([lk.bytes_out for lk in links])) / seconds / 1e3,
         "down_kBps_per_avatar": float(np.mean([lk.bytes_in for lk in links])) / seconds / 1e3 / n,
         "snapshots_per_s": float(np.mean([st.snapshots for st in stats])) / seconds,

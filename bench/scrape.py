@@ -88,6 +88,17 @@ def bucket_quantile(counts: dict[float, float], q: float) -> float:
     return math.inf
 
 
+def bucket_bounds(counts: dict[float, float], q: float) -> tuple[float, float]:
+    """(lower, upper): quantile q of cumulative `counts` lies above the bucket before the
+    one that holds it and at most at that one's bound (`bucket_quantile`): the histogram
+    says no more. (nan, nan) without observations; the top bucket's upper bound is inf."""
+    hi = bucket_quantile(counts, q)
+    if math.isnan(hi):
+        return math.nan, math.nan
+    below = [b for b in counts if b < hi]
+    return (max(below) if below else 0.0), hi
+
+
 def bucket_delta(a: dict[float, float], b: dict[float, float]) -> dict[float, float]:
     """Cumulative counts observed between two scrapes (b after a)."""
     return {k: v - a.get(k, 0.0) for k, v in b.items()}

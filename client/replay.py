@@ -19,10 +19,14 @@ its `first_step`, is patched into the frame's msgpack map without re-encoding. O
 Snapshot a bot decodes only its own avatar (`own_avatar_only`): what it measures is in
 it, and decoding all N avatars in each of N bots would grow with N squared.
 
-Latency needs to know which of its steps a snapshot tick shows (the server's jitter
-buffer decides); it is found by matching the snapshot's relative body rotations (placement-
-free) against the recorded ones over a window of snapshots, as `pliant bench room` aligns
-its bots' tracking simulation.
+Which of its steps a snapshot shows the server says: `Snapshot.echo`, the client step of
+the record last played into the receiving player's own avatar (protocol v2), as `pliant
+bench room` reads it. Latency is the snapshot's arrival minus when the batch holding that
+step was sent; fidelity compares the snapshot's relative body rotations (placement-free)
+with the recorded ones of that step. (These bots once found the step by aligning poses
+over a window of 24 snapshots, which at the soak's 5.6 snapshots a second spanned more
+than the 1.5 s of steps it searched: no latency after the first half minute.) Both are
+sampled at most every SAMPLE_S, so a long soak of many bots keeps its memory.
 """
 
 from __future__ import annotations
@@ -55,10 +59,9 @@ from pliant.shared.skeleton import BONE_PARENTS
 Array = npt.NDArray[np.float64]
 Clock = Callable[[], float]
 
-MAX_LATENCY_S = 1.5  # [s] the longest latency the step alignment looks for
+KEEP_SENT_S = 60.0  # [s] how long a batch's send time is kept for the echo to name it
+SAMPLE_S = 0.1  # [s] latency and fidelity are taken from one snapshot per this interval
 JOIN_TIMEOUT_S = 120.0  # [s] a join (the room compiles the avatar in) may take this long
-ALIGN_WINDOW = 24  # snapshots per alignment
-CONTRAST = 1.6  # an alignment holds when the best step matches this much better than most
 GAP_FACTOR = 3.0  # a gap: snapshots further apart than this many snapshot periods
 #: A bot further behind its schedule than this (its process was starved) skips the
 #: records that are stale by now, as a live performer's client would, and goes on from
@@ -269,7 +272,9 @@ class ReplayStats:
     reconnects: int = 0
     refused: str | None = None
     latencies: list[tuple[float, float]] = field(default_factory=list)  # (arrival, latency)
-    unaligned: int = 0  # alignment windows in which no step matched
+    #: snapshots (of the sampled ones) whose echo named no step this bot sent and still
+    #: knows (none yet played: no echo; or older than KEEP_SENT_S)
+    no_echo: int = 0
     fidelity: list[tuple[float, float]] = field(default_factory=list)  # (arrival, error [rad])
     rtt: list[float] = field(default_factory=list)
     nonfinite: int = 0  # snapshots holding a NaN or an infinity (there must be none)
@@ -302,9 +307,8 @@ class ReplayBot:
         self.frames = ReplayFrames.shared(stream, batch)
         self.phase = (phase % self.frames.period) // batch * batch  # a loop position's start
         self._key_next = True  # the next batch is key-coded: a new connection, or a hole
-        self._sent: dict[int, float] = {}  # own step -> when its batch was sent
-        self._window: list[tuple[float, int, Array]] = []  # (arrival, tick, relative rots)
-        self._offset: int | None = None
+        self._sent: dict[int, float] = {}  # a batch's first own step -> when it was sent
+        self._next_sample = -math.inf  # [s] the arrival from which the next sample is taken
         self._resume: str | None = None
         self._stop = asyncio.Event()
         self.link: Link | None = None
@@ -394,16 +398,16 @@ class ReplayBot:
                 except ServerGone:
                     break
                 now = self.clock()
-                for k in range(step, step + self.batch):
-                    self._sent[k] = now
+                self._sent[step] = now
                 step += self.batch
                 self.stats.batches += 1
                 if now - last_ping >= 1.0:
                     with contextlib.suppress(ServerGone):
                         await link.send(Ping(now))
                     last_ping = now
-                horizon = step - round(4 * MAX_LATENCY_S / h)
-                if len(self._sent) > 8 * round(MAX_LATENCY_S / h):
+                keep = round(KEEP_SENT_S / h / self.batch)  # batches
+                if len(self._sent) > 2 * keep:
+                    horizon = step - keep * self.batch
                     self._sent = {k: v for k, v in self._sent.items() if k >= horizon}
         finally:
             reader.cancel()
@@ -436,43 +440,21 @@ class ReplayBot:
                     self._key_next = True  # frames were dropped: mend it with one key batch
 
     def _observe(self, arrival: float, snap: Snapshot) -> None:
+        """Latency and fidelity at the step the snapshot echoes (one sample per SAMPLE_S)."""
+        if arrival < self._next_sample:
+            return
         pid = self.stats.player_id
         mine = next((b for b in snap.bodies if int(b.player_id) == pid), None)
         if mine is None or mine.quaternions.shape[0] != len(self.bodies):
             return
-        self._window.append((arrival, snap.tick, relative_rotations(mine.quaternions, self.bodies)))
-        if len(self._window) >= ALIGN_WINDOW:
-            self._align()
-            self._window = []
-
-    def _align(self) -> None:
-        """Find the step offset (step = tick + offset) that matches the window best, then
-        take each snapshot's latency from when that step was sent."""
-        h = self.stream.timestep
-        arrivals = np.array([a for a, _, _ in self._window])
-        ticks = np.array([t for _, t, _ in self._window])
-        seen = np.stack([r for _, _, r in self._window])  # (W, nb-1, 4)
-        sent = np.array(sorted(self._sent))
-        if sent.size == 0:
+        self._next_sample = arrival + SAMPLE_S
+        echo = snap.echo
+        made = None if echo is None else self._sent.get(echo // self.batch * self.batch)
+        if echo is None or made is None:
+            self.stats.no_echo += 1
             return
-        hi = int(sent[-1]) - int(ticks[-1])
-        lo = max(int(sent[0]), int(sent[-1]) - round(MAX_LATENCY_S / h)) - int(ticks[0])
-        if hi < lo:
-            self.stats.unaligned += 1
-            return
-        offsets = np.arange(lo, hi + 1)
-        steps = (self.phase + ticks[None, :] + offsets[:, None]) % self.frames.period  # (O, W)
-        ref = self.stream.relative[steps]  # (O, W, nb-1, 4)
-        dots = np.abs(np.einsum("owbk,wbk->owb", ref, seen)).clip(0.0, 1.0)
-        err = np.mean(2.0 * np.arccos(dots), axis=(1, 2))  # (O,) mean angle [rad]
-        best = int(np.argmin(err))
-        # a still pose matches every offset alike: no latency from such a window
-        if float(np.median(err)) < CONTRAST * err[best] + 1e-3:
-            self.stats.unaligned += 1
-            return
-        off = int(offsets[best])
-        self.stats.fidelity.append((float(arrivals[-1]), float(err[best])))
-        for a, t in zip(arrivals, ticks, strict=True):
-            made = self._sent.get(int(t) + off)
-            if made is not None:
-                self.stats.latencies.append((float(a), float(a - made)))
+        self.stats.latencies.append((arrival, arrival - made))
+        ref = self.stream.relative[(self.phase + echo) % self.frames.period]  # (nb-1, 4)
+        seen = relative_rotations(mine.quaternions, self.bodies)
+        dots = np.abs(np.sum(ref * seen, axis=-1)).clip(0.0, 1.0)
+        self.stats.fidelity.append((arrival, float(np.mean(2.0 * np.arccos(dots)))))

@@ -62,9 +62,9 @@ def test_pliant_fuzz_runs_end_to_end(tmp_path: Path) -> None:
     assert rep["crashes"] == 0 and rep["healthz_after"] == 200
     w = rep["witness"]
     assert w["nonfinite_snapshots"] == 0 and w["snapshots"] > 0 and w["errors"] == []
-    # fidelity needs snapshots that match the witness's records; a starved machine may
-    # give none, and the report then says how many windows matched nothing
-    assert w["fidelity_before_rad"] is not None or w["unaligned_windows"] > 0
+    # fidelity needs snapshots that echo a step of the witness's records; a starved
+    # machine may play none, and the report then says how many snapshots echoed none
+    assert w["fidelity_before_rad"] is not None or w["snapshots_without_echo"] > 0
     # the server refused what it was sent, with typed errors, and kept running
     assert rep["answers"].get("Error", 0) + rep["answers"].get("Bye", 0) > 0
     assert rep["rss_mb_before"] > 10 and rep["rss_mb_after"] > 10

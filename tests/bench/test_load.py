@@ -9,10 +9,13 @@ from pathlib import Path
 
 import pytest
 
+from pliant.bench.load import LoadConfig, LoadRun
+from pliant.bench.load_report import plot, report
 from pliant.bench.scrape import Scrape, bucket_quantile, parse_metrics
 from pliant.bench.serverproc import ServerProcess
 from pliant.cli.main import main
-from pliant.server.metrics import Histogram, RoomMetrics, render
+from pliant.client.replay import ReplayStats
+from pliant.server.metrics import TICK_BUCKETS_S, Histogram, RoomMetrics, render
 from pliant.server.process_metrics import process_metrics
 
 
@@ -57,13 +60,13 @@ def test_pliant_load_runs_end_to_end(tmp_path: Path) -> None:
     for b in playing:
         assert b["player_id"] is not None and b["snapshots"] > 0, b
         assert b["errors"] == 0 and b["reconnects"] == 0, b
-    # latency (input -> own avatar in a snapshot) is a positive time; where the room could
-    # not follow the records at all (a starved machine resets avatars), the report says how
-    # many windows of snapshots matched no step instead
-    if rep["latency_samples"]:
-        assert 0.0 < rep["latency_ms"]["p50"] <= rep["latency_ms"]["p99"]
-    else:
-        assert all(b["unaligned_windows"] > 0 for b in playing), playing
+    # latency (input -> own avatar in a snapshot, by the snapshot's echo) is a positive
+    # time for every bot that played, and the report's latency series has it over time
+    assert rep["latency_samples"] > 0
+    assert 0.0 < rep["latency_ms"]["p50"] <= rep["latency_ms"]["p99"]
+    for b in playing:
+        assert b["latency_ms"]["n"] > 0 and b["latency_ms"]["p50"] > 0.0, b
+    assert rep["latency_series"]["t"] and all(x > 0 for x in rep["latency_series"]["p50_ms"])
     # the server was scraped through the run: players, bytes, CPU and RSS over time
     s = rep["series"]
     assert len(s["t"]) >= 3 and max(p or 0 for p in s["players"]) >= 1
@@ -74,3 +77,55 @@ def test_pliant_load_runs_end_to_end(tmp_path: Path) -> None:
     assert rep["floor"]["ticks"] > 0
     assert rep["soak"]["rss_growth_after_5min_pct"] is None  # a 12 s run has no soak figure
     assert "shorter" in rep["soak"]["rss_growth_note"]
+
+
+def _scrape(t: float, resets: float, late: dict[float, float]) -> Scrape:
+    return Scrape(t, 16.0, 1.0, 1e3 * t, 1e4 * t, resets, 0.0, 0.1 * t, 2e8, late)
+
+
+def _run(late: dict[float, float], resets: float = 0.0, duration: float = 1800.0) -> LoadRun:
+    cfg = LoadConfig("http://127.0.0.1:1", "load", 2, 1.0, duration)
+    bots = []
+    for i in range(2):
+        b = ReplayStats(f"load{i}", player_id=i + 1, started_at=0.0, joined_at=0.5)
+        b.snapshot_times = [0.5 + k / 60 for k in range(int(60 * duration))]
+        b.snapshots = len(b.snapshot_times)
+        b.latencies = [
+            (1.0 + k * 0.1, 0.05 + 0.01 * (k % 7)) for k in range(int(10 * duration) - 20)
+        ]
+        bots.append(b)
+    empty = dict.fromkeys(late, 0.0)
+    scrapes = [
+        _scrape(float(t), 0.0 if t < duration else resets, empty) for t in range(int(duration))
+    ]
+    scrapes.append(_scrape(duration, resets, late))
+    return LoadRun(cfg, bots, scrapes, [0.0001] * 1000, 0.0, {"timestep": 0.002})
+
+
+def _late(up_to: float) -> dict[float, float]:
+    """Cumulative lateness buckets with every one of 10 000 ticks at most `up_to` [s]."""
+    return {b: (10_000.0 if b >= up_to else 0.0) for b in (*TICK_BUCKETS_S, math.inf)}
+
+
+def test_the_report_has_latency_over_a_long_run_and_says_which_targets_it_can_judge(
+    tmp_path: Path,
+) -> None:
+    rep = report(_run(_late(0.002)))
+    # latency samples through the whole half hour, binned: the plot's panel is not empty
+    ls = rep["latency_series"]
+    assert len(ls["t"]) >= 50 and max(ls["t"]) > 1700.0
+    assert all(50.0 <= p <= 110.0 for p in ls["p99_ms"])
+    plot(rep, tmp_path / "load.png")
+    assert (tmp_path / "load.png").stat().st_size > 10_000
+    # p99.9 in the bucket (1.5, 2] ms, the floor 0.1 ms: at most 0.95 steps over it: met
+    met = rep["within_target"]
+    assert met["lateness_p999_over_floor_steps"] is True
+    assert met["resets"] is True and met["errors"] is True and met["all"] is True
+    assert rep["server"]["tick_lateness_p999_bucket_ms"] == [1.5, 2.0]
+    # (2, 3] ms straddles floor + 1 step (2.1 ms): the buckets cannot say, and do not
+    assert report(_run(_late(0.003)))["within_target"]["lateness_p999_over_floor_steps"] is None
+    # beyond the top bucket (50 ms): not met; and resets seen: not met
+    beyond = report(_run(_late(math.inf), resets=3.0))
+    assert beyond["within_target"]["lateness_p999_over_floor_steps"] is False
+    assert beyond["within_target"]["resets"] is False and beyond["within_target"]["all"] is False
+    assert beyond["series"]["resets"][-1] == 3.0
