@@ -22,6 +22,7 @@ import numpy as np
 from fastapi import WebSocket
 from starlette.websockets import WebSocketState
 
+from pliant.server.linger import LINGER_S, linger
 from pliant.server.liveness import Liveness
 from pliant.server.player import Player
 from pliant.server.room import JoinError
@@ -62,7 +63,7 @@ SEND_BUFFER_BYTES = 16 * 1024  # the kernel's send buffer per connection (not au
 WRITE_HIGH_BYTES = 16 * 1024  # the transport's own buffer before its writer waits
 HELLO_TIMEOUT_S = 10.0  # a connection that says nothing for this long is closed
 TRANSPORT_KEY = "pliant.transport"  # where app.TransportOf puts a connection's transport
-HANG_UP_S = 1.0  # [s] from a policy close frame to closing the socket
+HANG_UP_S = LINGER_S  # [s] at most from a policy close frame to closing the socket
 CLOSE_POLICY = 1008  # the close code of a connection cut for its conduct (limits, errors)
 READ_PACE = 2.0  # a connection's frames are read at most this many times its frame limit
 NO_RESUME = "no avatar waits under that resume_id for this player name and token"
@@ -251,14 +252,11 @@ class Session:
         await self._drain()
         with contextlib.suppress(Exception):
             await self.ws.close(code)
-        if transport is not None and not transport.is_closing():
-            # uvicorn reads on after its close frame until the peer answers it (up to
-            # 10 s), parsing and discarding whatever comes: a flooder that never answers
-            # would cost the event loop that long (everyone's snapshots, /healthz). So
-            # nothing more is read, and the socket closes a moment later (at once, with
-            # the flood unread, the peer's kernel would get a reset and drop our Bye).
-            transport.pause_reading()
-            asyncio.get_running_loop().call_later(HANG_UP_S, transport.close)
+        if transport is not None:
+            # what the peer sends now is read and dropped unparsed, our side half-closed,
+            # the socket closed when the peer closes or after LINGER_S (server/linger.py):
+            # the flood costs the loop nothing, and the peer gets to read its Bye
+            linger(transport)
 
     async def refuse(self, code: str, message: str) -> None:
         """Refuse outside the connection's state machine (no Hello to answer yet)."""

@@ -185,21 +185,13 @@ def test_a_flood_of_valid_frames_is_cut_by_the_limit_and_hurts_nobody_else(
     # starved too, falls behind its snapshots and is cut for that (MAX_QUEUED_FRAMES).
     assert seen["welcome"], seen
     assert seen["errors"] and set(seen["errors"]) == {"rate_limited"}, seen  # type: ignore[arg-type]
-    if seen["bye"] is None:
-        # the server hung up HANG_UP_S after its Bye with the flood unread, and the reset
-        # made the flooder's kernel drop the Bye: its sync client's reader cannot run while
-        # its sender is blocked on the full socket (websockets.sync holds one lock for
-        # both). Without permessage-deflate it floods fast enough for that every run. It
-        # was still cut by the flood rule: within flood_grace_s and the hang-up of it.
-        # (1008 where its client read the close frame but not, in time, the Bye before it)
-        assert seen["close_code"] in (1008, 1006), json.dumps(seen)
-        assert float(seen["flood_s"]) <= limits.flood_grace_s + HANG_UP_S + 2.0, json.dumps(seen)  # type: ignore[arg-type]
-    else:
-        reason = str(seen["bye"])
-        assert reason.startswith(("rate_limited", "the client does not keep up")), seen
-    # 1008, or 1006 where the flooder, starved, had not read the close frame when the
-    # server hung up (1 s after it, with the flood unread: a reset; docs/protocol.md)
-    assert seen["close_code"] in (1008, 1006), seen
+    # the Bye gets out: after its close frame the server reads and drops the flood unparsed
+    # and half-closes (server/linger.py), so the flooder's blocked send returns, its reader
+    # runs, and no reset makes its kernel drop the Bye (a close without reading did)
+    reason = str(seen["bye"])
+    assert reason.startswith(("rate_limited", "the client does not keep up")), seen
+    assert seen["close_code"] == 1008, seen
+    assert float(seen["flood_s"]) <= limits.flood_grace_s + HANG_UP_S + 8.0, seen  # type: ignore[arg-type]
     flood_s = float(seen["flood_s"])  # type: ignore[arg-type]
     allowed = limits.frame_burst + limits.frames_per_s * flood_s + 1  # + its Hello
     assert int(seen["pongs"]) <= allowed, (seen, allowed)  # type: ignore[call-overload]
