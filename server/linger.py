@@ -56,7 +56,11 @@ def linger(transport: asyncio.Transport, linger_s: float = LINGER_S) -> Discard 
     discard = Discard(transport.get_protocol())
     transport.set_protocol(discard)
     transport.resume_reading()
-    if transport.can_write_eof():
-        transport.write_eof()  # sent after the buffered Bye and close frame
+    try:
+        if transport.can_write_eof():
+            transport.write_eof()  # sent after the buffered Bye and close frame
+    except OSError:  # the peer is gone already (ENOTCONN): nothing to linger for
+        transport.close()
+        return discard
     asyncio.get_running_loop().call_later(linger_s, transport.close)
     return discard
