@@ -56,6 +56,7 @@ def _bot(b: ReplayStats, t0: float) -> dict[str, Any]:
         "first_errors": b.errors[:5],
         "error_times_s": [round(t - t0, 3) for t in b.error_times],
         "reconnects": b.reconnects,
+        "byes": b.byes[:5],  # why the server closed its connections (a reconnect follows)
         "refused": b.refused,
         "latency_ms": {"p50": _ms(_pct(lat, 50)), "p99": _ms(_pct(lat, 99)), "n": len(lat)},
         "snapshots_without_echo": b.no_echo,

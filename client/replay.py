@@ -270,6 +270,7 @@ class ReplayStats:
     error_times: list[float] = field(default_factory=list)  # when each of `errors` came
     skipped_steps: int = 0  # records left out because the bot was behind (MAX_BEHIND_S)
     reconnects: int = 0
+    byes: list[str] = field(default_factory=list)  # the server's Bye reasons (why it closed)
     refused: str | None = None
     latencies: list[tuple[float, float]] = field(default_factory=list)  # (arrival, latency)
     #: snapshots (of the sampled ones) whose echo named no step this bot sent and still
@@ -434,6 +435,8 @@ class ReplayBot:
                 self._observe(now, msg)
             elif isinstance(msg, Pong):
                 self.stats.rtt.append(now - msg.client_time)
+            elif isinstance(msg, Bye):
+                self.stats.byes.append(msg.reason)
             elif isinstance(msg, Error):
                 self._error(f"{msg.code}: {msg.message}")
                 if breaks_stream(msg):
