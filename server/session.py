@@ -153,7 +153,10 @@ class Session:
         self.hub = hub
         self.avatars = avatars
         self.clock = clock
-        self.conn = ServerConnection(clock=clock, limits=limits or Limits(), stalled=stalled)
+        step_s = hub.room.config.timestep if hub is not None else None
+        self.conn = ServerConnection(
+            clock=clock, limits=limits or Limits(), stalled=stalled, step_s=step_s
+        )
         self.player: Player | None = None
         self.generation = 0  # the player's generation when this connection got it
         self.spectator = False

@@ -21,10 +21,12 @@ import enum
 import time
 from collections.abc import Callable, Iterable
 
+import msgpack
+
 from pliant.shared.errors import ProtocolError
 from pliant.shared.protocol.codec import StreamGap, decode, encode
 from pliant.shared.protocol.codes import ErrorCode
-from pliant.shared.protocol.limits import ErrorWindow, Limits, TokenBucket
+from pliant.shared.protocol.limits import ErrorWindow, Limits, SentClock, TokenBucket
 from pliant.shared.protocol.messages import (
     CLIENT_TO_SERVER,
     PROTOCOL_VERSION,
@@ -61,6 +63,23 @@ def breaks_stream(msg: Error) -> bool:
     return msg.code == ErrorCode.RATE_LIMITED or SEND_A_KEY in msg.message
 
 
+_UPSTREAM = msgpack.packb("Upstream")
+PEEK_BYTES = 64 * 1024  # larger frames are counted when read (an honest batch is ~1-8 kB)
+
+
+def _first_step(data: bytes) -> int | None:
+    """An Upstream frame's `first_step`, read off its msgpack map without decoding the
+    batch (None for anything else, or anything that does not parse: the decoder says)."""
+    if len(data) > PEEK_BYTES or _UPSTREAM not in data[:32]:
+        return None
+    try:
+        wire = msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except Exception:
+        return None
+    step = wire.get("first_step") if isinstance(wire, dict) else None
+    return step if isinstance(step, int) and 0 <= step < 2**53 else None
+
+
 class State(enum.Enum):
     CONNECTING = "connecting"  # before Welcome (server: before it sends Welcome)
     OPEN = "open"
@@ -73,7 +92,13 @@ class _Connection:
     _incoming: tuple[type[Message], ...] = ()
     _outgoing: tuple[type[Message], ...] = ()
 
-    def __init__(self, clock: Clock, limits: Limits | None, stalled: Clock | None = None):
+    def __init__(
+        self,
+        clock: Clock,
+        limits: Limits | None,
+        stalled: Clock | None = None,
+        step_s: float | None = None,
+    ):
         self.state = State.CONNECTING
         self.close_reason: str | None = None
         self.close_code: int | None = None
@@ -91,6 +116,7 @@ class _Connection:
         self._errors = ErrorWindow(self._limits.max_errors, self._limits.error_window_s)
         self._stalled = stalled  # [s] so far that the reader's loop could not read (limits.py)
         self._stalled_seen = stalled() if stalled is not None else 0.0
+        self._sent_clock = SentClock(step_s) if step_s else None  # frames counted when sent
         self._flood_start: float | None = None
         self._last_drop = -float("inf")
         self._gap = False  # frames were dropped since the last Upstream that decoded
@@ -107,7 +133,7 @@ class _Connection:
         if self.state is State.CLOSED:
             return
         now = self._clock()
-        if not self._within_limits(len(data), now):
+        if not self._within_limits(len(data), self._sent_at(data, now), now):
             return
         try:
             msg = decode(data, snapshots=self.snapshots, upstream=self.upstream)
@@ -144,7 +170,8 @@ class _Connection:
         """A text frame of `size` bytes arrived: counted against the limits, then rejected."""
         if self.state is State.CLOSED:
             return
-        if self._within_limits(size, self._clock()):
+        now = self._clock()
+        if self._within_limits(size, now, now):
             self.reject(
                 ErrorCode.MALFORMED,
                 "a text frame: the protocol is binary msgpack frames (docs/protocol.md)",
@@ -217,15 +244,23 @@ class _Connection:
         if self._errors.add(now) and self.state is not State.CLOSED:
             self.close(f"{ErrorCode.TOO_MANY_ERRORS}: last was {exc}", CLOSE_POLICY)
 
-    def _within_limits(self, size: int, now: float) -> bool:
+    def _sent_at(self, data: bytes, now: float) -> float:
+        """When the peer sent `data` (SentClock, from an Upstream's first step), else now."""
+        if self._sent_clock is None:
+            return now
+        return self._sent_clock.sent(now, _first_step(data))
+
+    def _within_limits(self, size: int, sent: float, now: float) -> bool:
+        """Whether a frame of `size` bytes, sent at `sent` and read at `now` [s], is within
+        the limits (counted at `sent`: see SentClock); drops and the flood rule go by now."""
         if self._frames is None or self._bytes is None:
             return True
         stalled = 0.0
         if self._stalled is not None:
             total = self._stalled()
             stalled, self._stalled_seen = max(0.0, total - self._stalled_seen), total
-        self._frames.refill(now, stalled)
-        self._bytes.refill(now, stalled)
+        self._frames.refill(sent, stalled)
+        self._bytes.refill(sent, stalled)
         if self._frames.tokens >= 1.0 and self._bytes.tokens >= size:
             self._frames.tokens -= 1.0
             self._bytes.tokens -= size
@@ -261,11 +296,14 @@ class ServerConnection(_Connection):
         clock: Clock = time.monotonic,
         limits: Limits | None = None,
         stalled: Clock | None = None,
+        step_s: float | None = None,
     ):
         """stalled: seconds so far in which the shell's loop could not read (the server's
         loop heartbeat's lateness, a monotone count): frames that waited in the socket
-        meanwhile are not held against the rate limits (`TokenBucket`)."""
-        super().__init__(clock, limits or Limits(), stalled)
+        meanwhile are not held against the rate limits (`TokenBucket`). step_s: the
+        room's step [s]: frames are counted against the limits when their Upstream steps
+        say they were sent, not when they were read (`SentClock`)."""
+        super().__init__(clock, limits or Limits(), stalled, step_s)
         self.hello: Hello | None = None
 
     def _report(self, exc: ProtocolError) -> None:

@@ -111,3 +111,36 @@ class ErrorWindow:
 
     def __len__(self) -> int:
         return len(self._times)
+
+
+#: [s] the longest a frame may be taken to have waited in the socket (`SentClock`)
+MAX_WAIT_S = 10.0
+
+
+class SentClock:
+    """When a client sent its Upstream batches, on the server's clock, from their steps.
+
+    A server that reads a connection late (its loop slow, then fast again, or stalled)
+    reads what the client sent meanwhile together: counted at reading, that is a burst
+    of the server's own making. A client numbers its steps consecutively at the room's
+    step `h`, so batch `first_step` k was sent at about `anchor + k h`, where `anchor` is
+    the earliest `now - k h` seen (the batch that waited least). `sent(now, k)` is that
+    time, never later than `now` (a client claiming steps ahead earns nothing), and not
+    more than MAX_WAIT_S before it (a step counter that jumped back re-anchors); a frame
+    without steps (Ping, Bye) is taken to have waited as long as the last batch did.
+    The rate limits count each frame at that time: a backlog refills the buckets as it
+    was sent, while a flood, whatever its steps say, gets no more than the wall time.
+    """
+
+    def __init__(self, h: float) -> None:
+        self.h = h
+        self._anchor: float | None = None
+        self._wait = 0.0  # how long the last batch waited [s]
+
+    def sent(self, now: float, step: int | None) -> float:
+        if step is not None:
+            x = now - step * self.h
+            if self._anchor is None or x < self._anchor or x - self._anchor > MAX_WAIT_S:
+                self._anchor = x
+            self._wait = now - (self._anchor + step * self.h)
+        return now - self._wait

@@ -550,3 +550,60 @@ def test_a_stall_forgives_no_more_than_the_limit_allows_over_it() -> None:
         server.receive_data(frame)
         passed += len(server.events_received())
     assert passed == 239
+
+
+def test_batches_are_counted_when_their_steps_say_they_were_sent() -> None:
+    # no stall the server noticed: it read the client ever later (a loop slow, then fast
+    # again), 20 s of 50 batches a second, and reads the 8 s of them it owes at once.
+    # Counted when read, that burst of its own making would be cut down to the burst.
+    def run(step_s: float | None) -> ServerConnection:
+        clock = Clock()
+        limits = Limits(frames_per_s=100, frame_burst=100)
+        client = ClientConnection(clock=clock)
+        server = ServerConnection(clock=clock, limits=limits, step_s=step_s)
+        client.send(hello())
+        pump(client, server)
+        server.send(welcome())
+        pump(server, client)
+        server.data_to_send()
+        frames = []
+        for k in range(1000):  # the client's schedule: a batch of 10 steps every 20 ms
+            client.send(batch(10 * k))
+            if k % 50 == 0:
+                client.send(Ping(0.0))
+            frames += client.data_to_send()
+        read = 0.0
+        for i, frame in enumerate(frames[:600]):  # read at 30 a second (the loop slow)
+            read = 100.0 + i / 30.0
+            clock.now = read
+            server.receive_data(frame)
+        clock.now = 100.0 + 20.0  # then the rest at once
+        for frame in frames[600:]:
+            server.receive_data(frame)
+        return server
+
+    assert run(0.002).dropped_frames == 0
+    assert run(None).dropped_frames > 200  # counted at reading
+
+
+def test_steps_that_run_ahead_earn_a_flooder_nothing() -> None:
+    # batches whose steps leap ahead of the wall clock (or back) are counted no later
+    # than when they were read: the flood rule cuts them as any other
+    clock = Clock()
+    limits = Limits(frames_per_s=100, frame_burst=20, flood_grace_s=1.0)
+    client = ClientConnection(clock=clock)
+    server = ServerConnection(clock=clock, limits=limits, step_s=0.002)
+    client.send(hello())
+    pump(client, server)
+    server.send(welcome())
+    pump(server, client)
+    server.data_to_send()
+    for k in range(2000):  # 1000 a second, each claiming 10 s more of steps (or 10 s less)
+        clock.now += 0.001
+        client.upstream.reset()
+        client.send(batch(5000 * (k if k % 3 else 4000 - k)))
+        pump(client, server)
+        if server.state is State.CLOSED:
+            break
+    assert server.state is State.CLOSED and server.close_code == CLOSE_POLICY
+    assert server.close_reason is not None and server.close_reason.startswith("rate_limited")
