@@ -185,21 +185,13 @@ def test_a_flood_of_valid_frames_is_cut_by_the_limit_and_hurts_nobody_else(
     # starved too, falls behind its snapshots and is cut for that (MAX_QUEUED_FRAMES).
     assert seen["welcome"], seen
     assert seen["errors"] and set(seen["errors"]) == {"rate_limited"}, seen  # type: ignore[arg-type]
-    if seen["bye"] is None:
-        # the server hung up HANG_UP_S after its Bye with the flood unread, and the reset
-        # made the flooder's kernel drop the Bye: its sync client's reader cannot run while
-        # its sender is blocked on the full socket (websockets.sync holds one lock for
-        # both). Without permessage-deflate it floods fast enough for that every run. It
-        # was still cut by the flood rule: within flood_grace_s and the hang-up of it.
-        # (1008 where its client read the close frame but not, in time, the Bye before it)
-        assert seen["close_code"] in (1008, 1006), json.dumps(seen)
-        assert float(seen["flood_s"]) <= limits.flood_grace_s + HANG_UP_S + 2.0, json.dumps(seen)  # type: ignore[arg-type]
-    else:
-        reason = str(seen["bye"])
-        assert reason.startswith(("rate_limited", "the client does not keep up")), seen
-    # 1008, or 1006 where the flooder, starved, had not read the close frame when the
-    # server hung up (1 s after it, with the flood unread: a reset; docs/protocol.md)
-    assert seen["close_code"] in (1008, 1006), seen
+    # the Bye gets out: after its close frame the server reads and drops the flood unparsed
+    # and half-closes (server/linger.py), so the flooder's blocked send returns, its reader
+    # runs, and no reset makes its kernel drop the Bye (a close without reading did)
+    reason = str(seen["bye"])
+    assert reason.startswith(("rate_limited", "the client does not keep up")), seen
+    assert seen["close_code"] == 1008, seen
+    assert float(seen["flood_s"]) <= limits.flood_grace_s + HANG_UP_S + 8.0, seen  # type: ignore[arg-type]
     flood_s = float(seen["flood_s"])  # type: ignore[arg-type]
     allowed = limits.frame_burst + limits.frames_per_s * flood_s + 1  # + its Hello
     assert int(seen["pongs"]) <= allowed, (seen, allowed)  # type: ignore[call-overload]
@@ -226,3 +218,49 @@ def test_a_flood_of_valid_frames_is_cut_by_the_limit_and_hurts_nobody_else(
         f"health responder p50 {took[len(took) // 2] * 1e3:.1f} ms max {took[-1] * 1e3:.1f} ms; "
         f"/healthz on the loop max {loop[-1] * 1e3 if loop else float('nan'):.1f} ms"
     )
+
+
+STALL_LIMITS = Limits(frames_per_s=80.0, frame_burst=40.0)  # a bot sends about 51 a second
+
+
+@pytest.fixture(scope="module")
+def stalling() -> Iterator[BackgroundServer]:
+    """The service with a frame burst of half a second of a bot's frames."""
+    cfg = ServerConfig(rooms=((ROOM, "empty"),))
+    with BackgroundServer(cfg, limits=STALL_LIMITS) as bg:
+        yield bg
+
+
+def test_the_servers_own_stall_does_not_rate_limit_an_honest_client(
+    stalling: BackgroundServer, stream: UpstreamStream
+) -> None:
+    # The server's event loop blocks for 4 s (a garbage collection, a busy loop: what
+    # the soak saw): the bot keeps its schedule, its 200 batches wait in the socket and
+    # are read at once when the loop runs again, far above the frame burst. That burst
+    # is the server's making: it must not cost the client an Error or its stream.
+    loop = stalling.server.hubs[ROOM].task.get_loop()
+    stall_s = 4.0
+
+    async def scenario() -> ReplayBot:
+        bot = ReplayBot(stalling.ws_url(ROOM), stream, "patient")
+        playing = asyncio.create_task(bot.run(3600.0))
+        while bot.stats.snapshots < 60 and not playing.done():
+            await asyncio.sleep(0.02)  # joined and playing (events the bot counts)
+        assert not playing.done(), bot.stats.errors
+        batches = bot.stats.batches
+        done = threading.Event()
+        loop.call_soon_threadsafe(lambda: (time.sleep(stall_s), done.set()))
+        while not done.is_set():
+            await asyncio.sleep(0.02)
+        assert bot.stats.batches - batches > 2 * STALL_LIMITS.frame_burst  # they waited
+        after = bot.stats.snapshots + 120  # the backlog read, and 2 s more of play
+        while bot.stats.snapshots < after and not playing.done():
+            await asyncio.sleep(0.02)
+        bot.stop()
+        await playing
+        return bot
+
+    bot = asyncio.run(asyncio.wait_for(scenario(), 120.0))
+    st = bot.stats
+    assert st.errors == [] and st.reconnects == 0, st.errors
+    assert stalling.server.hubs[ROOM].room.metrics.rejected == 0  # nothing dropped
