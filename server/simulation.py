@@ -47,6 +47,7 @@ from pliant.shared.room.model import (
     Placement,
     RoomModel,
     SlotChange,
+    StateMap,
     carry_map,
     compile_room,
 )
@@ -225,7 +226,35 @@ class MainSimulation:
         room = compile_room(
             self.scene, entries + new, self.timestep, wait_idle=wait_idle, empty=empty
         )
-        return replace(room, carry=carry_map(self.room, room))
+        return replace(room, carry=self._prepare(room, carry_map(self.room, room)))
+
+    def _prepare(self, room: RoomModel, carry: StateMap) -> StateMap:
+        """Ready a recompiled room for its swap, off the tick thread: what does not
+        depend on the live state at the swap. -> `carry`, marked `ready`.
+
+        A fresh MjData's arena (tens of MB) has never been touched: the first step on it
+        took about 100 page faults and 0.5 ms more than the step before the swap (12
+        avatars). A rehearsal step from the state as it is now (read while the tick
+        thread may write it: only which memory the step touches matters) touches what a
+        step touches; `mj_resetData` then makes the data what `MjData(model)` made, and
+        the swap writes the real state at its tick as before. The world's geoms get
+        their ghost bits here too (`mark_world`: the compiled bits are the same in
+        every room)."""
+        nd = room.data
+        if nd is None:
+            return carry
+        od = self.data
+        (qn, qo), (vn, vo), (an, ao) = carry.qpos, carry.dofs, carry.act
+        nd.qpos[qn] = od.qpos[qo]
+        nd.qpos[carry.rest[0]] = carry.rest[1]
+        nd.qvel[vn] = od.qvel[vo]
+        nd.qacc_warmstart[vn] = od.qacc_warmstart[vo]
+        nd.ctrl[an] = od.ctrl[ao]
+        self._init_props(room, nd, set(carry.fresh_props))
+        mujoco.mj_step(room.model, nd)  # releases the GIL
+        mujoco.mj_resetData(room.model, nd)  # as it was made (also GIL-free)
+        mark_world(room.model, room.geom_player)
+        return replace(carry, ready=True)
 
     def _plan_slot(
         self, new: list[AvatarEntry], gone: set[int], wait_idle: Callable[[], object] | None
@@ -298,15 +327,21 @@ class MainSimulation:
         (qn, qo), (vn, vo), (an, ao) = carry.qpos, carry.dofs, carry.act
         nd.qpos[qn] = od.qpos[qo]
         nd.qpos[carry.rest[0]] = carry.rest[1]
-        for arr in ("qvel", "qacc_warmstart", "qfrc_applied"):
-            getattr(nd, arr)[vn] = getattr(od, arr)[vo]
+        nd.qvel[vn] = od.qvel[vo]
+        nd.qacc_warmstart[vn] = od.qacc_warmstart[vo]
+        nd.qfrc_applied[vn] = od.qfrc_applied[vo]
         nd.ctrl[an] = od.ctrl[ao]
-        self._init_props(room, nd, set(carry.fresh_props))
+        if carry.fresh_props:
+            self._init_props(room, nd, set(carry.fresh_props))
         self.room, self.data = room, nd
-        self._roots = _root_slides_of(room)
-        self._k_applied = {}
+        self._roots = carry.roots
+        # a compiled room's servos are at k_stiff = 1 (`compile_room`): re-set only others
+        self._k_applied = dict.fromkeys(room.avatars, float(UNIT_K_STIFF))
         self.commands = {pid: c for pid, c in self.commands.items() if pid in room.avatars}
-        self.ghosts.carry(room.model, room.geom_player)
+        if not carry.ready:  # (`plan` marked the world already)
+            mark_world(room.model, room.geom_player)
+        if self.ghosts:
+            self.ghosts.carry(room.model, room.geom_player)
         mujoco.mj_kinematics(room.model, nd)  # poses for readers; the next step does the rest
         self._ghost_if_inside(set(room.avatars) - set(old.avatars))
         return old, od
@@ -320,7 +355,11 @@ class MainSimulation:
         apply(old.model, d, c.write)
         self.room = replace(room, data=d, change=None)
         self._roots = _root_slides_of(self.room)
-        self._k_applied = {}
+        # the slot's servos are written at k_stiff = 1; everyone else's stay as applied
+        self._k_applied = {
+            pid: float(UNIT_K_STIFF) if pid not in old.avatars else self._k_applied.get(pid, -1.0)
+            for pid in self.room.avatars
+        }
         self.commands = {pid: x for pid, x in self.commands.items() if pid in self.room.avatars}
         mujoco.mj_kinematics(self.room.model, d)
         self._ghost_if_inside(set(self.room.avatars) - set(old.avatars))

@@ -361,7 +361,11 @@ class StateMap:
 
     Each pair is (addresses in the new room, addresses in the old one); `rest`
     gives the new avatars' qpos addresses and values; `fresh_props` the free
-    props the old room did not have (they start where the scene puts them)."""
+    props the old room did not have (they start where the scene puts them);
+    `roots` the qpos addresses of the new room's avatars' three root slides.
+    `ready`: the planner prepared the new room for its swap off the tick thread
+    (`MainSimulation.plan`: its data's memory touched by a rehearsal step and reset,
+    its world's geoms marked for ghosts), so the swap does not."""
 
     base: weakref.ref[RoomModel]  # the old room (weak: rooms never keep their past alive)
     qpos: tuple[Index, Index]
@@ -369,6 +373,8 @@ class StateMap:
     act: tuple[Index, Index]
     rest: tuple[Index, Array]
     fresh_props: frozenset[str]
+    roots: Index
+    ready: bool = False
 
 
 def _span(s: slice) -> Index:
@@ -405,6 +411,14 @@ def carry_map(old: RoomModel, new: RoomModel) -> StateMap:
 
     rest_idx = np.concatenate([r[0] for r in rest]) if rest else np.zeros(0, np.int64)
     rest_val = np.concatenate([r[1] for r in rest]) if rest else np.zeros(0)
+    starts = [idx.qpos.start for idx in new.avatars.values()]
+    roots = (np.asarray(starts, dtype=np.int64)[:, None] + np.arange(3)).ravel()
     return StateMap(
-        weakref.ref(old), cat(q), cat(v), cat(a), (rest_idx, rest_val), frozenset(fresh)
+        weakref.ref(old),
+        cat(q),
+        cat(v),
+        cat(a),
+        (rest_idx, rest_val),
+        frozenset(fresh),
+        roots.astype(np.int64) if starts else np.zeros(0, np.int64),
     )
