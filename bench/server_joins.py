@@ -12,7 +12,11 @@ the room alone has stalls of its own, and so has a loop that does nothing).
 Figures (JSON "joins"): `max_lateness_steps`, the worst tick lateness in
 steps over the joins; `control_max_lateness_steps` the same for the room
 alone; `ticks_late_over_one_step` and its control; `late_causes`, what came
-before each tick more than a step late; `floor_*`, the empty loop's.
+before each tick more than a step late; `floor_*`, the empty loop's;
+`join_tick_us`, what installing a change costs the tick thread (its tick's time
+before the step), `swap_step_us`, the step of that tick (the first on the new
+model and data), and `swap_after_tick_us`, the room's after_tick hooks on that
+tick, each beside its median away from swaps.
 """
 
 from __future__ import annotations
@@ -124,9 +128,12 @@ def joins(
             model[0] = room.sim.room
             swaps.append(index)
 
-    def on_tick(t: Tick) -> None:
+    after: dict[int, float] = {}  # tick index -> the room's after_tick hooks' time [s]
+
+    def on_tick(t: Tick) -> None:  # after the room's own after_tick hooks
         if recording.is_set():
             ticks.append(t)
+            after[t.index] = time.monotonic() - t.end  # the room's clock
 
     room.ticker.before_tick.add(swapped)
     room.ticker.after_tick.add(on_tick)
@@ -189,6 +196,14 @@ def joins(
     by_index = {t.index: t for t in ticks}
     # the time the swap's tick spent before its step: installing the new model
     swap_s = [by_index[i].stepped - by_index[i].start for i in swaps if i in by_index]
+    # and its step (records, mj_step on the new data, a snapshot if due) against the
+    # median step of the ticks away from swaps: what the fresh model costs the first step
+    swap_step_s = [by_index[i].end - by_index[i].stepped for i in swaps if i in by_index]
+    step_s = [t.end - t.stepped for t in joins_t if t.index not in near] or [0.0]
+    # and what the room's after_tick hooks took on that tick (its metrics; on this branch
+    # also the swap's notifications and hand-off of the old model), against the median
+    swap_after_s = [after[i] for i in swaps if i in after]
+    after_s = [after[t.index] for t in joins_t if t.index not in near] or [0.0]
     return {
         "driver": "room",
         "max_lateness_steps": float(lat.max()) / h,
@@ -214,6 +229,16 @@ def joins(
         "swap_ms": {"mean": 1e3 * float(np.mean(swap_s)), "max": 1e3 * max(swap_s)},
         # what a join or leave costs the tick thread: its tick's time before the step
         "join_tick_us": {"mean": 1e6 * float(np.mean(swap_s)), "max": 1e6 * max(swap_s)},
+        "swap_step_us": {
+            "mean": 1e6 * float(np.mean(swap_step_s)),
+            "max": 1e6 * max(swap_step_s),
+            "median_away_from_swaps": 1e6 * float(np.median(step_s)),
+        },
+        "swap_after_tick_us": {
+            "mean": 1e6 * float(np.mean(swap_after_s)),
+            "max": 1e6 * max(swap_after_s),
+            "median_away_from_swaps": 1e6 * float(np.median(after_s)),
+        },
         "avatar_slots": avatar_slots,
         "recompiles": recompiles,
         "ticks": len(ticks),

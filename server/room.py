@@ -126,9 +126,12 @@ class Room:
             on_priority=self._priority_changed,
             on_error=self._failed,
         )
-        self.ticker.before_tick.add(self._run_jobs)
+        self.ticker.before_tick.add(self._tick_jobs)
         self.ticker.after_step.add(self._snapshot_if_due)
         self.ticker.after_tick.add(self._count_tick)
+        self.ticker.after_tick.add(self._finish_swaps)
+        # swaps installed this tick: what they replaced (to drop) and whom to tell
+        self._swapped: list[tuple[list[object], Callable[[], None]]] = []
         self._next_snap = 0.0
         self._window = (0.0, 0.0)  # (clock, sim time) at the start of the RTF window
 
@@ -267,11 +270,28 @@ class Room:
                 m.join_lateness_steps = max(m.join_lateness_steps, late / h)
                 m.join_ticks += 1
 
-    def _run_jobs(self, _tick: int = 0) -> None:
+    def _tick_jobs(self, _tick: int) -> None:
+        """The tick's jobs; who waits for a swap is told after the tick (`_finish_swaps`)."""
+        self._run_jobs(defer=True)
+
+    def _finish_swaps(self, _tick: object = None) -> None:
+        """Hand this tick's swapped-out models to the background thread to drop, and wake
+        whoever waits for each swap: at the end of the tick, just before the physics
+        thread sleeps, so that neither thread takes the GIL from the tick's step (with the
+        0.5 ms switch interval, the woken asyncio side did)."""
+        swapped, self._swapped = self._swapped, []
+        for retired, done in swapped:
+            background_executor().submit(self._dispose, retired)
+            done()
+
+    def _run_jobs(self, _tick: int = 0, defer: bool = False) -> None:
+        self._finish_swaps()  # (deferred by a tick that never ended: the thread stopped)
         while True:
             try:
                 job = self._jobs.get_nowait()
             except queue.Empty:
+                if not defer:
+                    self._finish_swaps()
                 return
             if isinstance(job, _Call):
                 if job.future.set_running_or_notify_cancel():
@@ -281,10 +301,9 @@ class Room:
                         job.future.set_exception(e)
                 continue
             retired: list[object] = [self.sim.swap(job.room)]
-            background_executor().submit(self._dispose, retired)
             self._pending_joined += job.joined
             self._pending_left += job.left
-            job.done()
+            self._swapped.append((retired, job.done))
 
     def _dispose(self, retired: list[object]) -> None:
         """Drop a swapped-out model and data (their last reference) while the physics

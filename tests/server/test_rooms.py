@@ -146,6 +146,34 @@ def test_swapped_out_models_are_freed_while_the_room_runs(avatar: AvatarModel, w
     assert len(room.sim.entries) == 3
 
 
+def test_a_join_returns_after_its_swap_tick_has_stepped(avatar: AvatarModel, wire) -> None:
+    # the physics thread wakes the joiner at the end of the swap's tick, not inside it (a
+    # woken asyncio side took the GIL from that tick's step); the avatar is in the
+    # simulation and has been stepped once when `join` returns
+    room = Room("woken", Scene())
+    swapped: list[int] = []
+
+    def seen(index: int) -> None:  # after the room's own before_tick: its swaps made
+        if 2 in room.sim.room.avatars and not swapped:
+            swapped.append(room.sim.tick)
+            time.sleep(0.1)  # a slow tick: a joiner woken inside it would return now
+
+    room.ticker.before_tick.add(seen)
+
+    async def scenario() -> None:
+        room.start()
+        try:
+            await room.join("ada", avatar, Method.PLIANT, "full")
+            await wire.until(lambda: room.tick > 10, what="some ticks")
+            p = await room.join("bea", avatar, Method.PLIANT, "full")
+            assert p.player_id == 2
+            assert swapped and room.tick > swapped[0], (room.tick, swapped)
+        finally:
+            room.stop()
+
+    wire.run(scenario())
+
+
 def test_concurrent_joins_take_different_places(avatar: AvatarModel, wire) -> None:
     room = Room("places", Scene(), spawns=[Placement(2.0 * k, 0.0) for k in range(6)])
 
