@@ -210,6 +210,11 @@ def joins(
         "max_lateness_steps_away_from_swaps": max(other) / h,
         "control_max_lateness_steps": float(c_lat.max()) / h,
         "ticks_late_over_one_step": int((lat > h).sum()),
+        # of those, the ones within SWAP_TICKS of a swap (the rest: the compile sharing the
+        # machine, and the machine)
+        "ticks_late_over_one_step_near_swaps": sum(
+            1 for t in joins_t if t.index in near and t.lateness > h
+        ),
         "control_ticks_late_over_one_step": int((c_lat > h).sum()),
         "late_causes": late_causes(lat, work, h),
         "control_late_causes": late_causes(c_lat, c_work, h),

@@ -8,8 +8,12 @@ shared/room/model.py, pure, run off the tick thread) and `swap` it in at a tick
 boundary, copying the state of every avatar and prop that stays bit for bit
 (qpos, qvel, warm start, applied forces, controls), so that nobody else is
 disturbed. The copy is a few array gathers along index maps that `plan`
-prepares (`carry_map`); the swap on the tick thread takes about 0.15 ms at
-12 avatars.
+prepares (`carry_map`); `plan` also runs one rehearsal step on the fresh MjData
+and resets it, so that the first step on the tick thread does not fault in its
+memory (`_prepare`). What a swap costs the tick thread at 12 avatars (`pliant
+bench server`'s `join_tick_us`): about 0.16 ms, of which the poses
+(`mj_kinematics`) and, for a join, the ghost check's collision detection are
+most.
 
 Per step, each avatar is driven by its method:
 - PLIANT: low-gain servo to the target plus the client's feedforward torque

@@ -171,6 +171,11 @@ def test_joins_into_slots_compile_no_room_and_are_timed_as_todays(
         assert j["joins"] == j["leaves"] == 2 and j["resets"] == 0
         assert 0 < j["join_tick_us"]["mean"] <= j["join_tick_us"]["max"]
         assert j["join_tick_us"]["max"] == pytest.approx(1e3 * j["swap_ms"]["max"])
+        # the swap tick's step and after_tick hooks, each beside its median away from swaps
+        for key in ("swap_step_us", "swap_after_tick_us"):
+            part = j[key]
+            assert 0 < part["mean"] <= part["max"] and part["median_away_from_swaps"] > 0
+        assert 0 <= j["ticks_late_over_one_step_near_swaps"] <= j["ticks_late_over_one_step"]
 
 
 def test_the_record_path_is_timed_in_steady_playout(
