@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
-import contextlib
 import logging
 import queue
 import time
@@ -70,7 +69,9 @@ class _Swap:
     room: RoomModel
     joined: tuple[int, ...]
     left: tuple[int, ...]
-    done: Callable[[], None]
+    #: called on the physics thread after the swap's tick with what it replaced (the old
+    #: room and data), which it hands to `_retire` from wherever it runs
+    done: Callable[[list[object]], None]
 
 
 @dataclass(frozen=True)
@@ -131,7 +132,7 @@ class Room:
         self.ticker.after_tick.add(self._count_tick)
         self.ticker.after_tick.add(self._finish_swaps)
         # swaps installed this tick: what they replaced (to drop) and whom to tell
-        self._swapped: list[tuple[list[object], Callable[[], None]]] = []
+        self._swapped: list[tuple[list[object], Callable[[list[object]], None]]] = []
         self._next_snap = 0.0
         self._window = (0.0, 0.0)  # (clock, sim time) at the start of the RTF window
 
@@ -275,14 +276,17 @@ class Room:
         self._run_jobs(defer=True)
 
     def _finish_swaps(self, _tick: object = None) -> None:
-        """Hand this tick's swapped-out models to the background thread to drop, and wake
-        whoever waits for each swap: at the end of the tick, just before the physics
-        thread sleeps, so that neither thread takes the GIL from the tick's step (with the
-        0.5 ms switch interval, the woken asyncio side did)."""
+        """Wake whoever waits for each of this tick's swaps, handing them what it replaced:
+        at the end of the tick, just before the physics thread sleeps, so that no woken
+        thread takes the GIL from the tick's step (with the 0.5 ms switch interval, the
+        asyncio side did). The waiter, not the physics thread, then wakes the background
+        thread that drops the old model (`_retire`)."""
         swapped, self._swapped = self._swapped, []
         for retired, done in swapped:
-            background_executor().submit(self._dispose, retired)
-            done()
+            done(retired)
+
+    def _retire(self, retired: list[object]) -> None:
+        background_executor().submit(self._dispose, retired)
 
     def _run_jobs(self, _tick: int = 0, defer: bool = False) -> None:
         self._finish_swaps()  # (deferred by a tick that never ended: the thread stopped)
@@ -316,19 +320,22 @@ class Room:
     ) -> None:
         """Have the physics thread swap `planned` in at its next tick; wait until it is."""
         if not self.running:
-            self._jobs.put(_Swap(planned, joined, left, lambda: None))
+            self._jobs.put(_Swap(planned, joined, left, self._retire))
             self._run_jobs()
             return
         loop = asyncio.get_running_loop()
         done: asyncio.Future[None] = loop.create_future()
 
-        def finished() -> None:
+        def finished(retired: list[object]) -> None:
             def resolve() -> None:
+                self._retire(retired)
                 if not done.done():
                     done.set_result(None)
 
-            with contextlib.suppress(RuntimeError):  # the loop is gone: nobody waits
+            try:
                 loop.call_soon_threadsafe(resolve)
+            except RuntimeError:  # the loop is gone: nobody waits
+                self._retire(retired)
 
         self._jobs.put(_Swap(planned, joined, left, finished))
         if not self.running:  # it stopped meanwhile: make the change here
