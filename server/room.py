@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
-import contextlib
 import logging
 import queue
 import time
@@ -70,7 +69,9 @@ class _Swap:
     room: RoomModel
     joined: tuple[int, ...]
     left: tuple[int, ...]
-    done: Callable[[], None]
+    #: called on the physics thread after the swap's tick with what it replaced (the old
+    #: room and data), which it hands to `_retire` from wherever it runs
+    done: Callable[[list[object]], None]
 
 
 @dataclass(frozen=True)
@@ -126,9 +127,12 @@ class Room:
             on_priority=self._priority_changed,
             on_error=self._failed,
         )
-        self.ticker.before_tick.add(self._run_jobs)
+        self.ticker.before_tick.add(self._tick_jobs)
         self.ticker.after_step.add(self._snapshot_if_due)
         self.ticker.after_tick.add(self._count_tick)
+        self.ticker.after_tick.add(self._finish_swaps)
+        # swaps installed this tick: what they replaced (to drop) and whom to tell
+        self._swapped: list[tuple[list[object], Callable[[list[object]], None]]] = []
         self._next_snap = 0.0
         self._window = (0.0, 0.0)  # (clock, sim time) at the start of the RTF window
 
@@ -267,11 +271,31 @@ class Room:
                 m.join_lateness_steps = max(m.join_lateness_steps, late / h)
                 m.join_ticks += 1
 
-    def _run_jobs(self, _tick: int = 0) -> None:
+    def _tick_jobs(self, _tick: int) -> None:
+        """The tick's jobs; who waits for a swap is told after the tick (`_finish_swaps`)."""
+        self._run_jobs(defer=True)
+
+    def _finish_swaps(self, _tick: object = None) -> None:
+        """Wake whoever waits for each of this tick's swaps, handing them what it replaced:
+        at the end of the tick, just before the physics thread sleeps, so that no woken
+        thread takes the GIL from the tick's step (with the 0.5 ms switch interval, the
+        asyncio side did). The waiter, not the physics thread, then wakes the background
+        thread that drops the old model (`_retire`)."""
+        swapped, self._swapped = self._swapped, []
+        for retired, done in swapped:
+            done(retired)
+
+    def _retire(self, retired: list[object]) -> None:
+        background_executor().submit(self._dispose, retired)
+
+    def _run_jobs(self, _tick: int = 0, defer: bool = False) -> None:
+        self._finish_swaps()  # (deferred by a tick that never ended: the thread stopped)
         while True:
             try:
                 job = self._jobs.get_nowait()
             except queue.Empty:
+                if not defer:
+                    self._finish_swaps()
                 return
             if isinstance(job, _Call):
                 if job.future.set_running_or_notify_cancel():
@@ -281,10 +305,9 @@ class Room:
                         job.future.set_exception(e)
                 continue
             retired: list[object] = [self.sim.swap(job.room)]
-            background_executor().submit(self._dispose, retired)
             self._pending_joined += job.joined
             self._pending_left += job.left
-            job.done()
+            self._swapped.append((retired, job.done))
 
     def _dispose(self, retired: list[object]) -> None:
         """Drop a swapped-out model and data (their last reference) while the physics
@@ -297,19 +320,22 @@ class Room:
     ) -> None:
         """Have the physics thread swap `planned` in at its next tick; wait until it is."""
         if not self.running:
-            self._jobs.put(_Swap(planned, joined, left, lambda: None))
+            self._jobs.put(_Swap(planned, joined, left, self._retire))
             self._run_jobs()
             return
         loop = asyncio.get_running_loop()
         done: asyncio.Future[None] = loop.create_future()
 
-        def finished() -> None:
+        def finished(retired: list[object]) -> None:
             def resolve() -> None:
+                self._retire(retired)
                 if not done.done():
                     done.set_result(None)
 
-            with contextlib.suppress(RuntimeError):  # the loop is gone: nobody waits
+            try:
                 loop.call_soon_threadsafe(resolve)
+            except RuntimeError:  # the loop is gone: nobody waits
+                self._retire(retired)
 
         self._jobs.put(_Swap(planned, joined, left, finished))
         if not self.running:  # it stopped meanwhile: make the change here
