@@ -32,7 +32,8 @@ from pliant.bench.contact import RECOVERY_DEG
 from pliant.client.driver import MethodDriver
 from pliant.client.motion.scripted import Keyframe, KeyframeMotion
 from pliant.client.situations import SITUATIONS, STANCE
-from pliant.server.simulation import Command, MainSimulation
+from pliant.server.command import Command
+from pliant.server.simulation import MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel, build_avatar
 from pliant.shared.collider import Collider
 from pliant.shared.config import Method

@@ -43,7 +43,8 @@ import numpy.typing as npt
 
 from pliant.bench.serverproc import ServerProcess
 from pliant.client.sources import make_source
-from pliant.server.simulation import Command, MainSimulation
+from pliant.server.command import Command
+from pliant.server.simulation import MainSimulation
 from pliant.shared.avatar import AvatarModel, build_avatar
 from pliant.shared.config import UNIT_K_STIFF, Method
 from pliant.shared.control.tracker import PliantTracker

@@ -34,7 +34,8 @@ import numpy.typing as npt
 from pliant.bench.render import images
 from pliant.client.driver import MethodDriver
 from pliant.client.situations import SITUATIONS, Situation
-from pliant.server.simulation import Command, MainSimulation
+from pliant.server.command import Command
+from pliant.server.simulation import MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel, build_avatar
 from pliant.shared.config import Method
 from pliant.shared.room.model import AvatarEntry, Placement

@@ -55,7 +55,8 @@ from pliant.client.driver import MethodDriver
 from pliant.client.motion.pose import MotionSource
 from pliant.client.motion.sampling import TargetStream
 from pliant.client.sources import make_source
-from pliant.server.simulation import Command, MainSimulation
+from pliant.server.command import Command
+from pliant.server.simulation import MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel, build_avatar
 from pliant.shared.config import Method
 from pliant.shared.room.model import AvatarEntry

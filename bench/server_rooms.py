@@ -35,7 +35,8 @@ from typing import Any
 import mujoco
 
 from pliant.bench.server_workload import WARMUP, Slot, Workload, build_room, layout
-from pliant.server.simulation import Command, MainSimulation
+from pliant.server.command import Command
+from pliant.server.simulation import MainSimulation
 from pliant.server.snapshot import build_snapshot
 from pliant.server.threads import SWITCH_INTERVAL_S
 from pliant.server.ticker import Ticker

@@ -24,7 +24,8 @@ import mujoco
 import numpy as np
 
 from pliant.bench.server_motions import PairKind, Script, pair_kinds, record, stance, swing
-from pliant.server.simulation import Command, MainSimulation
+from pliant.server.command import Command
+from pliant.server.simulation import MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel
 from pliant.shared.config import Method
 from pliant.shared.protocol import Upstream

@@ -18,7 +18,8 @@ from pliant.bench.metrics import lag_ms, overshoot_deg, rms_deg, settle_s
 from pliant.client.driver import MethodDriver
 from pliant.client.motion.pose import MotionSource
 from pliant.client.motion.scripted import ShoulderSweep
-from pliant.server.simulation import Command, MainSimulation
+from pliant.server.command import Command
+from pliant.server.simulation import MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel, build_avatar
 from pliant.shared.config import Method
 from pliant.shared.room.model import AvatarEntry

@@ -22,8 +22,9 @@ from collections.abc import Iterable
 import numpy as np
 import numpy.typing as npt
 
+from pliant.server.command import Command
 from pliant.server.player import Player
-from pliant.server.simulation import Command, MainSimulation
+from pliant.server.simulation import MainSimulation
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.config import Method
 from pliant.shared.errors import ConfigError

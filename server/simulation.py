@@ -32,19 +32,19 @@ import logging
 import math
 import weakref
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from pliant.server.command import Command
 from pliant.server.ghosts import GHOST_CHECK_TICKS, Ghosts, mark_world
 from pliant.shared.avatar import TIMESTEP, AvatarModel, build_avatar
-from pliant.shared.config import UNIT_K_STIFF, KStiff, Method, check_k_stiff
+from pliant.shared.config import UNIT_K_STIFF, Method
 from pliant.shared.control.servo import set_servo_gains
 from pliant.shared.errors import ConfigError
 from pliant.shared.gains import stiffened
-from pliant.shared.protocol.jitter import Record
 from pliant.shared.room.model import (
     AvatarEntry,
     AvatarIndex,
@@ -75,73 +75,6 @@ TOO_FAST = "too_fast"  # a speed above MAX_SPEED
 SOLVER = "solver"  # MuJoCo's accelerations blew up at one of its DoFs
 OUT_OF_BOUNDS = "out_of_bounds"  # its root beyond MAX_ROOT_TRAVEL
 RESET_REASONS = (NOT_FINITE, TOO_FAST, SOLVER, OUT_OF_BOUNDS)
-
-
-@dataclass(frozen=True)
-class Command:
-    """What an avatar does from the next step on, checked and clamped for its avatar.
-
-    Attributes:
-        target: (nv,) servo targets [rad | m], within the avatar's joint limits.
-        torque: (nv,) feedforward torque [N m | N], within its torque bounds; None: none.
-        k_stiff: the main gains' multiplier, checked.
-        target_velocity: (nv,) [rad/s | m/s] (ONEWAY sets the velocity to it), or None.
-    All arrays are finite float64. Made by `check` (any values: validated, then clamped)
-    or `of_record` (a record the protocol layer checked on arrival: only clamped).
-    """
-
-    target: Array
-    torque: Array | None
-    k_stiff: KStiff
-    target_velocity: Array | None
-
-    @classmethod
-    def check(
-        cls,
-        avatar: AvatarModel,
-        target: Array,
-        torque: Array | None = None,
-        k_stiff: float = UNIT_K_STIFF,
-        target_velocity: Array | None = None,
-    ) -> Command:
-        """A command from values nobody checked; ConfigError names what is wrong."""
-        n = avatar.nv
-        return cls.of_record(
-            avatar,
-            Record(
-                _finite(target, n, "target"),
-                check_k_stiff(k_stiff),
-                None if torque is None else _finite(torque, n, "torque"),
-                None if target_velocity is None else _finite(target_velocity, n, "target velocity"),
-            ),
-        )
-
-    @classmethod
-    def of_record(cls, avatar: AvatarModel, record: Record) -> Command:
-        """A command from a checked record (its arrays finite float64 of the avatar's nv,
-        as the room's records are: the protocol layer checked them, the room their widths);
-        the target and torque are clamped here, once."""
-        torque = record.torques
-        if torque is not None:
-            lo, hi = avatar.torque_bounds
-            torque = np.minimum(np.maximum(torque, lo), hi)
-        return cls(avatar.clamp(record.targets), torque, record.k_stiff, record.target_velocities)
-
-    def with_torque(self, avatar: AvatarModel, torque: Array) -> Command:
-        """This command with a feedforward torque (nv,) computed on this side (a thin
-        client's, by the room's tracker): clamped; ConfigError if it is not finite."""
-        if not np.isfinite(torque).all():
-            raise ConfigError("the tracking torque is not finite")
-        lo, hi = avatar.torque_bounds
-        return replace(self, torque=np.minimum(np.maximum(torque, lo), hi))
-
-
-def _finite(x: Array, n: int, what: str) -> Array:
-    """x as an (n,) float64 array of finite numbers, or a ConfigError naming `what`."""
-    a = np.asarray(x, dtype=np.float64)
-    if a.shape != (n,) or not np.isfinite(a).all():
-        raise ConfigError(f"{what} must be {n} finite numbers")
-    return a
 
 
 class MainSimulation:
@@ -247,13 +180,7 @@ class MainSimulation:
         nd = room.data
         if nd is None:
             return carry
-        od = self.data
-        (qn, qo), (vn, vo), (an, ao) = carry.qpos, carry.dofs, carry.act
-        nd.qpos[qn] = od.qpos[qo]
-        nd.qpos[carry.rest[0]] = carry.rest[1]
-        nd.qvel[vn] = od.qvel[vo]
-        nd.qacc_warmstart[vn] = od.qacc_warmstart[vo]
-        nd.ctrl[an] = od.ctrl[ao]
+        _carry_state(carry, self.data, nd)
         self._init_props(room, nd, set(carry.fresh_props))
         mujoco.mj_step(room.model, nd)  # releases the GIL
         mujoco.mj_resetData(room.model, nd)  # as it was made (also GIL-free)
@@ -328,13 +255,7 @@ class MainSimulation:
         # a RoomModel is swapped in once: its fresh MjData becomes the room's
         nd = room.data if room.data is not None else mujoco.MjData(room.model)
         nd.time = od.time
-        (qn, qo), (vn, vo), (an, ao) = carry.qpos, carry.dofs, carry.act
-        nd.qpos[qn] = od.qpos[qo]
-        nd.qpos[carry.rest[0]] = carry.rest[1]
-        nd.qvel[vn] = od.qvel[vo]
-        nd.qacc_warmstart[vn] = od.qacc_warmstart[vo]
-        nd.qfrc_applied[vn] = od.qfrc_applied[vo]
-        nd.ctrl[an] = od.ctrl[ao]
+        _carry_state(carry, od, nd)
         if carry.fresh_props:
             self._init_props(room, nd, set(carry.fresh_props))
         self.room, self.data = room, nd
@@ -631,6 +552,18 @@ def _all_clear(qpos: Array, qvel: Array, roots: npt.NDArray[np.intp]) -> bool:
         r = qpos[roots]
         return bool(r.min() >= -MAX_ROOT_TRAVEL and r.max() <= MAX_ROOT_TRAVEL)
     return True
+
+
+def _carry_state(carry: StateMap, old: mujoco.MjData, new: mujoco.MjData) -> None:
+    """Write into `new` the state of everything `carry` maps from `old` (positions, the
+    rest poses of what is new, velocities, the warm start, applied forces, controls)."""
+    (qn, qo), (vn, vo), (an, ao) = carry.qpos, carry.dofs, carry.act
+    new.qpos[qn] = old.qpos[qo]
+    new.qpos[carry.rest[0]] = carry.rest[1]
+    new.qvel[vn] = old.qvel[vo]
+    new.qacc_warmstart[vn] = old.qacc_warmstart[vo]
+    new.qfrc_applied[vn] = old.qfrc_applied[vo]
+    new.ctrl[an] = old.ctrl[ao]
 
 
 def _root_slides_of(room: RoomModel) -> npt.NDArray[np.intp]:

@@ -18,8 +18,9 @@ import msgpack
 import numpy as np
 import pytest
 
+from pliant.server.command import Command
 from pliant.server.room import Room
-from pliant.server.simulation import MAX_SPEED, Command
+from pliant.server.simulation import MAX_SPEED
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.errors import ProtocolError
 from pliant.shared.protocol import (

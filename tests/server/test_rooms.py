@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from pliant.server.command import Command
 from pliant.server.room import Room
-from pliant.server.simulation import Command
 from pliant.server.ticker import Tick
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.config import Method

@@ -7,7 +7,8 @@ import pytest
 
 from pliant.client.driver import MethodDriver
 from pliant.client.motion.scripted import Keyframe, KeyframeMotion
-from pliant.server.simulation import Command, MainSimulation
+from pliant.server.command import Command
+from pliant.server.simulation import MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel
 from pliant.shared.config import Method, check_k_stiff
 from pliant.shared.errors import ConfigError

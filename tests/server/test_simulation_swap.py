@@ -11,7 +11,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from pliant.server.simulation import Command, MainSimulation
+from pliant.server.command import Command
+from pliant.server.simulation import MainSimulation
 from pliant.shared.avatar import AvatarModel
 from pliant.shared.config import Method
 from pliant.shared.room.model import AvatarEntry, Placement

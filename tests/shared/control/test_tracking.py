@@ -10,7 +10,8 @@ from pliant.client.driver import MethodDriver
 from pliant.client.motion.library import builtin_clip
 from pliant.client.motion.sampling import TargetStream
 from pliant.client.motion.scripted import Keyframe, KeyframeMotion
-from pliant.server.simulation import Command, MainSimulation
+from pliant.server.command import Command
+from pliant.server.simulation import MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel
 from pliant.shared.config import Method
 from pliant.shared.control.tracking import TrackingSimulation

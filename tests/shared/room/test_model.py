@@ -12,7 +12,8 @@ import pytest
 
 from pliant.client.driver import MethodDriver
 from pliant.client.situations import SITUATIONS
-from pliant.server.simulation import Command, MainSimulation
+from pliant.server.command import Command
+from pliant.server.simulation import MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel
 from pliant.shared.config import Method
 from pliant.shared.errors import ConfigError
