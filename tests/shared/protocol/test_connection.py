@@ -370,11 +370,14 @@ def test_application_rejections_and_text_frames_count_like_bad_frames() -> None:
     assert conn.error_count == 2 and conn.state is State.OPEN
 
 
-def joined(limits: Limits) -> tuple[Clock, ClientConnection, ServerConnection]:
-    """A client and a server with `limits`, on one clock, past Hello and Welcome."""
+def joined(
+    limits: Limits, stalled: Clock | None = None, step_s: float | None = None
+) -> tuple[Clock, ClientConnection, ServerConnection]:
+    """A client and a server with `limits` (and the server's `stalled` clock and `step_s`),
+    on one clock, past Hello and Welcome."""
     clock = Clock()
     client = ClientConnection(clock=clock)
-    server = ServerConnection(clock=clock, limits=limits)
+    server = ServerConnection(clock=clock, limits=limits, stalled=stalled, step_s=step_s)
     client.send(hello())
     pump(client, server)
     server.send(welcome())
@@ -481,15 +484,7 @@ def _flood_after_stall(stalled: Clock | None) -> tuple[ServerConnection, int]:
     """An honest client at 50 batches a second; the server's loop stalls for 6 s (it reads
     nothing), then reads the 300 batches that waited in the socket at once. -> the
     server's connection and how many of those batches it let through."""
-    clock = Clock()
-    limits = Limits(frames_per_s=100, frame_burst=100)
-    client = ClientConnection(clock=clock)
-    server = ServerConnection(clock=clock, limits=limits, stalled=stalled)
-    client.send(hello())
-    pump(client, server)
-    server.send(welcome())
-    pump(server, client)
-    server.data_to_send()
+    clock, client, server = joined(Limits(frames_per_s=100, frame_burst=100), stalled)
     step = 0
     for _ in range(50):  # a second of reading as the batches come
         clock.now += 0.02
@@ -527,15 +522,10 @@ def test_a_backlog_that_waited_out_the_servers_own_stall_is_not_rate_limited() -
 def test_a_stall_forgives_no_more_than_the_limit_allows_over_it() -> None:
     # a flooder gets through after a stall what the rate limit allows over the stall's
     # time, not more; and the allowance is not saved up for later
-    clock, stalled = Clock(), Clock()
+    stalled = Clock()
     stalled.now = 0.0
     limits = Limits(frames_per_s=100, frame_burst=20, flood_grace_s=1.0)
-    client = ClientConnection(clock=clock)
-    server = ServerConnection(clock=clock, limits=limits, stalled=stalled)
-    client.send(hello())
-    pump(client, server)
-    server.send(welcome())
-    server.data_to_send()
+    clock, _, server = joined(limits, stalled)
     frame = encode(Ping(0.0))
     clock.now += 2.0
     stalled.now += 2.0
@@ -557,15 +547,7 @@ def test_batches_are_counted_when_their_steps_say_they_were_sent() -> None:
     # again), 20 s of 50 batches a second, and reads the 8 s of them it owes at once.
     # Counted when read, that burst of its own making would be cut down to the burst.
     def run(step_s: float | None) -> ServerConnection:
-        clock = Clock()
-        limits = Limits(frames_per_s=100, frame_burst=100)
-        client = ClientConnection(clock=clock)
-        server = ServerConnection(clock=clock, limits=limits, step_s=step_s)
-        client.send(hello())
-        pump(client, server)
-        server.send(welcome())
-        pump(server, client)
-        server.data_to_send()
+        clock, client, server = joined(Limits(frames_per_s=100, frame_burst=100), step_s=step_s)
         frames = []
         for k in range(1000):  # the client's schedule: a batch of 10 steps every 20 ms
             client.send(batch(10 * k))
@@ -589,15 +571,8 @@ def test_batches_are_counted_when_their_steps_say_they_were_sent() -> None:
 def test_steps_that_run_ahead_earn_a_flooder_nothing() -> None:
     # batches whose steps leap ahead of the wall clock (or back) are counted no later
     # than when they were read: the flood rule cuts them as any other
-    clock = Clock()
     limits = Limits(frames_per_s=100, frame_burst=20, flood_grace_s=1.0)
-    client = ClientConnection(clock=clock)
-    server = ServerConnection(clock=clock, limits=limits, step_s=0.002)
-    client.send(hello())
-    pump(client, server)
-    server.send(welcome())
-    pump(server, client)
-    server.data_to_send()
+    clock, client, server = joined(limits, step_s=0.002)
     for k in range(2000):  # 1000 a second, each claiming 10 s more of steps (or 10 s less)
         clock.now += 0.001
         client.upstream.reset()
