@@ -15,7 +15,26 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from pliant.server.gcwatch import GcPauses
 
-TICK_BUCKETS_S = (0.00025, 0.0005, 0.001, 0.0015, 0.002, 0.003, 0.004, 0.006, 0.008, 0.016, 0.05)
+#: Up to a step (2 ms) finely, then coarsely up to 2.5 s: a room that stalls shows how
+#: long, not only that a tick was later than 50 ms.
+TICK_BUCKETS_S = (
+    0.00025,
+    0.0005,
+    0.001,
+    0.0015,
+    0.002,
+    0.003,
+    0.004,
+    0.006,
+    0.008,
+    0.016,
+    0.05,
+    0.1,
+    0.25,
+    0.5,
+    1.0,
+    2.5,
+)
 
 
 @dataclass

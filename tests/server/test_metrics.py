@@ -114,6 +114,14 @@ def test_histogram_quantiles() -> None:
     assert h.quantile(1.0) == 0.016
 
 
+def test_a_stall_shows_how_long_it_was_not_only_that_it_passed_50_ms() -> None:
+    h = Histogram()
+    for late in (0.0003, 0.3, 1.7):
+        h.observe(late)
+    assert h.quantile(0.6) == 0.5
+    assert h.quantile(1.0) == 2.5
+
+
 def test_the_series_move_with_the_room(server, http, new_room, hello, wire, avatar) -> None:
     room = new_room("metered")
     lab = '{room="metered"}'
