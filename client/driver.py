@@ -39,7 +39,13 @@ from pliant.shared.avatar import AvatarModel
 from pliant.shared.config import UNIT_K_STIFF, KStiff, Method
 from pliant.shared.control.tracker import PliantTracker
 from pliant.shared.protocol import UpstreamEncoding
-from pliant.shared.protocol.upstream_encoding import quantise
+from pliant.shared.protocol.upstream_encoding import (
+    COLUMN_MIN_BITS,
+    MAX_BITS,
+    Bits,
+    column_offsets,
+    quantise,
+)
 
 Array = npt.NDArray[np.float64]
 
@@ -70,11 +76,55 @@ class StepCommand:
     clamped: bool = False
 
 
-def on_grid(x: Array, bits: int, field: str) -> Array:
-    """x rounded to the fixed-point grid of step 2^-bits, as the Upstream codec rounds it
-    (ProtocolError naming `field` if it is beyond the codec's range)."""
-    out: Array = quantise(x, bits, field).astype(np.float64) / float(1 << bits)
+def on_grid(x: Array, bits: Bits, field: str) -> Array:
+    """x rounded to the fixed-point grid of step 2^-bits (one for all, or one per column),
+    as the Upstream codec rounds it (ProtocolError naming `field` if it is beyond the
+    codec's range)."""
+    scale = np.ldexp(1.0, -np.asarray(bits, dtype=np.int64))
+    out: Array = quantise(x, bits, field).astype(np.float64) * scale
     return out
+
+
+#: The torque step of a DoF whose main servo damps with kv [N m s/rad or N s/m]:
+#: kv / TORQUE_STEP_PER_KV, the nearest power of two, so that a step of any DoF's torque
+#: makes the same velocity error (step / kv) and so about the same error of the motion.
+#: The punch (`bench.motion.run_clip`, 2.1 s, free space beside the floor) measured
+#: 7.7e-4 rad RMS fidelity at 2 (the fidelity budget is 2e-3; the uniform 2^-4 N m
+#: gave 5.3e-5 at three times the bytes), 4.9e-4 at 1.
+TORQUE_STEP_PER_KV = 2.0
+#: The targets of a tracked avatar: 2^-7 rad for the joints (the main servos' stairs,
+#: kp times that, are a torque step or two, which the torque cancels), the root's six at
+#: the default 2^-11 (m and rad: its servos are 500 times stiffer).
+TRACKED_TARGET_BITS, ROOT_TARGET_BITS, ROOT_DOFS = 7, 11, 6
+#: The target velocities of a tracked avatar (the main simulation uses them only to
+#: resynchronise after a stall, `server/records.py`): 1 rad/s, 0.5 at most off.
+TRACKED_VELOCITY_BITS = 0
+
+
+def tracking_encoding(avatar: AvatarModel) -> UpstreamEncoding:
+    """The Upstream encoding of a client that runs the tracking simulation (PLIANT, full
+    mode): since its torque cancels the main servos' own error on the grid's target, what
+    moves the avatar off the tracking simulation is only the torque's rounding, so every
+    DoF gets the torque step that has the same effect on its motion (`TORQUE_STEP_PER_KV`,
+    from the gains the Welcome carries), coarse targets and velocities, and the torques
+    and velocities predicted by first differences (coarse values dither, and a dithering
+    column costs less so)."""
+    base = UpstreamEncoding()
+    lo, hi = COLUMN_MIN_BITS - base.torque_bits, MAX_BITS - base.torque_bits
+    torque = column_offsets(avatar.kv, TORQUE_STEP_PER_KV / (1 << base.torque_bits), lo, hi)
+    n_root = min(ROOT_DOFS, avatar.nv)
+    targets = (ROOT_TARGET_BITS - TRACKED_TARGET_BITS,) * n_root + (0,) * (avatar.nv - n_root)
+    return UpstreamEncoding(
+        target_bits=TRACKED_TARGET_BITS,
+        torque_bits=base.torque_bits,
+        velocity_bits=TRACKED_VELOCITY_BITS,
+        stiffness_bits=base.stiffness_bits,
+        order=2,
+        torque_order=1,
+        velocity_order=1,
+        target_offsets=targets,
+        torque_offsets=torque,
+    )
 
 
 def k_stiff_on_grid(k: KStiff, bits: int) -> KStiff:
@@ -106,17 +156,19 @@ class MethodDriver:
     ) -> None:
         self.avatar = avatar
         self.method = method
-        self.encoding = encoding or UpstreamEncoding()
         self.stream = TargetStream(source, avatar, timestep)
         self.tracker = (
             PliantTracker(avatar, use_target_velocity=use_target_velocity)
             if method is Method.PLIANT and tracks
             else None
         )
+        if encoding is None:  # a tracking client's torque makes coarse steps exact
+            encoding = UpstreamEncoding() if self.tracker is None else tracking_encoding(avatar)
+        self.encoding = encoding
         self.step_index = 0
         self._torque_residual = np.zeros(avatar.nv)  # rounding carried to the next step
         q0, _ = self.stream.at(0.0)
-        self.initial_qpos = on_grid(q0, self.encoding.target_bits, "target")
+        self.initial_qpos = on_grid(q0, self.encoding.bits("targets"), "target")
         if self.tracker is not None:
             self.tracker.reset(self.initial_qpos)
 
@@ -125,8 +177,8 @@ class MethodDriver:
         e = self.encoding
         i = self.step_index
         q, qd = self.stream.at_step(i)
-        target = on_grid(q, e.target_bits, "target")
-        velocity = on_grid(qd, e.velocity_bits, "target velocity")
+        target = on_grid(q, e.bits("targets"), "target")
+        velocity = on_grid(qd, e.bits("target_velocities"), "target velocity")
         k = k_stiff_on_grid(k_stiff, e.stiffness_bits)
         torque = tracking_q = None
         clamped = False
@@ -136,7 +188,7 @@ class MethodDriver:
             lo, hi = self.avatar.torque_bounds  # as the server clamps it
             clamped = bool(np.any((rec.torque < lo) | (rec.torque > hi)))
             want = np.minimum(np.maximum(rec.torque, lo), hi) + self._torque_residual
-            torque = on_grid(want, e.torque_bits, "torque")
+            torque = on_grid(want, e.bits("torques"), "torque")
             self._torque_residual = want - torque  # (nv,) |.| <= half a step [N m]
         self.step_index += 1
         return StepCommand(i, target, torque, k, velocity, tracking_q, clamped)

@@ -259,7 +259,9 @@ class Player:
         self.stats.batches += 1
         # full mode sends torques (zeros for a method without feedforward), thin none
         send_torques = torques if self.options.mode == "full" else None
-        return Upstream(first, targets, ks, torques=send_torques, target_velocities=vels)
+        return Upstream(
+            first, targets, ks, torques=send_torques, target_velocities=vels, encoding=drv.encoding
+        )
 
     async def _receive(self, link: Link) -> None:
         while True:

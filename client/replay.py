@@ -53,7 +53,7 @@ from pliant.shared.config import Method
 from pliant.shared.errors import ConfigError
 from pliant.shared.protocol import Bye, Error, Hello, Ping, Pong, Snapshot, Upstream, encode
 from pliant.shared.protocol.connection import breaks_stream
-from pliant.shared.protocol.upstream_encoding import UpstreamHistory
+from pliant.shared.protocol.upstream_encoding import UpstreamEncoding, UpstreamHistory
 from pliant.shared.skeleton import BONE_PARENTS
 
 Array = npt.NDArray[np.float64]
@@ -105,6 +105,7 @@ class UpstreamStream:
     torques: Array
     relative: Array
     motion: str = ""
+    encoding: UpstreamEncoding = field(default_factory=UpstreamEncoding)  # its grids
 
     @property
     def length(self) -> int:
@@ -157,7 +158,7 @@ def record_stream(
         targets[k], vels[k], torques[k] = cmd.target, cmd.target_velocity, cmd.torque
         world[k] = data.xquat[1 : 1 + len(avatar.bodies)]
     rel = relative_rotations(world, avatar.bodies)
-    return UpstreamStream(timestep, targets, vels, torques, rel, motion)
+    return UpstreamStream(timestep, targets, vels, torques, rel, motion, drv.encoding)
 
 
 def _first_step_prefix(frame: bytes) -> bytes:
@@ -198,6 +199,7 @@ class ReplayFrames:
                 ones,
                 torques=stream.torques[rows],
                 target_velocities=stream.target_velocities[rows],
+                encoding=stream.encoding,
             )
             self._key.append(_first_step_prefix(encode(msg)))
             if j == 0:

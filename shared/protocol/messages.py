@@ -40,7 +40,7 @@ Json: TypeAlias = "str | int | float | bool | list[Json] | dict[str, Json] | Non
 PlayerId = NewType("PlayerId", int)
 Mode = Literal["full", "thin", "spectator"]
 
-PROTOCOL_VERSION = 2
+PROTOCOL_VERSION = 3
 MODES: tuple[Mode, ...] = ("full", "thin", "spectator")
 METHODS: tuple[str, ...] = tuple(m.value for m in Method)  # on the wire: the values
 
@@ -238,6 +238,9 @@ class Upstream(_ArrayEquality):
             _set(self, "target_velocities", velocities)
         if not isinstance(self.encoding, UpstreamEncoding):
             raise ProtocolError(ErrorCode.BAD_TYPE, "Upstream.encoding must be an UpstreamEncoding")
+        self.encoding.check_widths(
+            nq, 0 if torques is None else torques.shape[1], self.target_velocities is not None
+        )
         check_upstream_k_stiff(self.k_stiff)
 
     @classmethod

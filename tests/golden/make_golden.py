@@ -38,7 +38,7 @@ from pliant.shared.protocol.messages import (
     Welcome,
 )
 from pliant.shared.protocol.snapshot_encoding import SnapshotHistory
-from pliant.shared.protocol.upstream_encoding import UpstreamHistory
+from pliant.shared.protocol.upstream_encoding import UpstreamEncoding, UpstreamHistory
 
 HERE = Path(__file__).parent
 HASH = "0123456789abcdef" * 4
@@ -67,6 +67,60 @@ UPSTREAM = [
         ),
         k_stiff=np.array([2.5, 2.5, 2.5]),
         torques=np.array([[1.6875, -2.25, -0.125], [1.75, -2.25, -0.1875], [1.8125, -2.25, -0.25]]),
+    ),
+]
+
+# A stream in the encoding of protocol version 3: a step per column (`column_bits`: the
+# array's bits plus each column's offset, down to 2^6 N for a root force) and the torques
+# and target velocities predicted with order 1. The key batch says so; the delta batch
+# that continues it carries no `encoding` and no `column_bits`.
+COLUMNS_ENCODING = UpstreamEncoding(
+    target_bits=11,
+    torque_bits=4,
+    velocity_bits=0,
+    order=2,
+    torque_order=1,
+    velocity_order=1,
+    target_offsets=(0, 0, -4, -4),
+    torque_offsets=(-10, -6, 0, 2),
+    velocity_offsets=(0, 0, 1, 1),
+)
+UPSTREAM_COLUMNS = [
+    Upstream(
+        first_step=7,
+        targets=np.array(
+            [
+                [0.25, -0.5, 0.0625, 1.0],
+                [0.2509765625, -0.5, 0.0625, 1.0],
+                [0.251953125, -0.5, 0.125, 0.9375],
+            ]
+        ),
+        k_stiff=np.array([1.0, 1.0, 1.0]),
+        torques=np.array(
+            [[640.0, -12.0, 0.5, 0.25], [704.0, -12.0, 0.5625, 0.25], [576.0, -8.0, 0.5, 0.0]]
+        ),
+        target_velocities=np.array(
+            [[1.0, 0.0, 0.5, -1.5], [1.0, 0.0, 0.5, -1.5], [2.0, 0.0, 0.5, -2.0]]
+        ),
+        encoding=COLUMNS_ENCODING,
+    ),
+    Upstream(
+        first_step=10,
+        targets=np.array(
+            [
+                [0.2529296875, -0.5, 0.125, 0.9375],
+                [0.25390625, -0.5, 0.125, 0.9375],
+                [0.2548828125, -0.5, 0.1875, 0.9375],
+            ]
+        ),
+        k_stiff=np.array([1.0, 1.0, 1.0]),
+        torques=np.array(
+            [[576.0, -8.0, 0.5, 0.0], [640.0, -8.0, 0.5, 0.0], [640.0, -8.0, 0.4375, 0.0]]
+        ),
+        target_velocities=np.array(
+            [[2.0, 0.0, 0.5, -2.0], [2.0, 0.0, 0.5, -2.0], [1.0, 0.0, 0.5, -2.0]]
+        ),
+        encoding=COLUMNS_ENCODING,
     ),
 ]
 
@@ -203,6 +257,12 @@ def frames() -> dict[str, tuple[Message, bytes]]:
     up = UpstreamHistory()
     out["upstream"] = (UPSTREAM[0], encode(UPSTREAM[0], upstream=up))
     out["upstream_delta"] = (UPSTREAM[1], encode(UPSTREAM[1], upstream=up))
+    cols = UpstreamHistory()
+    out["upstream_columns"] = (UPSTREAM_COLUMNS[0], encode(UPSTREAM_COLUMNS[0], upstream=cols))
+    out["upstream_columns_delta"] = (
+        UPSTREAM_COLUMNS[1],
+        encode(UPSTREAM_COLUMNS[1], upstream=cols),
+    )
     snaps = SnapshotHistory()
     out["snapshot"] = (SNAPSHOTS[0], encode(SNAPSHOTS[0], snapshots=snaps))
     out["snapshot_delta"] = (SNAPSHOTS[1], encode(SNAPSHOTS[1], snapshots=snaps))

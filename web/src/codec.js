@@ -35,11 +35,15 @@ import { SnapshotHistory } from "./snapshot_encoding.js";
 import { bin, dofArray } from "./wire_arrays.js";
 import {
   UpstreamHistory,
+  arrayBits,
+  arrayOrder,
+  checkedUpstreamEncoding,
   defaultUpstreamEncoding,
   pack as packArray,
   unpack,
   upstreamEncodingFromWire,
   upstreamEncodingToWire,
+  upstreamOffsetsToWire,
 } from "./upstream_encoding.js";
 
 /** The largest frame either side sends or accepts. */
@@ -145,14 +149,15 @@ export function encodeUpstream(m, history = null) {
   const velocities = m.target_velocities ?? null;
   const nv = torques === null ? 0 : (m.nv ?? 0);
   const n = checkUpstream({ ...m, nv, torques, target_velocities: velocities });
-  const e = upstreamEncodingFromWire(upstreamEncodingToWire(m.encoding ?? defaultUpstreamEncoding()));
-  /** @type {[string, ArrayLike<number>, number, number][]} name, values, width, bits */
+  const e = checkedUpstreamEncoding(m.encoding ?? defaultUpstreamEncoding());
+  checkOffsetWidths(e, m.nq, nv, velocities !== null);
+  /** @type {[string, ArrayLike<number>, number][]} name, values, width */
   const arrays = [
-    ["targets", m.targets, m.nq, e.target_bits],
-    ["k_stiff", m.k_stiff, 1, e.stiffness_bits],
+    ["targets", m.targets, m.nq],
+    ["k_stiff", m.k_stiff, 1],
   ];
-  if (torques !== null) arrays.push(["torques", torques, nv, e.torque_bits]);
-  if (velocities !== null) arrays.push(["target_velocities", velocities, m.nq, e.velocity_bits]);
+  if (torques !== null) arrays.push(["torques", torques, nv]);
+  if (velocities !== null) arrays.push(["target_velocities", velocities, m.nq]);
   const widths = new Map(arrays.map(([name, , k]) => [name, k]));
   const previous = history === null ? null : history.previous(m.first_step, e, widths);
   /** @type {Record<string, unknown>} */
@@ -161,17 +166,23 @@ export function encodeUpstream(m, history = null) {
   w.n = n;
   w.nq = m.nq;
   w.nv = nv;
-  const wireEncoding = upstreamEncodingToWire(e);
-  // omitted when the default
-  if (wireEncoding.join() !== upstreamEncodingToWire(defaultUpstreamEncoding()).join()) {
-    w.encoding = wireEncoding;
+  if (previous === null) {
+    // a key batch says how it is coded (`encoding` omitted when the default); a delta
+    // batch has the encoding of the stream it continues
+    const wireEncoding = upstreamEncodingToWire(e);
+    if (wireEncoding.join() !== upstreamEncodingToWire(defaultUpstreamEncoding()).join()) {
+      w.encoding = wireEncoding;
+    }
+    const offsets = upstreamOffsetsToWire(e);
+    if (offsets !== null) w.column_bits = offsets;
   }
   w.delta = previous !== null;
   /** @type {Map<string, import("./upstream_encoding.js").Rows>} */
   const tails = new Map();
-  for (const [name, values, k, bits] of arrays) {
+  for (const [name, values, k] of arrays) {
     const prev = previous === null ? null : (previous.get(name) ?? null);
-    const { block, tail } = packArray(values, n, k, bits, e.order, `Upstream.${name}`, prev);
+    const bits = arrayBits(e, name);
+    const { block, tail } = packArray(values, n, k, bits, arrayOrder(e, name), `Upstream.${name}`, prev);
     w[name] = block;
     tails.set(name, tail);
   }
@@ -344,6 +355,49 @@ function decWelcome(f) {
   return [msg, null];
 }
 
+/**
+ * A key batch's encoding: `encoding` (5 or 7 integers, the default if omitted) and
+ * `column_bits` (three bins of int8 offsets, none if omitted).
+ * @param {Fields} f
+ */
+function keyEncoding(f) {
+  const fallback = upstreamEncodingToWire(defaultUpstreamEncoding());
+  const raw = checkList(f.opt("encoding", fallback), "Upstream.encoding", 7);
+  if (raw.length !== 5 && raw.length !== 7) {
+    throw new ProtocolError("malformed", "Upstream.encoding must have 5 or 7 integers");
+  }
+  const columns = f.opt("column_bits");
+  let offsets = null;
+  if (columns !== null) {
+    const parts = checkList(columns, "Upstream.column_bits", 3);
+    if (parts.length !== 3) throw new ProtocolError("malformed", "Upstream.column_bits must have 3 bins");
+    offsets = parts.map((p) => bin(p, "Upstream.column_bits"));
+  }
+  return upstreamEncodingFromWire(raw, offsets);
+}
+
+/**
+ * Offsets, where given, have one value per column of their array (`bad_shape`).
+ * @param {Required<import("./upstream_encoding.js").UpstreamEncoding>} e
+ * @param {number} nq
+ * @param {number} nv
+ * @param {boolean} velocities
+ */
+function checkOffsetWidths(e, nq, nv, velocities) {
+  for (const [name, offsets, k, present] of /** @type {[string, number[], number, boolean][]} */ ([
+    ["target_offsets", e.target_offsets, nq, true],
+    ["torque_offsets", e.torque_offsets, nv, nv > 0],
+    ["velocity_offsets", e.velocity_offsets, nq, velocities],
+  ])) {
+    if (offsets.length && (!present || offsets.length !== k)) {
+      throw new ProtocolError(
+        "bad_shape",
+        `UpstreamEncoding.${name} has ${offsets.length} values for ${present ? k : "no"} columns`,
+      );
+    }
+  }
+}
+
 /** @type {DecodeFn} */
 function decUpstream(f, h) {
   const history = h.upstream ?? null;
@@ -355,37 +409,44 @@ function decUpstream(f, h) {
   if (n === 0) throw new ProtocolError("bad_shape", "Upstream has no records");
   const nq = checkInt(f.get("nq"), "Upstream.nq", 1, MAX_DOF);
   const nv = checkInt(f.get("nv"), "Upstream.nv", 0, MAX_DOF);
-  const fallback = upstreamEncodingToWire(defaultUpstreamEncoding());
-  const raw = checkList(f.opt("encoding", fallback), "Upstream.encoding", 5);
-  if (raw.length !== 5) throw new ProtocolError("malformed", "Upstream.encoding must have 5 integers");
-  const e = upstreamEncodingFromWire(raw);
   const delta = checkBool(f.get("delta"), "Upstream.delta");
-  /** @type {Map<string, [number, number]>} name -> [width, bits], in wire order */
-  const widths = new Map([
-    ["targets", [nq, e.target_bits]],
-    ["k_stiff", [1, e.stiffness_bits]],
-  ]);
-  if (nv) widths.set("torques", [nv, e.torque_bits]);
-  else if (f.opt("torques") !== null) {
+  let e = null;
+  if (delta) {
+    if (f.opt("encoding") !== null || f.opt("column_bits") !== null) {
+      throw new ProtocolError("malformed", "Upstream: a delta batch has the encoding of its stream");
+    }
+    e = history === null ? null : history.encoding;
+  } else {
+    e = keyEncoding(f);
+  }
+  const velocities = f.opt("target_velocities") !== null;
+  if (!nv && f.opt("torques") !== null) {
     throw new ProtocolError("bad_shape", "Upstream.torques present with nv=0");
   }
-  if (f.opt("target_velocities") !== null) widths.set("target_velocities", [nq, e.velocity_bits]);
+  /** @type {Map<string, number>} name -> width, in wire order */
+  const widths = new Map([
+    ["targets", nq],
+    ["k_stiff", 1],
+  ]);
+  if (nv) widths.set("torques", nv);
+  if (velocities) widths.set("target_velocities", nq);
   let previous = null;
   if (delta) {
-    const want = new Map([...widths].map(([name, [k]]) => [name, k]));
-    previous = history === null ? null : history.previous(firstStep, e, want);
+    previous = history === null || e === null ? null : history.previous(firstStep, e, widths);
     if (previous === null) {
       throw new ProtocolError("malformed", "Upstream: a delta batch that does not continue the stream");
     }
   }
+  const enc = /** @type {Required<import("./upstream_encoding.js").UpstreamEncoding>} */ (e);
+  checkOffsetWidths(enc, nq, nv, velocities);
   /** @type {Record<string, Float64Array>} */
   const values = {};
   /** @type {Map<string, import("./upstream_encoding.js").Rows>} */
   const tails = new Map();
-  for (const [name, [k, bits]] of widths) {
+  for (const [name, k] of widths) {
     const data = bin(f.get(name), `Upstream.${name}`);
     const prev = previous === null ? null : (previous.get(name) ?? null);
-    const out = unpack(data, n, k, bits, e.order, `Upstream.${name}`, prev);
+    const out = unpack(data, n, k, arrayBits(enc, name), arrayOrder(enc, name), `Upstream.${name}`, prev);
     values[name] = out.values;
     tails.set(name, out.tail);
   }
@@ -401,10 +462,10 @@ function decUpstream(f, h) {
     k_stiff: values.k_stiff,
     torques: values.torques ?? null,
     target_velocities: values.target_velocities ?? null,
-    encoding: e,
+    encoding: enc,
   };
   if (history === null) return [msg, null];
-  return [msg, () => history.commit(firstStep + n, e, tails)];
+  return [msg, () => history.commit(firstStep + n, enc, tails)];
 }
 
 /**

@@ -15,7 +15,7 @@ import {
 } from "./checks.js";
 import { ProtocolError } from "./rice.js";
 
-export const PROTOCOL_VERSION = 2;
+export const PROTOCOL_VERSION = 3;
 export const MODES = /** @type {const} */ (["full", "thin", "spectator"]);
 export const METHODS = /** @type {const} */ (["PLIANT", "PD-WEAK", "PD-STRONG", "ONEWAY"]);
 export const MESSAGE_TYPES = /** @type {const} */ ([

@@ -6,6 +6,8 @@ import { readFileSync } from "node:fs";
 import { test } from "node:test";
 import { fileURLToPath } from "node:url";
 
+import { decode as unpackMsgpack, encode as packMsgpack } from "@msgpack/msgpack";
+
 import { UpstreamHistory, decode, encodeUpstream } from "../src/protocol.js";
 
 const GOLDEN = fileURLToPath(new URL("../../tests/golden/", import.meta.url));
@@ -23,6 +25,7 @@ function fromExpected(e) {
     k_stiff: e.k_stiff,
     torques: e.torques === null ? null : e.torques.flat(),
     target_velocities: e.target_velocities === null ? null : e.target_velocities.flat(),
+    encoding: e.encoding,
   };
 }
 
@@ -34,6 +37,38 @@ test("encodeUpstream writes the golden key and delta batches byte for byte", () 
   assert.deepEqual(Buffer.from(second), Buffer.from(frame("upstream_delta")));
   // without a history every batch is a key batch: the first golden frame again
   assert.deepEqual(Buffer.from(encodeUpstream(fromExpected(EXPECTED.upstream))), Buffer.from(frame("upstream")));
+});
+
+test("per-column steps and per-array orders (protocol 3): the golden stream byte for byte", () => {
+  // the key batch carries `encoding` and `column_bits`, the delta batch neither
+  const history = new UpstreamHistory();
+  const key = encodeUpstream(fromExpected(EXPECTED.upstream_columns), history);
+  assert.deepEqual(Buffer.from(key), Buffer.from(frame("upstream_columns")));
+  const delta = encodeUpstream(fromExpected(EXPECTED.upstream_columns_delta), history);
+  assert.deepEqual(Buffer.from(delta), Buffer.from(frame("upstream_columns_delta")));
+  // and they decode to the arrays on their grids (2^6 N for the first torque column)
+  const dec = new UpstreamHistory();
+  const a = /** @type {any} */ (decode(frame("upstream_columns"), { upstream: dec }));
+  const b = /** @type {any} */ (decode(frame("upstream_columns_delta"), { upstream: dec }));
+  assert.deepEqual(Array.from(a.torques), EXPECTED.upstream_columns.torques.flat());
+  assert.deepEqual(Array.from(b.torques), EXPECTED.upstream_columns_delta.torques.flat());
+  assert.deepEqual(Array.from(b.target_velocities), EXPECTED.upstream_columns_delta.target_velocities.flat());
+  assert.deepEqual(b.encoding.torque_offsets, [-10, -6, 0, 2]);
+  // a delta batch that names an encoding is malformed: it has its stream's
+  const again = new UpstreamHistory();
+  decode(frame("upstream_columns"), { upstream: again });
+  const wire = /** @type {Record<string, unknown>} */ (unpackMsgpack(frame("upstream_columns_delta")));
+  const wrong = packMsgpack({ ...wire, encoding: [2, 11, 4, 0, 8, 1, 1] });
+  assert.throws(() => decode(wrong, { upstream: again }), { code: "malformed" });
+  assert.equal(b.first_step, 10);
+});
+
+test("offsets must match their array's columns", () => {
+  const m = fromExpected(EXPECTED.upstream_columns);
+  m.encoding = { ...m.encoding, torque_offsets: [0, 0] };
+  assert.throws(() => encodeUpstream(m), { code: "bad_shape" });
+  m.encoding = { ...m.encoding, torque_offsets: [-13, 0, 0, 0] }; // 2^-9: below 2^-8
+  assert.throws(() => encodeUpstream(m), { code: "out_of_range" });
 });
 
 test("encodeUpstream writes the golden masked batch byte for byte, and it decodes", () => {

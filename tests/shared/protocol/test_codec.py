@@ -480,7 +480,7 @@ def test_unknown_type_is_refused() -> None:
 
 def test_version_mismatch_is_refused() -> None:
     wire = wire_of(Bye())
-    wire["v"] = 3
+    wire["v"] = 2  # version 3 changed the Upstream batch (per-column steps, docs/protocol.md)
     with raises("version_mismatch"):
         decode(pack(wire))
 

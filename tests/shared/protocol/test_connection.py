@@ -134,8 +134,8 @@ def test_refuse_closes_both_ends() -> None:
 
 def test_version_mismatch_is_refused_and_closed() -> None:
     server = ServerConnection()
-    server.receive_data(encode(Hello(player_name="ada", avatar_hash=HASH, protocol_version=3)))
-    assert sent(server) == [Refuse("version_mismatch", "client speaks 3, server 2")]
+    server.receive_data(encode(Hello(player_name="ada", avatar_hash=HASH, protocol_version=2)))
+    assert sent(server) == [Refuse("version_mismatch", "client speaks 2, server 3")]
     assert server.state is State.CLOSED
     wire = msgpack.unpackb(encode(hello()))
     wire["v"] = 9

@@ -236,38 +236,45 @@ def test_masked_equals_the_reference_on_valid_and_mutated_blocks(
     rows=st.integers(1, 12),
     widths=st.lists(st.integers(1, 20), min_size=1, max_size=4),
     history=st.sampled_from([0, 1, 2]),
-    order=st.integers(0, 2),
     seed=st.integers(0, 2**32 - 1),
 )
 def test_a_batch_of_arrays_codes_as_each_array_alone(
-    rows: int, widths: list[int], history: int, order: int, seed: int
+    rows: int, widths: list[int], history: int, seed: int
 ) -> None:
     """`pack_arrays` / `unpack_arrays` (one pass over a batch's arrays side by side) give
     each array's block and values as `pack` / `unpack` of it alone (itself checked
-    against the golden vectors in test_codec.py)."""
+    against the golden vectors in test_codec.py), with each array's own prediction order
+    and its steps one for the array or one per column (-8..20 bits, protocol v3)."""
     rng = np.random.default_rng(seed)
     xs = [np.cumsum(rng.normal(0, 0.01, (rows, k)), axis=0) for k in widths]
-    bits = [int(b) for b in rng.integers(0, 12, len(widths))]
+    bits: list[up.Bits] = [
+        int(rng.integers(0, 12))
+        if rng.random() < 0.5
+        else tuple(int(b) for b in rng.integers(-8, 12, k))
+        for k in widths
+    ]
+    orders = [int(o) for o in rng.integers(0, 3, len(widths))]
     prevs = [
         rng.integers(-1000, 1000, (history, k)).astype(np.int64) if history else None
         for k in widths
     ]
     fields = [f"a{i}" for i in range(len(widths))]
-    together = up.pack_arrays(xs, bits, order, fields, prevs)
-    for x, b, f, p, (block, tail) in zip(xs, bits, fields, prevs, together, strict=True):
-        alone, alone_tail = up.pack_arrays([x], [b], order, [f], [p])[0]
+    together = up.pack_arrays(xs, bits, orders, fields, prevs)
+    for x, b, o, f, p, (block, tail) in zip(xs, bits, orders, fields, prevs, together, strict=True):
+        alone, alone_tail = up.pack_arrays([x], [b], [o], [f], [p])[0]
         assert block == alone
         np.testing.assert_array_equal(tail, alone_tail)
-    back = up.unpack_arrays([b for b, _ in together], rows, widths, bits, order, fields, prevs)
+    back = up.unpack_arrays([b for b, _ in together], rows, widths, bits, orders, fields, prevs)
     for x, b, (values, tail), (_, sent_tail) in zip(xs, bits, back, together, strict=True):
-        assert np.abs(values - x).max() <= 0.5 / (1 << b) + 1e-12
+        step = np.ldexp(1.0, -np.asarray(b))
+        assert np.all(np.abs(values - x) <= 0.5 * step + 1e-12)
         np.testing.assert_array_equal(tail, sent_tail)
 
 
 def test_a_value_out_of_the_fixed_point_range_names_its_array() -> None:
     xs = [np.zeros((3, 2)), np.array([[0.0], [1.0], [2.0]])]
     with pytest.raises(ProtocolError, match=r"\bb: \|value\|") as err:
-        up.pack_arrays(xs, [4, 23], 2, ["a", "b"], [None, None])
+        up.pack_arrays(xs, [4, 23], [2, 2], ["a", "b"], [None, None])
     assert err.value.code is ErrorCode.OUT_OF_RANGE
 
 
