@@ -6,8 +6,8 @@ What the server's event loop and a client spend per frame, through the real
 - `upstream_key` / `upstream_delta`: one Upstream batch of the default avatar, 10 records
   of targets, target velocities, torques and k_stiff, as a replaying bot sends them
   (`client.replay.record_stream`: the performer's pipeline over a real clip, through
-  `client/driver.py`); key batches are coded alone, delta batches against the stream's
-  history, as on a connection;
+  `client/driver.py`, on its grids: `tracking_encoding`, protocol 3); key batches are
+  coded alone, delta batches against the stream's history, as on a connection;
 - `snapshot_full` / `snapshot_delta`: one Snapshot of 16 avatars of the protocol's
   reference dancers (`bandwidth.lively_dancers`), the first full, the rest delta-coded.
 
@@ -43,11 +43,25 @@ BATCH = 10
 AVATARS = 16
 
 
-def upstream_messages(stream: dict[str, Array], batches: int) -> list[Any]:
-    """`batches` consecutive Upstream batches of BATCH records, as `ReplayBot` builds them."""
+def stream_encoding() -> Any:
+    """The encoding the client's own step puts a tracked stream on (`tracking_encoding`,
+    protocol 3), or None for a tree that has one encoding for all (the default)."""
+    try:
+        from pliant.client.driver import tracking_encoding
+    except ImportError:
+        return None
+    from pliant.shared.avatar import build_avatar
+
+    return tracking_encoding(build_avatar())
+
+
+def upstream_messages(stream: dict[str, Array], batches: int, encoding: Any = None) -> list[Any]:
+    """`batches` consecutive Upstream batches of BATCH records, as `ReplayBot` builds them
+    (in the stream's `encoding`, where the tree has one)."""
     from pliant.shared.protocol import Upstream
 
     n = stream["targets"].shape[0]
+    extra = {} if encoding is None else {"encoding": encoding}
     out = []
     for b in range(batches):
         idx = (b * BATCH + np.arange(BATCH)) % n
@@ -58,6 +72,7 @@ def upstream_messages(stream: dict[str, Array], batches: int) -> list[Any]:
                 np.ones(BATCH),
                 torques=stream["torques"][idx],
                 target_velocities=stream["target_velocities"][idx],
+                **extra,
             )
         )
     return out
@@ -150,7 +165,9 @@ def deflate(frames: list[bytes], rounds: int) -> dict[str, float]:
 
 
 def record(motion: str, path: Path) -> dict[str, Array]:
-    """The recorded stream of `motion`, kept in `path` (.npz) to time two trees alike."""
+    """The recorded stream of `motion`, kept in `path` (.npz) to time two trees alike.
+    Since protocol 3 a tree's stream is on its own grids (`stream_encoding`): give each
+    tree its own file."""
     if not path.exists():
         from pliant.client.replay import record_stream
 
@@ -173,7 +190,7 @@ def run(
 
     out.mkdir(parents=True, exist_ok=True)
     stream = record(motion, stream_file or out / "stream.npz")
-    ups = upstream_messages(stream, batches)
+    ups = upstream_messages(stream, batches, stream_encoding())
     snaps = snapshot_messages(snapshots)
     cases = {
         "upstream_key": _case(ups, None, "upstream", rounds),

@@ -86,16 +86,17 @@ def on_grid(x: Array, bits: Bits, field: str) -> Array:
 
 
 #: The torque step of a DoF whose main servo damps with kv [N m s/rad or N s/m]:
-#: kv / TORQUE_STEP_PER_KV, the nearest power of two, so that a step of any DoF's torque
-#: makes the same velocity error (step / kv) and so about the same error of the motion.
-#: The punch (`bench.motion.run_clip`, 2.1 s, free space beside the floor) measured
-#: 7.7e-4 rad RMS fidelity at 2 (the fidelity budget is 2e-3; the uniform 2^-4 N m
-#: gave 5.3e-5 at three times the bytes), 4.9e-4 at 1.
-TORQUE_STEP_PER_KV = 2.0
-#: The targets of a tracked avatar: 2^-7 rad for the joints (the main servos' stairs,
-#: kp times that, are a torque step or two, which the torque cancels), the root's six at
-#: the default 2^-11 (m and rad: its servos are 500 times stiffer).
-TRACKED_TARGET_BITS, ROOT_TARGET_BITS, ROOT_DOFS = 7, 11, 6
+#: kv / TORQUE_STEP_PER_KV, the nearest power of two (2^-20 to 2^8), so that a step of any
+#: DoF's torque makes the same velocity error (step / kv) and so about the same error of
+#: the motion. The punch (`bench.motion.run_clip`, 2.1 s beside the floor, fidelity as
+#: main against tracking simulation) measured 3.6e-4 rad RMS at 1 and 7.1e-4 at 0.5, for
+#: 6.2 and 5.6 kB/s of torques (the uniform 2^-4 N m: 5.3e-5 rad, 24 kB/s); the budget
+#: over the network is 2e-3.
+TORQUE_STEP_PER_KV = 0.5
+#: The targets of a tracked avatar: 2^-6 rad for the joints and 2^-8 for the root's six
+#: (m and rad). The main servos' stairs on that grid (kp times a step: 0.16 N m at kp 10,
+#: 20 N at the root's 5000) are within the torque's steps, and the torque cancels them.
+TRACKED_TARGET_BITS, ROOT_TARGET_BITS, ROOT_DOFS = 6, 8, 6
 #: The target velocities of a tracked avatar (the main simulation uses them only to
 #: resynchronise after a stall, `server/records.py`): 1 rad/s, 0.5 at most off.
 TRACKED_VELOCITY_BITS = 0

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pliant.client.driver import MethodDriver
+from pliant.client.driver import MethodDriver, tracking_encoding
 from pliant.client.motion.sampling import TargetStream
 from pliant.client.scenarios import role_motion
 from pliant.client.sources import make_source
@@ -16,17 +16,19 @@ from pliant.shared.control.tracker import PliantTracker
 from pliant.shared.protocol import UpstreamEncoding
 
 
-def _on_grid(x: np.ndarray, bits: int) -> bool:
-    scaled = np.asarray(x) * float(1 << bits)
+def _on_grid(x: np.ndarray, bits: int | tuple[int, ...]) -> bool:
+    scaled = np.asarray(x) * np.ldexp(1.0, np.asarray(bits))
     return bool(np.array_equal(scaled, np.round(scaled)))
 
 
 def test_the_step_is_on_the_grid_and_its_torque_adds_up_to_the_trackers(
     avatar: AvatarModel,
 ) -> None:
-    e = UpstreamEncoding()
     motion = role_motion("hug", "actor", avatar)
     drv = MethodDriver(avatar, Method.PLIANT, motion, TIMESTEP, use_target_velocity=True)
+    e = drv.encoding  # a tracking client's: a step per column (`tracking_encoding`)
+    assert e == tracking_encoding(avatar) and len(set(e.bits("torques"))) > 4
+    half = 0.5 * np.ldexp(1.0, -np.asarray(e.bits("torques")))
     twin = PliantTracker(avatar, use_target_velocity=True)  # fed what the driver tracked on
     twin.reset(drv.initial_qpos)
     performer = TargetStream(role_motion("hug", "actor", avatar), avatar, TIMESTEP)
@@ -36,9 +38,9 @@ def test_the_step_is_on_the_grid_and_its_torque_adds_up_to_the_trackers(
     for i in range(60):
         cmd = drv.next(k)
         assert cmd.step == i and cmd.torque is not None and cmd.tracking_q is not None
-        assert _on_grid(cmd.target, e.target_bits)
-        assert _on_grid(cmd.target_velocity, e.velocity_bits)
-        assert _on_grid(cmd.torque, e.torque_bits)
+        assert _on_grid(cmd.target, e.bits("targets"))
+        assert _on_grid(cmd.target_velocity, e.bits("target_velocities"))
+        assert _on_grid(cmd.torque, e.bits("torques"))
         assert cmd.k_stiff == round(2.7 * 256) / 256
         np.testing.assert_array_equal(cmd.tracking_q, twin.tracking.data.qpos)
         q, qd = performer.at_step(i)
@@ -46,7 +48,7 @@ def test_the_step_is_on_the_grid_and_its_torque_adds_up_to_the_trackers(
         sent += cmd.torque
         wanted += np.minimum(np.maximum(rec.torque, lo), hi)
         # error feedback: the sum of what is sent never strays half a step from the wanted
-        assert np.abs(sent - wanted).max() <= 0.5 / (1 << e.torque_bits) + 1e-9
+        assert np.all(np.abs(sent - wanted) <= half + 1e-9)
 
 
 def test_a_thin_or_pd_driver_tracks_nothing(avatar: AvatarModel) -> None:
@@ -62,9 +64,15 @@ def test_the_torque_carries_no_staircase_of_the_grid(avatar: AvatarModel) -> Non
     x1000 servos followed each step, and the root's force jumped by hundreds of newtons
     from one 2 ms step to the next (the walk: median |second difference| of the torques
     2.2 N m, p99 500; Upstream 54 kB/s, mostly torques). The torque is now as smooth as
-    the motion (0.12 N m) and the main simulation follows as closely (`bench motion`)."""
+    the motion (0.12 N m) and the main simulation follows as closely (`bench motion`).
+    (On the uniform default grid: a tracking client's own coarse torque steps dither.)"""
     drv = MethodDriver(
-        avatar, Method.PLIANT, make_source("clip:walk", avatar), TIMESTEP, use_target_velocity=True
+        avatar,
+        Method.PLIANT,
+        make_source("clip:walk", avatar),
+        TIMESTEP,
+        use_target_velocity=True,
+        encoding=UpstreamEncoding(),
     )
     torques = []
     for _ in range(400):

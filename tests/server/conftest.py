@@ -194,7 +194,7 @@ def upstream_frame(
     n, nq = targets.shape
     wire: dict[str, Any] = {
         "t": "Upstream",
-        "v": 2,
+        "v": 3,
         "first_step": first_step,
         "n": n,
         "nq": nq,

@@ -137,11 +137,11 @@ def test_a_wrong_type_gets_bad_type(server, room, hello, wire, avatar) -> None:
         p = await pair(server, room, hello, wire)
         t, k = zeros(avatar)
         bad = [
-            msgpack.packb({"t": "Teleport", "v": 2, "player_id": 1}),  # no such message
-            msgpack.packb({"t": 7, "v": 2}),
+            msgpack.packb({"t": "Teleport", "v": 3, "player_id": 1}),  # no such message
+            msgpack.packb({"t": 7, "v": 3}),
             wire.upstream_frame(0, t, k, t, first_step="zero"),  # a field of the wrong type
             wire.upstream_frame(0, t, k, t, targets=[1.0, 2.0]),  # a list, not a bin
-            msgpack.packb({"t": "Ping", "v": 2, "client_time": "noon"}),
+            msgpack.packb({"t": "Ping", "v": 3, "client_time": "noon"}),
         ]
         for frame in bad:
             await p.offender.send(frame)
@@ -214,7 +214,7 @@ def test_nan_and_infinity_cannot_be_sent_and_out_of_range_torques_are_refused(
         p = await pair(server, room, hello, wire)
         # ... where floats are on the wire, NaN and infinity are refused ...
         for value in (math.nan, math.inf, -math.inf):
-            await p.offender.send(msgpack.packb({"t": "Ping", "v": 2, "client_time": value}))
+            await p.offender.send(msgpack.packb({"t": "Ping", "v": 3, "client_time": value}))
             assert (await p.offender.next(Error)).code == "not_finite"
         # ... and a torque beyond the fixed-point range (a residual that overflows) too
         frame = msgpack.unpackb(wire.upstream_frame(0, t, k, t))

@@ -193,14 +193,14 @@ def test_a_repeated_key_is_refused(server, new_room, hello, wire, avatar) -> Non
 
     async def scenario() -> tuple[Refuse, Error]:
         early = await wire.Peer.open(server.ws_url("dupkey"))
-        body = msgpack.packb({"t": "Upstream", "v": 2})[1:]  # the pairs, without the header
+        body = msgpack.packb({"t": "Upstream", "v": 3})[1:]  # the pairs, without the header
         hello_map = msgpack.packb(dict(msgpack.unpackb(encode(hello("ada"))), t="Hello"))
         n = hello_map[0] - 0x80 + 2  # fixmap count: Hello's fields plus the two repeated
         await early.send(bytes([0xDE, 0, n]) + body + hello_map[1:])
         refused = await early.next(Refuse)
         peer = await wire.Peer.open(server.ws_url("dupkey"))
         await peer.join(hello("bob"))
-        ping = msgpack.packb({"t": "Ping", "v": 2, "client_time": 1.0})
+        ping = msgpack.packb({"t": "Ping", "v": 3, "client_time": 1.0})
         await peer.send(bytes([0x84]) + ping[1:] + msgpack.packb({"client_time": 2.0})[1:])
         err = await peer.next(Error)
         await peer.leave()

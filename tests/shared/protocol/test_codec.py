@@ -473,9 +473,9 @@ def test_quantised_values_beyond_the_fixed_point_range_are_refused() -> None:
 
 def test_unknown_type_is_refused() -> None:
     with raises("bad_type"):
-        decode(pack({"t": "Teleport", "v": 2}))
+        decode(pack({"t": "Teleport", "v": 3}))
     with raises("bad_type"):
-        decode(pack({"v": 2}))
+        decode(pack({"v": 3}))
 
 
 def test_version_mismatch_is_refused() -> None:
