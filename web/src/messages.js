@@ -1,4 +1,4 @@
-// The messages of the Pliant wire protocol, version 2 (docs/protocol.md): their names,
+// The messages of the Pliant wire protocol, version 3 (docs/protocol.md): their names,
 // limits and field checks, as pliant.shared.protocol.messages has them. Messages are plain
 // objects with the Python dataclasses' field names plus `t`, the type name; the bytes are
 // codec.js's business.

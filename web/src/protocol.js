@@ -1,4 +1,4 @@
-// The Pliant wire protocol, version 2 (docs/protocol.md), in JavaScript: the public surface
+// The Pliant wire protocol, version 3 (docs/protocol.md), in JavaScript: the public surface
 // of messages.js (names, limits, field checks) and codec.js (frames <-> messages), as
 // pliant.shared.protocol's __init__ names that of messages.py and codec.py.
 
