@@ -473,14 +473,14 @@ def test_quantised_values_beyond_the_fixed_point_range_are_refused() -> None:
 
 def test_unknown_type_is_refused() -> None:
     with raises("bad_type"):
-        decode(pack({"t": "Teleport", "v": 2}))
+        decode(pack({"t": "Teleport", "v": 3}))
     with raises("bad_type"):
-        decode(pack({"v": 2}))
+        decode(pack({"v": 3}))
 
 
 def test_version_mismatch_is_refused() -> None:
     wire = wire_of(Bye())
-    wire["v"] = 3
+    wire["v"] = 2  # version 3 changed the Upstream batch (per-column steps, docs/protocol.md)
     with raises("version_mismatch"):
         decode(pack(wire))
 
