@@ -4,9 +4,19 @@ main-simulation tick. Pure: every time is passed in.
 The record for tick T is the one of client step s = T - lag. A record of step s that
 arrives at (fractional) tick a has transit x = a - s; it is on time if x <= lag. Per batch
 the buffer measures x of the batch's first record (the one needed earliest), keeps an
-exponentially weighted mean and variance of it, and aims at
+exponentially weighted mean and mean absolute deviation (`dev`, a robust spread: one
+outlier moves it by alpha * |diff|, not a stddev's alpha * diff^2) of it, and aims at
 
-    target_lag = ceil(mean + clamp(margin * stddev, min_margin, max_margin))     [steps]
+    target_lag = min(ceil(mean + clamp(margin * dev, min_margin, max_margin)), cap)  [steps]
+
+The lag cap: `cap = floor(ref + max_lag / timestep)`, where `ref` (the reference transit)
+follows the mean down at once and up by at most `max_drift` steps per tick (1 %: twice
+the client clock drift the buffer is tested for). The lag never exceeds the cap. A batch
+whose transit is beyond it is too late: its records were (or will be) dropped and
+counted (`late`; the batch in `beyond_cap`), never applied, and it enters neither the
+averages nor a new anchor: an upstream queue (a server that reads a connection ever
+later) cannot drag the lag after it. While they are late the player holds, decays, then
+falls back to PD; when batches come back on time the stream resumes, without a reset.
 
 The lag moves one step at a time toward the target: up at most every `grow_interval`
 ticks (one record is played twice), down at most every `shrink_interval` ticks (one is
@@ -17,7 +27,7 @@ within about a second, by skipping records, never by a reset.
 
 A stall (of the link, or of either end's loop) delivers its batches late and together.
 Their transits are a spike, not the link's delay (a playout-delay controller's "spike
-mode"): a batch whose transit is off the mean by more than max(spike * stddev,
+mode"): a batch whose transit is off the mean by more than max(spike * dev,
 min_spike) is left out of the averages (so is one far below it: a room that stalled and
 catches up reads early arrivals), so that a stall does not raise the target at all,
 unless such batches keep arriving for `spike_hold` seconds (of arrival time: a stall's
@@ -27,11 +37,16 @@ averages as usual.
 A missing record: the last one is held for `hold_steps` ticks (HOLDING), then its
 torques fade linearly to zero over `decay_steps` ticks (DECAYING), then the targets are
 held with zero torque (STARVED): the avatar falls back to PD tracking alone. Before any
-record arrived `pop` returns None. After `resync_after` starved ticks, or when the client's
-step counter jumps, the lag is anchored afresh on the next batch.
+record arrived `pop` returns None. When the client's step counter jumps (more than
+`capacity` steps from the newest step received: a restarted numbering) the lag is
+anchored afresh on that batch. Nothing else re-anchors it: not a long starvation (before
+the cap, 500 starved ticks re-anchored the lag on whatever came next: a queue's or an
+outage's late backlog), so a client must keep to its own step clock (the browser
+performer and the bots skip ahead when they fall behind it); within the cap the
+reference follows a slow clock drift.
 
 Latency cost: a record waits lag - x ticks; on average about (n - 1) / 2 steps of batching
-plus margin * stddev of jitter plus the rounding up (docs/protocol.md, "Jitter buffer").
+plus margin * dev of jitter plus the rounding up (docs/protocol.md, "Jitter buffer").
 """
 
 from __future__ import annotations
@@ -91,13 +106,16 @@ class JitterStats:
     mean_wait: float  # [s] how long played records waited in the buffer, on average
     buffered: int
     counts: dict[str, int] = field(default_factory=dict)
-    # played, held, decayed, starved, late, skipped, repeated, missing, duplicate, resyncs
+    dev: float = 0.0  # [steps] its mean absolute deviation (what the margin multiplies)
+    # played, held, decayed, starved, late, skipped, repeated, missing, duplicate, resyncs,
+    # beyond_cap (batches whose transit was beyond the cap: their records are late)
+    cap: int = 0  # [steps] the most the lag may be (ref + max_lag)
 
 
 _NO_STEP = 2**62  # later than any step: `_oldest` of an empty buffer
 
 _COUNTS: tuple[str, ...] = ("played", "held", "decayed", "starved", "late", "skipped")
-_COUNTS += ("repeated", "missing", "duplicate", "resyncs")
+_COUNTS += ("repeated", "missing", "duplicate", "resyncs", "beyond_cap")
 
 
 class JitterBuffer:
@@ -116,24 +134,29 @@ class JitterBuffer:
         shrink_interval: int = 50,
         excess: int = 4,
         fast_shrink_interval: int = 2,
-        spike: float = 3.0,
+        spike: float = 4.0,
         min_spike: float = 2.0,
         spike_hold: float = 0.25,
         capacity: int = 1024,
-        resync_after: int = 500,
+        max_lag: float = 0.25,
+        max_drift: float = 0.01,
     ):
         """timestep: [s] of the main simulation (and nominally of the client's steps);
-        steps and ticks below are counts of it. alpha: weight of a batch in the averages."""
+        steps and ticks below are counts of it. alpha: weight of a batch in the averages.
+        max_lag: [s] the most the lag may exceed the reference transit; max_drift: [steps
+        per tick] how fast that reference may rise (module doc)."""
         if not 0 < timestep <= 1:
             raise ConfigError(f"timestep must be in (0, 1] s, got {timestep}")
         if hold_steps < 0 or decay_steps < 1:
             raise ConfigError("hold_steps must be >= 0 and decay_steps >= 1")
         if not (0 < alpha <= 1 and margin >= 0 and 0 <= min_margin <= max_margin):
             raise ConfigError("need 0 < alpha <= 1, margin >= 0, 0 <= min_margin <= max_margin")
-        if min(grow_interval, shrink_interval, fast_shrink_interval, capacity, resync_after) < 1:
-            raise ConfigError("intervals, capacity and resync_after must be >= 1")
+        if min(grow_interval, shrink_interval, fast_shrink_interval, capacity) < 1:
+            raise ConfigError("intervals and capacity must be >= 1")
         if excess < 1 or spike <= 0 or min_spike <= 0 or spike_hold < 0:
             raise ConfigError("need excess >= 1, spike > 0, min_spike > 0, spike_hold >= 0")
+        if not (max_lag > 0 and 0 <= max_drift < 1):
+            raise ConfigError("need max_lag > 0 s and 0 <= max_drift < 1 steps per tick")
         self.timestep = timestep
         self.hold_steps = hold_steps
         self.decay_steps = decay_steps
@@ -151,7 +174,9 @@ class JitterBuffer:
         self.spike_hold = spike_hold
         self._spike_since: float | None = None  # arrival [s] of the first batch of a spike
         self.capacity = capacity
-        self.resync_after = resync_after
+        self.max_lag = max_lag
+        self.max_drift = max_drift
+        self._max_lag_steps = max_lag / timestep
         self._records: dict[int, tuple[Record, float]] = {}  # step -> (record, arrival [s])
         self._oldest = _NO_STEP  # no step in _records is older (a bound: pop scans below it)
         self._pending: list[tuple[int, float]] = []  # (first step, arrival [s]) not yet seen
@@ -159,6 +184,10 @@ class JitterBuffer:
         self._anchored = False
         self._mean = 0.0
         self._var = 0.0
+        self._dev = 0.0
+        self._ref_x = 0.0  # [steps] the reference transit the cap is measured from
+        self._ref_tick: int | None = None  # the tick `_ref_x` was last moved at
+        self._newest: int | None = None  # the newest client step received
         self._lag = 0
         self._last_slew = -(2**62)
         self._played_step: int | None = None  # client step of the last pop
@@ -178,14 +207,13 @@ class JitterBuffer:
         if not records:
             return
         last_step = first_step + len(records) - 1
-        if (self._anchored and self._missing_run > self.resync_after) or (
-            self._played_step is not None
-            and (
-                first_step > self._played_step + self.capacity
-                or last_step < self._played_step - self.capacity
-            )
+        newest = self._newest
+        if self._played_step is not None and (
+            first_step > self._played_step + self.capacity
+            or (newest is not None and last_step < newest - self.capacity)
         ):
             self._resync()
+        self._newest = last_step if self._newest is None else max(self._newest, last_step)
         for i, rec in enumerate(records):
             step = first_step + i
             if self._played_step is not None and step <= self._played_step:
@@ -210,6 +238,7 @@ class JitterBuffer:
         self._records.clear()
         self._oldest = _NO_STEP
         self._played_step = None
+        self._newest = None
         self._counts["resyncs"] += 1
 
     def _absorb_pending(self) -> None:
@@ -218,12 +247,16 @@ class JitterBuffer:
         for first_step, arrival in self._pending:
             x = ref_tick + (arrival - ref_time) / self.timestep - first_step
             if not self._anchored:
-                self._mean, self._var = x, self.initial_jitter**2
+                self._mean, self._var, self._dev = x, self.initial_jitter**2, self.initial_jitter
+                self._ref_x, self._ref_tick = x, ref_tick
                 self._lag = self._target()
                 self._anchored = True
                 continue
+            if x > self._ref_x + self._max_lag_steps:
+                self._counts["beyond_cap"] += 1  # too late: no average, no anchor
+                continue
             diff = x - self._mean
-            if abs(diff) > max(self.spike * math.sqrt(self._var), self.min_spike):
+            if abs(diff) > max(self.spike * self._dev, self.min_spike):
                 if self._spike_since is None:
                     self._spike_since = arrival
                 if arrival - self._spike_since < self.spike_hold:
@@ -233,11 +266,23 @@ class JitterBuffer:
             incr = self.alpha * diff
             self._mean += incr
             self._var = (1 - self.alpha) * (self._var + diff * incr)
+            self._dev += self.alpha * (abs(diff) - self._dev)
         self._pending.clear()
 
+    def _cap(self) -> int:
+        return math.floor(self._ref_x + self._max_lag_steps)
+
     def _target(self) -> int:
-        extra = min(self.max_margin, max(self.min_margin, self.margin * math.sqrt(self._var)))
-        return math.ceil(self._mean + extra)
+        extra = min(self.max_margin, max(self.min_margin, self.margin * self._dev))
+        return min(math.ceil(self._mean + extra), self._cap())
+
+    def _follow_ref(self, tick: int) -> None:
+        """The reference transit follows the mean: down at once, up by max_drift a tick."""
+        if self._ref_tick is None:
+            return
+        rise = self.max_drift * max(0, tick - self._ref_tick)
+        self._ref_x = min(self._mean, self._ref_x + rise)
+        self._ref_tick = tick
 
     # --- output ------------------------------------------------------------------------
 
@@ -247,6 +292,7 @@ class JitterBuffer:
         self._absorb_pending()
         if not self._anchored:
             return self._miss()
+        self._follow_ref(server_tick)
         self._slew(server_tick)
         step = server_tick - self._lag
         previous = self._played_step
@@ -285,6 +331,10 @@ class JitterBuffer:
 
     def _slew(self, tick: int) -> None:
         target = self._target()
+        if self._lag > self._cap():  # never above the cap: skip what it takes at once
+            self._lag = self._cap()
+            self._last_slew = tick
+            return
         if target > self._lag and tick - self._last_slew >= self.grow_interval:
             self._lag += 1
             self._last_slew = tick
@@ -326,6 +376,8 @@ class JitterBuffer:
             target_lag=self._target() if self._anchored else self._lag,
             slack=self._lag - self._mean if self._anchored else 0.0,
             jitter=math.sqrt(self._var),
+            dev=self._dev,
+            cap=self._cap() if self._anchored else self._lag,
             mean_wait=self._wait,
             buffered=len(self._records),
             counts=dict(self._counts),

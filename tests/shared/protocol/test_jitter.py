@@ -28,6 +28,7 @@ class Run:
     torques: list[float] = field(default_factory=list)
     lags: list[int] = field(default_factory=list)  # [steps] after each pop
     targets: list[int] = field(default_factory=list)  # [steps] the lag it aims at
+    caps: list[int] = field(default_factory=list)  # [steps] the most the lag may be
 
     def after(self, t: float) -> list[PlayoutStatus]:
         return self.statuses[int(t / DT) :]
@@ -42,6 +43,7 @@ def simulate(
     gap: tuple[float, float] | None = None,
     stall: tuple[float, float] | None = None,
     slow: tuple[float, float, float] | None = None,
+    queue: tuple[float, float, float] | None = None,
     seed: int = 0,
     **options: float,
 ) -> Run:
@@ -49,7 +51,9 @@ def simulate(
     network delays it by latency + jitter and keeps the order (TCP). No batch is made in
     `gap` (the client stalled). The batches sent in `stall` arrive together at its end
     (a stalled link or loop: TCP delivers them late, in a burst). `slow` = (start, end,
-    extra): batches sent in [start, end) take `extra` s longer. The server pops once
+    extra): batches sent in [start, end) take `extra` s longer. `queue` = (start, end,
+    rate): an upstream queue that grows by `rate` s a second from start (the server reads
+    the connection ever later) and drains at end. The server pops once
     per tick at T * DT; `Run.lags` has the buffer's lag after each pop."""
     rng = np.random.default_rng(seed)
     buffer = JitterBuffer(DT, **options)  # type: ignore[arg-type]
@@ -63,6 +67,8 @@ def simulate(
         if stall is not None and stall[0] <= sent < stall[1]:
             sent = stall[1]
         extra = slow[2] if slow is not None and slow[0] <= sent < slow[1] else 0.0
+        if queue is not None and queue[0] <= sent < queue[1]:
+            extra += queue[2] * (sent - queue[0])
         last_arrival = max(last_arrival, sent + latency + extra + jitter(rng))
         arrivals.append((last_arrival, first))
     run = Run(buffer)
@@ -80,6 +86,7 @@ def simulate(
         stats = buffer.stats()
         run.lags.append(stats.lag)
         run.targets.append(stats.target_lag)
+        run.caps.append(stats.cap)
     return run
 
 
@@ -177,6 +184,49 @@ def test_drifting_client_clock_slews_the_lag(drift: float) -> None:
     assert sum(playing) / len(playing) > 0.999
 
 
+@pytest.mark.parametrize(("rate", "end"), [(0.2, 6.0), (1.0, 4.0)])
+def test_an_upstream_queue_cannot_drag_the_lag(rate: float, end: float) -> None:
+    # Issue 15: batches that arrive ever later (a queue growing by `rate` s a second from
+    # 2 s to `end`: up to 0.8 and 2 s late) are dropped and counted, never applied; the
+    # lag stays under its cap instead of following them (before the cap it followed them
+    # up by 0.1 step a tick, then re-anchored on them after 500 starved ticks); the
+    # player holds, decays, then is on PD alone; once the queue drains the stream
+    # resumes on time without a resync.
+    start, latency = 2.0, 0.030
+    drained = end + latency + rate * (end - start)  # the last queued batch arrives
+    run = simulate(drained + 4.0, latency=latency, queue=(start, end, rate))
+    buffer = run.buffer
+    before = run.lags[int(start / DT) - 1]
+    # the cap: max_lag above the reference, which rises by max_drift a tick at most
+    allowed = buffer.max_lag / DT + buffer.max_drift * (drained - start) / DT
+    during = max(run.lags[int(start / DT) :])
+    assert during <= before + allowed + 2, f"lag {before} -> {during} steps"
+    assert during < before + 0.5 * rate * (end - start) / DT  # far below the queue
+    stats = buffer.stats()
+    assert stats.counts["beyond_cap"] > 0
+    assert stats.counts["late"] > 0
+    assert stats.counts["resyncs"] == 0
+    assert PlayoutStatus.STARVED in run.statuses[int(start / DT) :]  # then PD alone
+    assert all(s is PlayoutStatus.PLAYING for s in run.after(drained + 0.3))
+    assert run.lags[-1] <= before + 20  # and the lag comes back toward the link's delay
+
+
+def test_the_lag_never_exceeds_its_cap() -> None:
+    # However the transits spread, the lag stays within max_lag of the reference transit.
+    def jitter(rng: np.random.Generator) -> float:
+        return float(rng.exponential(0.15))
+
+    run = simulate(10.0, jitter=jitter, max_lag=0.1)
+    start = next(i for i, s in enumerate(run.statuses) if s is PlayoutStatus.PLAYING)
+    lags, caps = np.array(run.lags[start:]), np.array(run.caps[start:])
+    assert np.all(lags <= caps)
+    # the cap rises no faster than max_drift (1 step per 100 ticks) over any stretch
+    ticks = np.arange(len(caps))
+    drifted = caps - 0.01 * ticks
+    assert np.all(drifted <= np.minimum.accumulate(drifted) + 1)
+    assert run.buffer.stats().counts["late"] > 0
+
+
 def test_before_any_record_pop_returns_none() -> None:
     buffer = JitterBuffer(DT)
     assert buffer.pop(0, 0.0) == (None, PlayoutStatus.STARVED)
@@ -220,7 +270,13 @@ def test_records_of_splits_a_batch() -> None:
 
 @pytest.mark.parametrize(
     "options",
-    [{"timestep": 0.0}, {"timestep": DT, "decay_steps": 0}, {"timestep": DT, "alpha": 0.0}],
+    [
+        {"timestep": 0.0},
+        {"timestep": DT, "decay_steps": 0},
+        {"timestep": DT, "alpha": 0.0},
+        {"timestep": DT, "max_lag": 0.0},
+        {"timestep": DT, "max_drift": 1.0},
+    ],
 )
 def test_bad_configuration_is_refused(options: dict[str, float]) -> None:
     with pytest.raises(ConfigError):
