@@ -64,6 +64,7 @@ class RoomMetrics:
     joins_dropped: int = 0  # joins dropped because their connection had gone
     joins_busy: int = 0  # joins refused with room_busy (the join queue was full)
     snapshots_skipped: int = 0  # snapshots not sent to a connection still writing older ones
+    records_late: int = 0  # Upstream records that came after their tick: dropped (jitter.py)
     reset_reasons: dict[str, int] = field(default_factory=dict)  # resets by reason
     failures: int = 0  # failures of the room's broadcast loop (each logged, see reports.py)
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
@@ -158,6 +159,13 @@ def render(rooms: Iterable[tuple[str, RoomMetrics]], gc: GcPauses | None = None)
             "counter",
             "Snapshots not sent to a connection that had not yet taken the ones before.",
             "snapshots_skipped",
+        ),
+        (
+            "pliant_upstream_records_late_total",
+            "counter",
+            "Upstream records that arrived after their tick (beyond the jitter buffer's lag "
+            "and its cap): dropped, never applied.",
+            "records_late",
         ),
     )
     for metric, kind, help_, attr in simple:

@@ -33,8 +33,10 @@ from pliant.shared.protocol import PlayoutStatus, Upstream
 Array = npt.NDArray[np.float64]
 
 
-def push(player: Player, msg: Upstream, arrival: float) -> None:
+def push(player: Player, msg: Upstream, arrival: float) -> int:
     """Queue a batch of `player`'s own connection, received at `arrival` [s, room clock].
+    -> how many of its records came too late (after their tick, beyond the jitter
+    buffer's lag and its cap): dropped and counted, never applied.
 
     Raises ConfigError, queueing nothing, when its arrays do not fit the player's avatar
     (the tick applies records without checking them again)."""
@@ -45,7 +47,9 @@ def push(player: Player, msg: Upstream, arrival: float) -> None:
         got = f"{nq} targets" + ("" if nv is None else f" and {nv} torques")
         raise ConfigError(f"your avatar has {want} DoFs; got {got}")
     with player.lock:
+        before = player.jitter.late_records
         player.jitter.push_upstream(msg, arrival)
+        return player.jitter.late_records - before
 
 
 def apply_records(sim: MainSimulation, players: Iterable[Player], tick: int, now: float) -> int:

@@ -394,8 +394,9 @@ class Room:
         ConfigError when its arrays do not fit the player's avatar)."""
         with self.members.lock:
             p = self.members.players.get(player_id)
-        if p is not None:
-            push(p, msg, arrival)
+        if p is not None and (late := push(p, msg, arrival)):
+            with self.metrics.lock:
+                self.metrics.records_late += late
 
     # --- reading ------------------------------------------------------------
 

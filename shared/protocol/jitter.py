@@ -364,6 +364,11 @@ class JitterBuffer:
         return last, self._status
 
     @property
+    def late_records(self) -> int:
+        """How many records arrived after their tick (dropped, never applied): `late`."""
+        return self._counts["late"]
+
+    @property
     def applied_step(self) -> int | None:
         """The client step of the record last played (what `pop` returned as PLAYING;
         held, decayed or repeated ticks leave it): the Snapshot's `echo`. None before any."""

@@ -26,6 +26,7 @@ FAMILIES = {
     "pliant_joins_dropped_total": "counter",
     "pliant_joins_busy_total": "counter",
     "pliant_snapshots_skipped_total": "counter",
+    "pliant_upstream_records_late_total": "counter",
     "pliant_avatar_resets_by_reason_total": "counter",
     "pliant_room_failures_total": "counter",
     "pliant_rooms": "gauge",

@@ -6,7 +6,8 @@ client: during one nothing arrives, after it everything made meanwhile at once."
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ from pliant.server.records import apply_records, push
 from pliant.server.simulation import MainSimulation
 from pliant.shared.avatar import TIMESTEP, AvatarModel
 from pliant.shared.config import Method
-from pliant.shared.protocol import JitterBuffer, PlayoutStatus, Upstream
+from pliant.shared.protocol import JitterBuffer, PlayoutStatus, Snapshot, Upstream
 from pliant.shared.protocol.messages import PlayerId
 from pliant.shared.room.model import AvatarEntry, Placement
 from pliant.shared.room.scene import Scene
@@ -129,3 +130,59 @@ def test_a_resync_never_puts_an_avatar_into_another(avatar: AvatarModel) -> None
     np.testing.assert_array_equal(sim.qpos(1), beside)
     np.testing.assert_array_equal(sim.qvel(1), vel)
     assert sim.resets == {}  # a resync is no reset
+
+
+def test_an_upstream_too_late_is_dropped_and_counted_not_applied(
+    server, http, new_room, hello, wire, avatar
+) -> None:
+    # Issue 15, through the real server: a batch that arrives long after its tick (here
+    # 1.4 s: a queue in front of the server) is dropped and counted
+    # (pliant_upstream_records_late_total, the jitter buffer's `late` and `beyond_cap`),
+    # never applied (the snapshots' echo does not move) and does not move the lag; on
+    # main, after 500 starved ticks, the buffer re-anchored on it and played it. Batches
+    # on time again play at once, without a resync.
+    room = new_room("late")
+    targets = np.zeros((BATCH, avatar.nv))
+
+    def batch(first: int) -> Upstream:
+        return Upstream(first, targets, np.ones(BATCH), targets)
+
+    def late_total() -> float:
+        return wire.metric(http.get("/metrics").text, "pliant_upstream_records_late_total", "late")
+
+    def jitter() -> dict[str, Any]:
+        (p,) = room.info()["players"]
+        return dict(p["jitter"])
+
+    async def snapshot(pred: Callable[[Snapshot], bool]) -> Snapshot:
+        while not pred(snap := await peer.next(Snapshot)):
+            pass
+        return snap
+
+    async def scenario() -> None:
+        nonlocal peer
+        peer = await wire.Peer.open(server.ws_url("late"))
+        w = await peer.join(hello("queued"))
+        s0 = w.server_step
+        await peer.send(batch(s0))
+        played = await snapshot(lambda s: s.echo == s0 + BATCH - 1)
+        lag = jitter()["lag"]
+        # 700 ticks on (held, decayed, then 600 ticks on PD alone: past main's resync)
+        await snapshot(lambda s: s.tick >= played.tick + 700)
+        await peer.send(batch(s0 + BATCH))  # contiguous, 1.4 s after its tick
+        await wire.until(lambda: late_total() == BATCH, what="the late records counted")
+        stats = jitter()
+        assert stats["counts"]["late"] == BATCH
+        assert stats["counts"]["beyond_cap"] == 1
+        assert stats["lag"] == lag  # not dragged after them
+        now = await peer.next(Snapshot)
+        assert now.echo == s0 + BATCH - 1  # never applied
+        # on time again: the record for a tick 30 ticks on
+        first = now.tick + 30 - lag
+        await peer.send(batch(first))
+        await snapshot(lambda s: s.echo is not None and s.echo >= first)
+        assert jitter()["counts"]["resyncs"] == 0
+        await peer.leave()
+
+    peer: Any = None
+    wire.run(scenario())
