@@ -39,6 +39,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from pliant.bench.room_latency import decompose
 from pliant.bench.serverproc import ServerProcess
 from pliant.client.bot import make_bots, run_bots
 from pliant.client.player import Player
@@ -316,6 +317,7 @@ class JitterPoll:
         self._period = period
         self._stop = threading.Event()
         self.samples: list[tuple[float, int, dict[str, Any]]] = []
+        self.ticks: list[tuple[float, int]] = []  # (wall time [s, monotonic], the room's tick)
         self._thread = threading.Thread(target=self._run, name="jitter-poll", daemon=True)
 
     def __enter__(self) -> JitterPoll:
@@ -328,11 +330,15 @@ class JitterPoll:
 
     def _run(self) -> None:
         while not self._stop.wait(self._period):
+            asked = time.monotonic()
             try:
-                players = self._info()["players"]
+                info = self._info()
+                players = info["players"]
             except Exception:  # the server is busy or gone: the next sample
                 continue
             now = time.monotonic()
+            if "tick" in info and now - asked < 0.05:  # read within 50 ms: +-25 ms at most
+                self.ticks.append(((asked + now) / 2, int(info["tick"])))
             for p in players:
                 if p.get("jitter") is not None:
                     self.samples.append((now, int(p["id"]), p["jitter"]))
@@ -369,7 +375,7 @@ def run(
     with ServerProcess() as srv:
         srv.create_room("bench", "empty", [(p.x, p.y, p.yaw) for p in spawns])
         bots = make_bots(f"{srv.ws}/ws/bench", scenario_name, bots_n, keep_log=True)
-        with JitterPoll(lambda: srv.room("bench")) as jitter:
+        with JitterPoll(lambda: srv.room("bench"), period=0.1) as jitter:
             asyncio.run(run_bots(bots, seconds, stagger_s=0.25))
         info = srv.room("bench")
         gc_count = srv.metric("pliant_gc_pause_seconds_count")
@@ -393,6 +399,8 @@ def run(
             "server_gc_pause_longest_ms": 1e3 * gc_longest,
             # how long the room's jitter buffers held records beyond their transit
             "server_jitter": jitter.summary(bots[0].timestep),
+            # the echo latency part by part (bench/room_latency.py)
+            "latency_parts_ms": decompose(bots, jitter.samples, jitter.ticks),
             "budgets": BUDGETS,
         }
     )

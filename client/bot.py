@@ -12,6 +12,12 @@ from pliant.shared.avatar import AvatarDescription, build_avatar
 from pliant.shared.config import Method
 from pliant.shared.protocol.messages import Mode
 
+#: [s] a bot further behind its step clock than this leaves steps out to keep to it (a
+#: live bot's tracking step costs about 1 ms, so two in one process beside a server fall
+#: behind on 2 busy cores; catching up sent bursts of late batches whose transit the
+#: server's jitter buffer then had to cover: docs/protocol.md, "Jitter buffer")
+MAX_BEHIND_S = 0.25
+
 SCENES = ("paper-loop", "sweep", "9kg", "1.5kg", "hit", "slap", "stroke", "hug", "bump", "wall")
 
 
@@ -44,13 +50,20 @@ def make_bots(
     keep_log: bool = False,
     name: str = "bot",
     descriptions: Sequence[AvatarDescription] = (),
+    max_behind_s: float | None = MAX_BEHIND_S,
 ) -> list[Player]:
     motions = bot_motions(motion, count, descriptions)
     return [
         Player(
             url,
             m,
-            PlayerOptions(name=f"{name}{i}", method=method, mode=mode, keep_log=keep_log),
+            PlayerOptions(
+                name=f"{name}{i}",
+                method=method,
+                mode=mode,
+                keep_log=keep_log,
+                max_behind_s=max_behind_s,
+            ),
             description=descriptions[i % len(descriptions)] if descriptions else None,
         )
         for i, m in enumerate(motions)

@@ -141,6 +141,18 @@ class MethodDriver:
         self.step_index += 1
         return StepCommand(i, target, torque, k, velocity, tracking_q, clamped)
 
+    def skip(self, steps: int) -> None:
+        """Leave out the next `steps` steps (a client behind its clock keeps to it, as the
+        browser performer does): the next command is for step_index + steps. The tracking
+        simulation is put on that step's target, moving at its velocity, rather than made
+        to catch up in one step (at x1000 gains, a torque the main simulation would get)."""
+        if steps <= 0:
+            return
+        self.step_index += steps
+        if self.tracker is not None:
+            q, qd = self.stream.at_step(self.step_index)
+            self.tracker.reset(self.avatar.clamp(q - self.stream.timestep * qd), qd)
+
     @property
     def tracking_qpos(self) -> Array | None:
         """The tracking simulation's current state (when this driver tracks)."""

@@ -57,6 +57,7 @@ class PlayerStats:
     errors: list[str] = field(default_factory=list)
     reconnects: int = 0
     rtt: list[float] = field(default_factory=list)
+    skipped_steps: int = 0  # left out to keep to the step clock (PlayerOptions.max_behind_s)
     step_wall: dict[int, float] = field(default_factory=dict)  # step -> when its record was made
     snapshot_log: list[tuple[float, Snapshot]] = field(default_factory=list)  # (arrival, snapshot)
     tracking_q: dict[int, Array] = field(default_factory=dict)  # step -> tracking qpos (if kept)
@@ -75,6 +76,9 @@ class PlayerOptions:
     retries: int = 8
     backoff_s: float = 0.5
     token: str | None = None
+    # [s] further behind its own step clock than this, the player leaves steps out to keep
+    # to it (the browser performer's 0.25 s); None: it catches up, sending them all late
+    max_behind_s: float | None = None
 
 
 class Player:
@@ -207,6 +211,13 @@ class Player:
                 n = self.options.batch
                 due = t0 + (self.step + n) * h
                 wait = due - self.clock()
+                most = self.options.max_behind_s
+                if most is not None and -wait > most and self.driver is not None:
+                    skip = int(-wait / h)  # the next batch is then due about now
+                    self.driver.skip(skip)
+                    self.stats.skipped_steps += skip
+                    due += skip * h
+                    wait = due - self.clock()
                 # always yield: a client running behind must still read its snapshots
                 await self._sleep(max(wait, 0.0))
                 if self.halted:  # leaving: nothing more to queue ahead of the Bye

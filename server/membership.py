@@ -325,5 +325,8 @@ def _jitter(p: Player) -> dict[str, Any]:
         "slack": st.slack,
         "jitter": st.jitter,
         "mean_wait_ms": 1e3 * st.mean_wait,
+        "wait_ms": {"p50": 1e3 * st.wait_p50, "p99": 1e3 * st.wait_p99},
+        "cap": st.cap,
+        "last_batch": st.last_batch,  # (first step, arrival [s, the server's monotonic clock])
         "counts": st.counts,
     }

@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -110,8 +111,12 @@ class JitterStats:
     # played, held, decayed, starved, late, skipped, repeated, missing, duplicate, resyncs,
     # beyond_cap (batches whose transit was beyond the cap: their records are late)
     cap: int = 0  # [steps] the most the lag may be (ref + max_lag)
+    wait_p50: float = 0.0  # [s] the median wait of the last WAITS played records
+    wait_p99: float = 0.0  # [s] and their 99th percentile
+    last_batch: tuple[int, float] | None = None  # (first step, arrival [s]) of the newest batch
 
 
+WAITS = 512  # played records whose waits the stats' percentiles are taken over
 _NO_STEP = 2**62  # later than any step: `_oldest` of an empty buffer
 
 _COUNTS: tuple[str, ...] = ("played", "held", "decayed", "starved", "late", "skipped")
@@ -196,6 +201,8 @@ class JitterBuffer:
         self._missing_run = 0
         self._wait = 0.0
         self._waits = 0
+        self._recent: deque[float] = deque(maxlen=WAITS)  # waits [s] of the last played
+        self._last_batch: tuple[int, float] | None = None
         self._status = PlayoutStatus.STARVED
         self._counts = dict.fromkeys(_COUNTS, 0)
 
@@ -224,6 +231,7 @@ class JitterBuffer:
                 self._records[step] = (rec, arrival_time)
                 self._oldest = min(self._oldest, step)
         self._pending.append((first_step, arrival_time))
+        self._last_batch = (first_step, arrival_time)
         if self._ref is not None:
             self._absorb_pending()
 
@@ -323,6 +331,7 @@ class JitterBuffer:
         self._applied = step
         self._waits += 1
         self._wait += (now - arrival - self._wait) / min(self._waits, 256)
+        self._recent.append(now - arrival)
         self._last = record
         self._missing_run = 0
         self._counts["played"] += 1
@@ -384,9 +393,19 @@ class JitterBuffer:
             dev=self._dev,
             cap=self._cap() if self._anchored else self._lag,
             mean_wait=self._wait,
+            wait_p50=_percentile(self._recent, 0.5),
+            wait_p99=_percentile(self._recent, 0.99),
+            last_batch=self._last_batch,
             buffered=len(self._records),
             counts=dict(self._counts),
         )
+
+
+def _percentile(values: deque[float], q: float) -> float:
+    if not values:
+        return 0.0
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
 
 
 def _scaled(record: Record, factor: float) -> Record:
