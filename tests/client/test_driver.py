@@ -73,3 +73,31 @@ def test_the_torque_carries_no_staircase_of_the_grid(avatar: AvatarModel) -> Non
         torques.append(cmd.torque)
     d2 = np.abs(np.diff(np.asarray(torques)[50:], 2, axis=0))
     assert float(np.median(d2)) < 0.5, float(np.median(d2))
+
+
+def test_a_skip_puts_the_tracking_on_the_new_step_without_a_kick(avatar: AvatarModel) -> None:
+    # A client behind its clock leaves steps out (Player's max_behind_s): the next command
+    # is for the later step, and its torque is what a step there costs, not the x1000
+    # servos' pull across the skipped motion (which the main simulation would receive).
+    def driver() -> MethodDriver:
+        d = MethodDriver(avatar, Method.PLIANT, make_source("clip:punch", avatar), TIMESTEP)
+        for _ in range(200):
+            d.next()
+        return d
+
+    steady = driver()
+    for _ in range(125):
+        steady.next()
+    reference = steady.next()  # step 325, reached step by step
+    skipped = driver()
+    skipped.skip(125)
+    after = skipped.next()
+    assert after.step == reference.step == 325
+    assert after.torque is not None and reference.torque is not None
+    jumped = driver()
+    jumped.step_index += 125  # the same skip without putting the tracking there
+    kicked = jumped.next()
+    assert kicked.torque is not None
+    off = float(np.max(np.abs(after.torque - reference.torque)))
+    kick = float(np.max(np.abs(kicked.torque - reference.torque)))
+    assert off < 0.2 * kick, (off, kick)

@@ -4,6 +4,7 @@ off them, and its joins (a wrong avatar, a server that is not there) fail as the
 from __future__ import annotations
 
 import asyncio
+import itertools
 from types import SimpleNamespace
 
 import numpy as np
@@ -200,5 +201,47 @@ def test_a_halted_player_queues_no_more_records_but_stays_connected(
             await srv.closed.wait()
             msgs = srv.connections[0]
             assert isinstance(msgs[-1], Bye) and msgs[-1].reason == "terminated"
+
+    asyncio.run(main())
+
+
+@pytest.mark.parametrize("max_behind_s", [None, 0.1])
+def test_a_player_behind_its_clock_keeps_to_it_by_leaving_steps_out(
+    avatar: AvatarModel, fake_server: SimpleNamespace, max_behind_s: float | None
+) -> None:
+    # A clock that runs 3x faster than the player makes steps (each of its 3 readings a
+    # batch is 20 ms on; a batch is 20 ms of motion): without max_behind_s the player sends
+    # every step, ever later (the bursts of late batches a server's jitter buffer had to
+    # cover); with it, it leaves steps out and each batch is sent within max_behind_s +
+    # one batch of its due time.
+    async def main() -> None:
+        async with fake_server.serve(lambda hello: fake_server.welcome(avatar)) as srv:
+            ticks = iter(np.arange(0.0, 1e3, 0.02))
+            readings: list[float] = []
+
+            def clock() -> float:
+                readings.append(float(next(ticks)))
+                return readings[-1]
+
+            player = Player(
+                srv.url,
+                role_motion("stance", "other", avatar),
+                PlayerOptions(batch=10, max_behind_s=max_behind_s, keep_log=True),
+                clock=clock,
+            )
+            stats = await player.run(1.0)
+            await srv.closed.wait()
+            firsts = [m.first_step for m in srv.connections[0] if isinstance(m, Upstream)]
+            gaps = [b - a - 10 for a, b in itertools.pairwise(firsts)]
+            if max_behind_s is None:
+                assert set(gaps) == {0} and stats.skipped_steps == 0
+                return
+            assert stats.skipped_steps == sum(gaps) > 0
+            assert stats.steps + stats.skipped_steps >= 490  # the 1 s of steps, on the clock
+            assert stats.steps < 400  # of which it made what it could
+            wall = stats.step_wall
+            t0 = min(wall.values())
+            for first in firsts[1:]:  # made within max_behind_s + a batch of its due time
+                assert wall[first] - t0 - (first + 10) * TIMESTEP <= max_behind_s + 0.02 + 0.05
 
     asyncio.run(main())
