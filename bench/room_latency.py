@@ -100,5 +100,5 @@ def decompose(
         "p99": float(np.percentile(waits99, 99)) if waits99 else None,
     }
     out["tick"] = {"p50": 1e3 * bots[0].timestep, "p99": 1e3 * bots[0].timestep} if bots else {}
-    out["skipped_steps"] = sum(b.stats.skipped_steps for b in bots)
+    out["skipped_steps"] = sum(getattr(b.stats, "skipped_steps", 0) for b in bots)
     return out

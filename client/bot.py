@@ -15,8 +15,10 @@ from pliant.shared.protocol.messages import Mode
 #: [s] a bot further behind its step clock than this leaves steps out to keep to it (a
 #: live bot's tracking step costs about 1 ms, so two in one process beside a server fall
 #: behind on 2 busy cores; catching up sent bursts of late batches whose transit the
-#: server's jitter buffer then had to cover: docs/protocol.md, "Jitter buffer")
-MAX_BEHIND_S = 0.25
+#: server's jitter buffer then had to cover: docs/protocol.md, "Jitter buffer"). Tighter
+#: than the browser performer's 0.25 s: the transit varies by up to this much, and the
+#: buffer's lag covers that variation; a gap of up to 25 steps is only held (hold_steps)
+MAX_BEHIND_S = 0.05
 
 SCENES = ("paper-loop", "sweep", "9kg", "1.5kg", "hit", "slap", "stroke", "hug", "bump", "wall")
 
