@@ -317,7 +317,9 @@ class JitterPoll:
         self._period = period
         self._stop = threading.Event()
         self.samples: list[tuple[float, int, dict[str, Any]]] = []
-        self.ticks: list[tuple[float, int]] = []  # (wall time [s, monotonic], the room's tick)
+        # (asked, answered [s, monotonic], the room's tick then): the tick's wall time is
+        # between the two
+        self.ticks: list[tuple[float, float, int]] = []
         self._thread = threading.Thread(target=self._run, name="jitter-poll", daemon=True)
 
     def __enter__(self) -> JitterPoll:
@@ -337,8 +339,8 @@ class JitterPoll:
             except Exception:  # the server is busy or gone: the next sample
                 continue
             now = time.monotonic()
-            if "tick" in info and now - asked < 0.05:  # read within 50 ms: +-25 ms at most
-                self.ticks.append(((asked + now) / 2, int(info["tick"])))
+            if "tick" in info:
+                self.ticks.append((asked, now, int(info["tick"])))
             for p in players:
                 if p.get("jitter") is not None:
                     self.samples.append((now, int(p["id"]), p["jitter"]))

@@ -16,8 +16,9 @@ step it echoes) is, in order:
   snapshot cadence (`snapshot_gap`, 1/60 s) adds nothing to it (an arbitrary input
   waits on average half a period more);
 - `down`: the snapshot's arrival at the bot minus its tick's wall time on the server
-  (interpolated from the polled (wall time, tick) pairs): the hub, the socket, the
-  bot's own read and decode.
+  (interpolated from the polled ticks, each read between asking and the answer: the
+  midpoint, `down_uncertainty_ms` the median half of that interval): the hub, the
+  socket, the bot's own read and decode.
 Percentiles of parts do not add up to the total's: each is its own distribution."""
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ def _batches(bot: Player) -> tuple[np.ndarray, np.ndarray]:
 def decompose(
     bots: Sequence[Player],
     samples: Sequence[tuple[float, int, dict[str, Any]]],
-    ticks: Sequence[tuple[float, int]],
+    ticks: Sequence[tuple[float, float, int]],
 ) -> dict[str, Any]:
     """The parts [ms] (p50 and p99 each) from the bots' logs and the polled room."""
     parts: dict[str, list[float]] = {
@@ -60,8 +61,8 @@ def decompose(
     }
     by_pid = {int(b.player_id): b for b in bots if b.player_id is not None}
     made_at = {pid: b.stats.step_wall for pid, b in by_pid.items()}
-    tick_wall = np.array([w for w, _ in ticks]) if ticks else np.zeros(0)
-    tick_n = np.array([t for _, t in ticks], dtype=float) if ticks else np.zeros(0)
+    tick_wall = np.array([(a + b) / 2 for a, b, _ in ticks]) if ticks else np.zeros(0)
+    tick_n = np.array([t for _, _, t in ticks], dtype=float) if ticks else np.zeros(0)
     for bot in by_pid.values():
         h = bot.timestep
         firsts, made = _batches(bot)
@@ -99,6 +100,9 @@ def decompose(
         "p50": float(np.median(waits50)) if waits50 else None,
         "p99": float(np.percentile(waits99, 99)) if waits99 else None,
     }
+    out["down_uncertainty_ms"] = (
+        float(np.median([1e3 * (b - a) / 2 for a, b, _ in ticks])) if ticks else None
+    )
     out["tick"] = {"p50": 1e3 * bots[0].timestep, "p99": 1e3 * bots[0].timestep} if bots else {}
     out["skipped_steps"] = sum(getattr(b.stats, "skipped_steps", 0) for b in bots)
     return out

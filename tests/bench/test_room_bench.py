@@ -37,6 +37,12 @@ def test_the_room_benchmark_reports_what_crossed_the_wire_and_the_server(
     p50, p99 = report["latency_ms"]["p50"], report["latency_ms"]["p99"]
     assert 0.0 < p50 <= p99
     assert report["fidelity_rad_rms"] is not None and report["fidelity_rad_rms"] < 0.1
+    # the echo latency part by part (bench/room_latency.py): a batch reaches the server
+    # after it was made, and the way down takes time too
+    parts = report["latency_parts_ms"]
+    assert parts["total"]["p50"] == pytest.approx(p50)
+    assert parts["transit"]["p50"] is not None and parts["transit"]["p50"] > 0.0
+    assert parts["send_late"]["p50"] >= 0.0 and parts["buffer_wait"]["p50"] is not None
     # the server's own figures: two joins happened and the room ticked through them
     assert report["server_join_ticks"] > 0
     assert 0.0 <= report["server_join_lateness_max_steps"] < 1e3
