@@ -27,6 +27,8 @@ class RoomConfig:
         resume_s: how long a disconnected player's avatar waits for its owner [s].
         realtime_priority: the physics thread's SCHED_FIFO priority where the OS
             grants it (1 to 99), 0 for normal scheduling; see pliant.server.threads.
+        max_lag_s: the most a player's jitter buffer may hold records back beyond their
+            reference transit [s]; later records are dropped and counted (jitter.py).
     """
 
     timestep: float = TIMESTEP
@@ -35,6 +37,7 @@ class RoomConfig:
     require_token: bool = False
     resume_s: float = 10.0
     realtime_priority: int = PHYSICS_REALTIME_PRIORITY
+    max_lag_s: float = 0.25
 
     def __post_init__(self) -> None:
         check_range("timestep", self.timestep, 1e-4, 0.01)
@@ -44,6 +47,7 @@ class RoomConfig:
         check_range("max_players", self.max_players, 1, 64)
         check_range("resume_s", self.resume_s, 0.0, 3600.0)
         check_range("realtime_priority", self.realtime_priority, 0, 99)
+        check_range("max_lag_s", self.max_lag_s, 0.01, 10.0)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> RoomConfig:

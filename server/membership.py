@@ -211,7 +211,8 @@ class Membership:
         entry = AvatarEntry(pid, avatar, method, self._free_spawn())
         h = self.config.timestep
         tracker = PliantTracker(avatar) if mode == "thin" and method is Method.PLIANT else None
-        player = Player(PlayerId(pid), name, avatar, method, mode, JitterBuffer(h), tracker=tracker)
+        jitter = JitterBuffer(h, max_lag=self.config.max_lag_s)
+        player = Player(PlayerId(pid), name, avatar, method, mode, jitter, tracker=tracker)
         with self.lock:
             self._next_id += 1
             self.players[pid] = player
@@ -272,7 +273,7 @@ class Membership:
                     p.disconnected_at = None
                     p.generation += 1
                     with p.lock:
-                        p.jitter = JitterBuffer(self.config.timestep)
+                        p.jitter = JitterBuffer(self.config.timestep, max_lag=self.config.max_lag_s)
                     p.placed = False
                     return p
         return None

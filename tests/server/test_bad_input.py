@@ -263,11 +263,13 @@ def test_huge_torques_are_clamped_to_the_avatars_limits(
         torques[:, j] = 1e6  # more than a hundred times the shoulder's limit
         torques[:, j + 1] = -1e6
 
-        async def stream() -> None:  # a client's pace: 10 records every 20 ms
-            step = p.me.server_step
-            while True:
-                await p.offender.send(Upstream(step, np.zeros_like(torques), np.ones(10), torques))
-                step += 10
+        async def stream() -> None:  # a client's pace: 10 records every 20 ms, on its clock
+            loop = asyncio.get_running_loop()
+            t0, k = loop.time(), -1
+            while True:  # a late loop skips ahead (the jitter buffer drops what is too late)
+                k = max(k + 1, int((loop.time() - t0) / 0.02))
+                first = p.me.server_step + 10 * k
+                await p.offender.send(Upstream(first, np.zeros_like(torques), np.ones(10), torques))
                 await asyncio.sleep(0.02)
 
         streaming = asyncio.create_task(stream())

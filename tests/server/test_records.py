@@ -141,7 +141,7 @@ def test_an_upstream_too_late_is_dropped_and_counted_not_applied(
     # never applied (the snapshots' echo does not move) and does not move the lag; on
     # main, after 500 starved ticks, the buffer re-anchored on it and played it. Batches
     # on time again play at once, without a resync.
-    room = new_room("late")
+    room = new_room("late", max_lag_s=0.1)  # the room's setting reaches the buffer
     targets = np.zeros((BATCH, avatar.nv))
 
     def batch(first: int) -> Upstream:
@@ -167,6 +167,7 @@ def test_an_upstream_too_late_is_dropped_and_counted_not_applied(
         await peer.send(batch(s0))
         played = await snapshot(lambda s: s.echo == s0 + BATCH - 1)
         lag = jitter()["lag"]
+        assert 0 < jitter()["cap"] - lag <= 0.1 / TIMESTEP  # the lag within 0.1 s of its cap
         # 700 ticks on (held, decayed, then 600 ticks on PD alone: past main's resync)
         await snapshot(lambda s: s.tick >= played.tick + 700)
         await peer.send(batch(s0 + BATCH))  # contiguous, 1.4 s after its tick
@@ -177,8 +178,8 @@ def test_an_upstream_too_late_is_dropped_and_counted_not_applied(
         assert stats["lag"] == lag  # not dragged after them
         now = await peer.next(Snapshot)
         assert now.echo == s0 + BATCH - 1  # never applied
-        # on time again: the record for a tick 30 ticks on
-        first = now.tick + 30 - lag
+        # on time again: the records for 200 ms on (a loaded loop answers in tens of ms)
+        first = now.tick + 100 - lag
         await peer.send(batch(first))
         await snapshot(lambda s: s.echo is not None and s.echo >= first)
         assert jitter()["counts"]["resyncs"] == 0
