@@ -67,6 +67,9 @@ GAP_FACTOR = 3.0  # a gap: snapshots further apart than this many snapshot perio
 #: records that are stale by now, as a live performer's client would, and goes on from
 #: the newest with a key batch: its catch-up burst stays within the server's frame burst
 #: (`Limits.frame_burst`, 1 s of frames) and the server's jitter buffer gets no old records.
+#: A bot whose socket is full (`Link.congested`: the server reads slower than it sends)
+#: skips the batch due, too: the socket's buffers are small, and no queue of old batches
+#: builds up in them.
 MAX_BEHIND_S = 0.5
 
 
@@ -268,7 +271,10 @@ class ReplayStats:
     longest_gap_s: float = 0.0
     errors: list[str] = field(default_factory=list)
     error_times: list[float] = field(default_factory=list)  # when each of `errors` came
-    skipped_steps: int = 0  # records left out because the bot was behind (MAX_BEHIND_S)
+    skipped_steps: int = 0  # records left out: the bot was behind (MAX_BEHIND_S) or congested
+    #: batches left out because the socket took no more (`Link.congested`): the server
+    #: read slower than the bot sent, and gets the newest batch late instead
+    congested_batches: int = 0
     reconnects: int = 0
     byes: list[str] = field(default_factory=list)  # the server's Bye reasons (why it closed)
     refused: str | None = None
@@ -394,6 +400,12 @@ class ReplayBot:
                     step += skip
                     self.stats.skipped_steps += skip
                     self._key_next = True  # the stream jumps: no delta across it
+                if link.congested():  # the server reads slower than we send
+                    step += self.batch  # this batch is stale before it could go: skipped
+                    self.stats.skipped_steps += self.batch
+                    self.stats.congested_batches += 1
+                    self._key_next = True  # the next one sent starts a key batch
+                    continue
                 try:
                     await link.send_frame(self._frame(step))
                 except ServerGone:

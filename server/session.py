@@ -60,6 +60,11 @@ BEHIND_FRAMES = 2
 SLOW_READER_S = 4.0  # [s] a connection behind this long without a break is dropped
 MAX_QUEUED_FRAMES = 240  # whatever else piles up (Errors, Pongs): past this, dropped too
 SEND_BUFFER_BYTES = 16 * 1024  # the kernel's send buffer per connection (not auto-tuned)
+#: [s] of a client's allowed byte rate (`Limits.bytes_per_s`) that the kernel holds unread
+#: per connection (`receive_buffer_bytes`): auto-tuned, the receive buffer grew to hundreds
+#: of kB a player at 16 players (tens of seconds of its batches, read late and in order),
+#: where a fixed one fills, so that a client that cannot send skips to its newest batch
+RECEIVE_BUFFER_S = 0.1
 WRITE_HIGH_BYTES = 16 * 1024  # the transport's own buffer before its writer waits
 HELLO_TIMEOUT_S = 10.0  # a connection that says nothing for this long is closed
 TRANSPORT_KEY = "pliant.transport"  # where app.TransportOf puts a connection's transport
@@ -69,12 +74,22 @@ READ_PACE = 2.0  # a connection's frames are read at most this many times its fr
 NO_RESUME = "no avatar waits under that resume_id for this player name and token"
 
 
-def _transport_of(ws: WebSocket) -> asyncio.Transport | None:
+def receive_buffer_bytes(limits: Limits) -> int:
+    """The kernel receive buffer of a player's socket [bytes]: RECEIVE_BUFFER_S of the
+    byte limit's rate (9 600 at the defaults), 4 KiB to 256 KiB."""
+    return int(min(max(RECEIVE_BUFFER_S * limits.bytes_per_s, 4096.0), 256.0 * 1024))
+
+
+def _transport_of(ws: WebSocket, limits: Limits) -> asyncio.Transport | None:
     """The connection's transport (app.TransportOf puts it in the scope), if known; its
     kernel send buffer fixed at SEND_BUFFER_BYTES and its own at WRITE_HIGH_BYTES:
     auto-tuned, the first grows to megabytes, seconds of snapshots that a slow reader
     would get late, and 64 KiB plus 128 (as the kernel counts 64) held 20 s of a
-    two-avatar room's snapshots before the skipping began (`Session.behind`)."""
+    two-avatar room's snapshots before the skipping began (`Session.behind`). Its kernel
+    receive buffer is fixed too (`receive_buffer_bytes`): what the server cannot read yet
+    then waits in the client, which skips to its newest batch (client/net.py), and not
+    in a queue of seconds that the room would get late (uvicorn's protocol holds no more
+    than one read of it: it stops reading while a frame waits for the session)."""
     transport = ws.scope.get(TRANSPORT_KEY)
     if not isinstance(transport, asyncio.Transport):
         return None
@@ -84,6 +99,7 @@ def _transport_of(ws: WebSocket) -> asyncio.Transport | None:
     if sock is not None:
         with contextlib.suppress(OSError):
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, receive_buffer_bytes(limits))
     return transport
 
 
@@ -177,7 +193,11 @@ class Session:
         self._writer: asyncio.Task[None] | None = None
         self._closer: asyncio.Task[None] | None = None
         self.liveness = Liveness(ws.receive)  # reads ahead during a join: is the peer there?
-        self._transport = _transport_of(ws)  # looked up once: `behind` runs per snapshot
+        self._transport = _transport_of(ws, lim)  # looked up once: `behind` runs per snapshot
+        #: reading goes on while set (the default). A test clears it to hold this
+        #: connection's reader back, as a busy loop does, while its client sends on.
+        self.reading = asyncio.Event()
+        self.reading.set()
 
     @property
     def ready(self) -> bool:
@@ -520,6 +540,8 @@ class Session:
         (everyone's snapshots, /healthz) no more than that, its excess frames wait in the
         peer's socket, and enough of them are still read and dropped for the limits to
         see the flood and close it after `flood_grace_s`."""
+        if not self.reading.is_set():
+            await self.reading.wait()
         now = self.clock()
         if self._pace.allow(1.0, now):
             return

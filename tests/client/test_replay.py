@@ -122,6 +122,9 @@ def test_a_starved_bot_skips_stale_records_with_a_key_batch_instead_of_a_burst()
         async def send(self, msg: object) -> None:
             pass
 
+        def congested(self) -> bool:
+            return False
+
     s = stream(length=500)
     bot = ReplayBot("ws://unused", s, "b", clock=lambda: now[0], sleep=sleep)
     link = Link()

@@ -220,12 +220,14 @@ def test_a_flood_of_valid_frames_is_cut_by_the_limit_and_hurts_nobody_else(
     )
 
 
-STALL_LIMITS = Limits(frames_per_s=80.0, frame_burst=40.0)  # a bot sends about 51 a second
+# a bot sends about 51 frames a second; after a stall the socket buffers hold about 25 of
+# them (server/session.py receive_buffer_bytes, client/net.py), read at once: above 8
+STALL_LIMITS = Limits(frames_per_s=80.0, frame_burst=8.0)
 
 
 @pytest.fixture(scope="module")
 def stalling() -> Iterator[BackgroundServer]:
-    """The service with a frame burst of half a second of a bot's frames."""
+    """The service with a frame burst below what the socket buffers hold of a bot's frames."""
     cfg = ServerConfig(rooms=((ROOM, "empty"),))
     with BackgroundServer(cfg, limits=STALL_LIMITS) as bg:
         yield bg
@@ -235,9 +237,10 @@ def test_the_servers_own_stall_does_not_rate_limit_an_honest_client(
     stalling: BackgroundServer, stream: UpstreamStream
 ) -> None:
     # The server's event loop blocks for 4 s (a garbage collection, a busy loop: what
-    # the soak saw): the bot keeps its schedule, its 200 batches wait in the socket and
-    # are read at once when the loop runs again, far above the frame burst. That burst
-    # is the server's making: it must not cost the client an Error or its stream.
+    # the soak saw): the bot keeps its schedule, the batches its socket buffers take wait
+    # there (then it skips) and are read at once when the loop runs again, above the frame
+    # burst. That burst is the server's making: it must not cost the client an Error or
+    # its stream.
     loop = stalling.server.hubs[ROOM].task.get_loop()
     stall_s = 4.0
 
@@ -253,6 +256,7 @@ def test_the_servers_own_stall_does_not_rate_limit_an_honest_client(
         while not done.is_set():
             await asyncio.sleep(0.02)
         assert bot.stats.batches - batches > 2 * STALL_LIMITS.frame_burst  # they waited
+        assert bot.stats.congested_batches > 0  # and then the bot skipped: its socket was full
         after = bot.stats.snapshots + 120  # the backlog read, and 2 s more of play
         while bot.stats.snapshots < after and not playing.done():
             await asyncio.sleep(0.02)
