@@ -5,7 +5,9 @@ start joining a room over `ramp` seconds; each plays until `duration` seconds af
 start of the run, counted from its Welcome (the time its join took is not counted).
 Each measures its snapshot rate, gaps, Errors, reconnects and latency (input -> its avatar
 in a snapshot); the server's /metrics is scraped every `scrape_s` (players, real-time
-factor, tick lateness, bytes, resets, the process's CPU and RSS). A child process runs the
+factor, tick lateness, bytes, resets, the process's CPU and RSS), and the kernel's queues of
+the connections to the server's port read at the same time (`socket_queues`: what the
+server has not read, what the bots could not send). A child process runs the
 machine's floor meanwhile: a loop on the room's 2 ms schedule that does nothing, whose
 lateness is what the OS alone costs (`pliant.bench.server_joins.floor`, through the room's Ticker).
 
@@ -23,13 +25,13 @@ import resource
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import httpx
 
-from pliant.bench.scrape import Scrape
+from pliant.bench.scrape import Scrape, SocketQueues, socket_queues
 from pliant.client.replay import ReplayBot, ReplayStats, UpstreamStream, record_stream
 from pliant.shared.errors import ConfigError
 
@@ -81,6 +83,9 @@ class LoadRun:
     room_info: dict[str, Any]
     load_cpu_s: float = float("nan")  # this process's CPU while the bots played [s]
     load_wall_s: float = float("nan")  # ... and the wall time it took [s]
+    #: the kernel's queues of the connections to the server's port, at every scrape (on
+    #: this machine: empty lists for a server elsewhere, but for the bots' own side)
+    queues: list[SocketQueues] = field(default_factory=list)
 
 
 def _cpu_s() -> float:
@@ -113,10 +118,16 @@ def _floor_process(seconds: float) -> subprocess.Popen[bytes]:
 
 
 async def _scrape_loop(
-    client: httpx.AsyncClient, cfg: LoadConfig, out: list[Scrape], stop: asyncio.Event
+    client: httpx.AsyncClient,
+    cfg: LoadConfig,
+    out: list[Scrape],
+    queues: list[SocketQueues],
+    stop: asyncio.Event,
 ) -> None:
+    port = httpx.URL(cfg.server).port or (443 if cfg.server.startswith("https") else 80)
     while not stop.is_set():
         t = time.monotonic()
+        queues.append(socket_queues(port, t))
         with contextlib.suppress(httpx.HTTPError):
             r = await client.get("/metrics")
             if r.status_code == 200:
@@ -138,10 +149,11 @@ async def run_load(cfg: LoadConfig, stream: UpstreamStream | None = None) -> Loa
         except httpx.HTTPError as e:
             raise ConfigError(f"cannot reach {cfg.server}: {e!r}") from None
         scrapes: list[Scrape] = []
+        queues: list[SocketQueues] = []
         stop = asyncio.Event()
         t0 = time.monotonic()
         floor = _floor_process(cfg.duration)
-        scraper = asyncio.create_task(_scrape_loop(client, cfg, scrapes, stop))
+        scraper = asyncio.create_task(_scrape_loop(client, cfg, scrapes, queues, stop))
         phase = max(stream.length // max(cfg.bots, 1), 1)
         bots = [
             ReplayBot(cfg.ws, stream, f"load{i}", phase=(i * phase) % stream.length)
@@ -164,7 +176,7 @@ async def run_load(cfg: LoadConfig, stream: UpstreamStream | None = None) -> Loa
         info: dict[str, Any] = info_r.json() if info_r.status_code == 200 else {}
     out, _ = await asyncio.to_thread(floor.communicate)
     floor_late = json.loads(out or b"[]")
-    return LoadRun(cfg, list(stats), scrapes, floor_late, t0, info, cpu_s, wall_s)
+    return LoadRun(cfg, list(stats), scrapes, floor_late, t0, info, cpu_s, wall_s, queues)
 
 
 def run(cfg: LoadConfig, out_dir: Path) -> dict[str, Any]:

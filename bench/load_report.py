@@ -11,7 +11,13 @@ from typing import Any
 import numpy as np
 
 from pliant.bench.load import FLOOR_STEP_S, LoadRun
-from pliant.bench.scrape import Scrape, bucket_bounds, bucket_delta, bucket_quantile
+from pliant.bench.scrape import (
+    Scrape,
+    SocketQueues,
+    bucket_bounds,
+    bucket_delta,
+    bucket_quantile,
+)
 from pliant.client.replay import ReplayStats
 
 SOAK_SETTLE_S = 300.0  # [s] RSS growth is measured after the first 5 minutes
@@ -51,6 +57,7 @@ def _bot(b: ReplayStats, t0: float) -> dict[str, Any]:
         "snapshot_rate_hz": (len(times) - 1) / span if span > 0 else 0.0,
         "gaps": b.gaps,
         "skipped_steps": b.skipped_steps,
+        "congested_batches": b.congested_batches,
         "longest_gap_ms": 1e3 * b.longest_gap_s,
         "errors": len(b.errors),
         "first_errors": b.errors[:5],
@@ -109,6 +116,28 @@ def _latency_bins(bots: list[ReplayStats], t0: float, width: float) -> dict[str,
             out["p50_ms"].append(float(np.percentile(sel, 50) * 1e3))
             out["p99_ms"].append(float(np.percentile(sel, 99) * 1e3))
     return out
+
+
+def _queues(queues: list[SocketQueues], t0: float) -> dict[str, Any]:
+    """The kernel's queues over the run [kB]: in all and on the fullest connection, each
+    side (server unread and unsent, bots unsent), and their maxima over the run."""
+    sides = ("server_unread", "server_unsent", "client_unsent")
+    series: dict[str, list[float]] = {"t": []}
+    for side in sides:
+        series[f"{side}_total_kB"], series[f"{side}_max_kB"] = [], []
+    for q in queues:
+        series["t"].append(q.t - t0)
+        for side in sides:
+            v = getattr(q, side)
+            series[f"{side}_total_kB"].append(sum(v) / 1e3)
+            series[f"{side}_max_kB"].append(max(v, default=0) / 1e3)
+    peak = {k: max(v, default=None) for k, v in series.items() if k != "t"}
+    return {
+        "what": "kernel TCP queues of the connections to the server's port (/proc/net/tcp)",
+        "samples": len(queues),
+        "max_kB": peak,
+        "series": series,
+    }
 
 
 def _rss_growth(scrapes: list[Scrape], t0: float) -> tuple[float | None, str]:
@@ -185,6 +214,7 @@ def report(run: LoadRun) -> dict[str, Any]:
         },
         "gaps": sum(b.gaps for b in run.bots),
         "skipped_steps": sum(b.skipped_steps for b in run.bots),
+        "congested_batches": sum(b.congested_batches for b in run.bots),
         "errors": errors,
         "reconnects": reconnects,
         "refused": [b.name for b in run.bots if b.refused],
@@ -226,6 +256,7 @@ def report(run: LoadRun) -> dict[str, Any]:
         "within_target": checks,
         "series": _series(sc, t0),
         "latency_series": _latency_bins(run.bots, t0, max(1.0, cfg.duration / 60.0)),
+        "queues": _queues(run.queues, t0),
     }
 
 
@@ -241,7 +272,7 @@ def plot(rep: dict[str, Any], path: Path) -> None:
         return np.array([np.nan if x is None else x for x in v], dtype=float)
 
     t = arr(s["t"])
-    fig, ax = plt.subplots(3, 2, figsize=(12, 9), sharex=True)
+    fig, ax = plt.subplots(4, 2, figsize=(12, 12), sharex=True)
     ax[0, 0].plot(t, arr(s["players"]))
     ax[0, 0].set_ylabel("players")
     resets = ax[0, 0].twinx()
@@ -269,7 +300,20 @@ def plot(rep: dict[str, Any], path: Path) -> None:
     ax2.plot(t, arr(s["rss_mb"]), color="C1", label="RSS [MB]")
     ax[2, 1].set_ylabel("server CPU [%]")
     ax2.set_ylabel("server RSS [MB]")
-    for a in ax[2]:
+    qs = rep.get("queues", {}).get("series", {})
+    if qs:
+        qt = arr(qs["t"])
+        for k, label in (
+            ("server_unread", "server: not read yet"),
+            ("client_unsent", "bots: not taken by the server"),
+            ("server_unsent", "server: not taken by the bots"),
+        ):
+            ax[3, 0].plot(qt, arr(qs[f"{k}_total_kB"]), label=label)
+            ax[3, 1].plot(qt, arr(qs[f"{k}_max_kB"]), label=label)
+    ax[3, 0].set_ylabel("kernel TCP queues, all [kB]")
+    ax[3, 1].set_ylabel("... the fullest connection [kB]")
+    ax[3, 0].legend(fontsize=8)
+    for a in ax[3]:
         a.set_xlabel("time [s]")
     cfg = rep["config"]
     fig.suptitle(

@@ -102,3 +102,52 @@ def bucket_bounds(counts: dict[float, float], q: float) -> tuple[float, float]:
 def bucket_delta(a: dict[float, float], b: dict[float, float]) -> dict[float, float]:
     """Cumulative counts observed between two scrapes (b after a)."""
     return {k: v - a.get(k, 0.0) for k, v in b.items()}
+
+
+@dataclass(frozen=True)
+class SocketQueues:
+    """The kernel's TCP queues of the connections to one server port at `t` [s] (what
+    `ss -tn` shows as Recv-Q and Send-Q), per connection [bytes]: the server's side
+    (unread: what the server has not read yet; unsent: what its peer has not taken) and the
+    clients' side (unsent: what the server has not taken; unread) of this machine."""
+
+    t: float
+    server_unread: tuple[int, ...] = ()
+    server_unsent: tuple[int, ...] = ()
+    client_unsent: tuple[int, ...] = ()
+    client_unread: tuple[int, ...] = ()
+
+
+PROC_TCP = ("/proc/net/tcp", "/proc/net/tcp6")
+
+
+def socket_queues(port: int, t: float, tables: tuple[str, ...] = PROC_TCP) -> SocketQueues:
+    """The queues of the established TCP connections from or to `port` on this machine,
+    from the kernel's tables (Linux; none where they cannot be read): one read of a file
+    of a few lines per connection, cheap enough for every scrape."""
+    sides: dict[str, list[int]] = {k: [] for k in ("su", "ss", "cs", "cu")}
+    for table in tables:
+        try:
+            with open(table) as f:
+                lines = f.read().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            p = line.split()
+            if len(p) < 5 or p[3] != "01":  # 01: established
+                continue
+            try:
+                local = int(p[1].rsplit(":", 1)[1], 16)
+                remote = int(p[2].rsplit(":", 1)[1], 16)
+                tx, rx = (int(x, 16) for x in p[4].split(":"))
+            except ValueError:
+                continue
+            if local == port:
+                sides["su"].append(rx)
+                sides["ss"].append(tx)
+            elif remote == port:
+                sides["cs"].append(tx)
+                sides["cu"].append(rx)
+    return SocketQueues(
+        t, tuple(sides["su"]), tuple(sides["ss"]), tuple(sides["cs"]), tuple(sides["cu"])
+    )

@@ -5,13 +5,16 @@ from __future__ import annotations
 
 import json
 import math
+import socket
+import time
+import sys
 from pathlib import Path
 
 import pytest
 
 from pliant.bench.load import LoadConfig, LoadRun
 from pliant.bench.load_report import plot, report
-from pliant.bench.scrape import Scrape, bucket_quantile, parse_metrics
+from pliant.bench.scrape import Scrape, SocketQueues, bucket_quantile, parse_metrics, socket_queues
 from pliant.bench.serverproc import ServerProcess
 from pliant.cli.main import main
 from pliant.client.replay import ReplayStats
@@ -75,6 +78,7 @@ def test_pliant_load_runs_end_to_end(tmp_path: Path) -> None:
     srv = rep["server"]
     assert srv["tick_lateness_p999_ms"] is not None or srv["tick_lateness_p999_beyond_buckets"]
     assert rep["floor"]["ticks"] > 0
+    assert rep["queues"]["samples"] >= 3 and len(rep["queues"]["series"]["t"]) >= 3
     assert rep["soak"]["rss_growth_after_5min_pct"] is None  # a 12 s run has no soak figure
     assert "shorter" in rep["soak"]["rss_growth_note"]
 
@@ -129,3 +133,34 @@ def test_the_report_has_latency_over_a_long_run_and_says_which_targets_it_can_ju
     assert beyond["within_target"]["lateness_p999_over_floor_steps"] is False
     assert beyond["within_target"]["resets"] is False and beyond["within_target"]["all"] is False
     assert beyond["series"]["resets"][-1] == 3.0
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the kernel's tables: Linux")
+def test_socket_queues_reads_what_a_server_has_not_read_from_the_kernel() -> None:
+    with socket.create_server(("127.0.0.1", 0)) as listener:
+        port = listener.getsockname()[1]
+        with socket.create_connection(("127.0.0.1", port)) as client:
+            server_side, _ = listener.accept()
+            with server_side:
+                assert socket_queues(port, 0.0).server_unread == (0,)
+                client.sendall(b"x" * 5000)  # never read by the server side
+                while sum(socket_queues(port, 0.0).server_unread) < 5000:
+                    time.sleep(0.001)  # the kernel moves it over loopback
+                q = socket_queues(port, 1.0)
+                assert q.server_unread == (5000,) and q.client_unsent == (0,), q
+                server_side.sendall(b"y" * 300)
+                while socket_queues(port, 0.0).client_unread != (300,):
+                    time.sleep(0.001)
+    # nothing to or from the port any more, and an unreadable table is no table
+    assert socket_queues(port, 2.0, tables=("/nonexistent",)) == SocketQueues(2.0)
+
+
+def test_the_report_has_the_queued_bytes_over_time(tmp_path: Path) -> None:
+    run = _run(_late(0.002), duration=20.0)
+    run.queues = [SocketQueues(float(t), (t * 1000, 10), (0, 0), (500, 500)) for t in range(20)]
+    q = report(run)["queues"]
+    assert q["samples"] == 20 and q["max_kB"]["server_unread_total_kB"] == 19.01
+    assert q["max_kB"]["server_unread_max_kB"] == 19.0
+    assert q["series"]["client_unsent_total_kB"] == [1.0] * 20
+    plot(report(run), tmp_path / "load.png")
+    assert (tmp_path / "load.png").stat().st_size > 10_000

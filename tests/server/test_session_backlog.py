@@ -21,12 +21,16 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
+import numpy as np
 import pytest
 
+from pliant.client.net import Link
 from pliant.client.replay import ReplayBot, UpstreamStream, record_stream
 from pliant.server.app import BackgroundServer
 from pliant.server.config import ServerConfig
 from pliant.server.session import Session, receive_buffer_bytes
+from pliant.shared.avatar import AvatarDescription
+from pliant.shared.protocol import Bye, Error, Hello, Snapshot, Upstream
 
 ROOM = "lobby"
 #: the hold ends once the bot has skipped this many batches (its socket is full) ...
@@ -123,3 +127,85 @@ def test_a_held_back_reader_gets_the_newest_batch_late_not_a_queue(
     # the avatar is driven by fresh records soon after: the backlog is short
     assert seen["sent_until_fresh"] <= FRESH_WITHIN, seen
     assert seen["errors"] == [], seen  # no rate limit, no gap notice: a key batch mended it
+
+
+def test_a_performers_link_skips_the_batches_its_socket_cannot_take_and_resumes_with_a_key(
+    served: BackgroundServer, stream: UpstreamStream
+) -> None:
+    # client/player.py sends through Link.send: an Upstream it encodes itself, delta-coded
+    # against the batch before. While the socket is full the batch is skipped, not
+    # queued; the next one sent starts a key batch, which the server decodes (a delta
+    # across the hole would not continue what the server holds: a gap Error).
+    hub = served.server.hubs[ROOM]
+    loop = hub.task.get_loop()
+    n = 10
+
+    def batch(k: int) -> Upstream:
+        rows = slice((k * n) % stream.length, (k * n) % stream.length + n)
+        if rows.stop > stream.length:
+            rows = slice(0, n)
+        return Upstream(
+            k * n,
+            stream.targets[rows],
+            np.ones(n),
+            torques=stream.torques[rows],
+            target_velocities=stream.target_velocities[rows],
+        )
+
+    async def scenario() -> dict[str, Any]:
+        link = Link(served.ws_url(ROOM))
+        welcome = await link.connect(Hello("performer", avatar=AvatarDescription().to_dict()))
+        errors: list[str] = []
+        echoes: list[int] = []
+
+        async def read() -> None:
+            while True:
+                msg = await link.inbox.get()
+                if isinstance(msg, Error):
+                    errors.append(msg.code)
+                elif isinstance(msg, Snapshot) and msg.echo is not None:
+                    echoes.append(msg.echo)
+
+        reader = asyncio.create_task(read())
+        k = 0
+
+        async def send_until(done: Any) -> None:
+            nonlocal k
+            while not done():
+                await link.send(batch(k))
+                k += 1
+                await asyncio.sleep(n * welcome.timestep)  # the performer's own schedule
+
+        try:
+            await send_until(lambda: bool(echoes))  # playing: its steps show
+            session: Session = next(
+                s
+                for s in list(hub.sessions)
+                if s.player and s.player.player_id == welcome.player_id
+            )
+            loop.call_soon_threadsafe(session.reading.clear)
+            sent0, bytes0 = k, link.bytes_out
+            await send_until(
+                lambda: link.skipped_batches >= HOLD_SKIPS or k - sent0 >= HOLD_BATCHES
+            )
+            seen: dict[str, Any] = {
+                "piled_bytes": link.bytes_out - bytes0,
+                "skipped": link.skipped_batches,
+            }
+            resumed_step = k * n
+            loop.call_soon_threadsafe(session.reading.set)
+            k1 = k
+            await send_until(lambda: bool(echoes) and echoes[-1] >= resumed_step)
+            seen["sent_until_fresh"] = k - k1
+            seen["errors"] = errors
+            await link.send(Bye("done"))
+        finally:
+            reader.cancel()
+            await link.close()
+        return seen
+
+    seen = asyncio.run(asyncio.wait_for(scenario(), 120.0))
+    assert seen["piled_bytes"] <= PILED_BOUND, seen
+    assert seen["skipped"] >= HOLD_SKIPS, seen
+    assert seen["sent_until_fresh"] <= FRESH_WITHIN, seen
+    assert seen["errors"] == [], seen  # the key batch after the hole decoded: no gap Error
