@@ -64,7 +64,7 @@ SEND_BUFFER_BYTES = 16 * 1024  # the kernel's send buffer per connection (not au
 #: per connection (`receive_buffer_bytes`): auto-tuned, the receive buffer grew to hundreds
 #: of kB a player at 16 players (tens of seconds of its batches, read late and in order),
 #: where a fixed one fills, so that a client that cannot send skips to its newest batch
-RECEIVE_BUFFER_S = 0.1
+RECEIVE_BUFFER_S = 0.2
 WRITE_HIGH_BYTES = 16 * 1024  # the transport's own buffer before its writer waits
 HELLO_TIMEOUT_S = 10.0  # a connection that says nothing for this long is closed
 TRANSPORT_KEY = "pliant.transport"  # where app.TransportOf puts a connection's transport
@@ -76,7 +76,9 @@ NO_RESUME = "no avatar waits under that resume_id for this player name and token
 
 def receive_buffer_bytes(limits: Limits) -> int:
     """The kernel receive buffer of a player's socket [bytes]: RECEIVE_BUFFER_S of the
-    byte limit's rate (9 600 at the defaults), 4 KiB to 256 KiB."""
+    byte limit's rate (19 200 at the defaults: at 9 600 a 300 KiB frame took 2.5 to 3 s
+    over loopback, the kernel dropping segments too large for the buffer), 4 KiB to
+    256 KiB."""
     return int(min(max(RECEIVE_BUFFER_S * limits.bytes_per_s, 4096.0), 256.0 * 1024))
 
 

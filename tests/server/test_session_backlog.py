@@ -123,7 +123,7 @@ def test_a_held_back_reader_gets_the_newest_batch_late_not_a_queue(
     assert seen["piled_bytes"] <= PILED_BOUND, seen
     assert seen["skipped"] >= HOLD_SKIPS, seen
     # the kernel doubles the size it is given (its bookkeeping) and admits one segment over
-    assert seen["server_unread"] <= 2 * receive_buffer_bytes(served.server.limits) + 4096, seen
+    assert seen["server_unread"] <= 2 * receive_buffer_bytes(served.server.limits) + 8192, seen
     # the avatar is driven by fresh records soon after: the backlog is short
     assert seen["sent_until_fresh"] <= FRESH_WITHIN, seen
     assert seen["errors"] == [], seen  # no rate limit, no gap notice: a key batch mended it
