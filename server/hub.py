@@ -13,9 +13,10 @@ import numpy as np
 
 from pliant.server.reports import FailureLog, ResetReport
 from pliant.server.room import Room
-from pliant.shared.protocol import ServerConnection, Snapshot, broadcast
-from pliant.shared.protocol.snapshot_fields import AvatarCache
-from pliant.shared.protocol.snapshot_interest import OTHERS, view
+from pliant.shared.protocol import ServerConnection, Snapshot, State
+from pliant.shared.protocol import snapshot_fanout as fanout
+from pliant.shared.protocol.snapshot_fanout import View
+from pliant.shared.protocol.snapshot_interest import OTHERS, views
 from pliant.shared.protocol.snapshot_rate import carried
 
 if TYPE_CHECKING:
@@ -75,30 +76,25 @@ def encode_views(snap: Snapshot, viewers: list[Viewer], sequence: int = 0) -> li
     """Queue `snap`, the room's snapshot number `sequence`, on every viewer's connection:
     the avatars whose turn it is for that viewer (`snapshot_rate.carried`: its own
     always, the others every other snapshot; a `fresh` viewer all), each as coarse as its
-    distance from the viewer's own root allows (`snapshot_interest.view`), and every
-    avatar but the viewer's own at least `OTHERS` coarse (a spectator: all). Viewers that
-    see the snapshot alike share one encoding (`broadcast`), and an avatar coded alike for
-    two streams is coded once (the shared AvatarCache). -> per viewer, what it has been
-    sent of each player. Raises what an encoding raised, after the other groups went
-    out."""
+    distance from the viewer's own root allows (`snapshot_interest.views`), and every
+    avatar but the viewer's own at least `OTHERS` coarse (a spectator: all), with its own
+    `echo`. Each viewer's frame is spliced from parts coded once for all
+    (`snapshot_fanout`): an avatar coded alike for two streams is coded once, and the
+    fields they share are packed once. A connection not OPEN gets nothing. -> per
+    viewer, what it has been sent of each player. Raises what an encoding raised, after
+    the other viewers' frames went out."""
     roots = np.array([b.positions[0] for b in snap.bodies]).reshape(-1, 3)  # (A, 3)
     index = {int(b.player_id): i for i, b in enumerate(snap.bodies)}
     ids = [int(b.player_id) for b in snap.bodies]
-    Key = tuple[bool, tuple[bool, ...], tuple[int, ...], int | None]
-    groups: dict[Key, list[ServerConnection]] = {}
     seen: list[Seen] = []
-    for v in viewers:
-        mine = None if v.player_id is None else index.get(v.player_id)
+    frames: list[View] = []
+    conns: list[ServerConnection] = []
+    owns = [None if v.player_id is None else index.get(v.player_id) for v in viewers]
+    was = [[v.seen.coarse.get(pid) for pid in ids] for v in viewers]
+    for v, coarse in zip(viewers, views(owns, roots, was, least=OTHERS), strict=True):
         full = v.fresh or snap.full
         sent = (
             (True,) * len(ids) if full else carried(sequence, ids, v.player_id, v.seen.carried_at)
-        )
-        coarse = view(
-            None if mine is None else roots[mine],
-            roots,
-            [v.seen.coarse.get(pid) for pid in ids],
-            own=mine,
-            least=OTHERS,
         )
         seen.append(
             Seen(
@@ -112,17 +108,16 @@ def encode_views(snap: Snapshot, viewers: list[Viewer], sequence: int = 0) -> li
                 },
             )
         )
-        kept = tuple(c for c, s in zip(coarse, sent, strict=True) if s)
-        groups.setdefault((full, sent, kept, v.echo), []).append(v.conn)
-    avatars: AvatarCache = {}
+        if v.conn.state is State.OPEN:
+            kept = tuple(c for c, s in zip(coarse, sent, strict=True) if s)
+            frames.append(View(v.conn.snapshots, sent, kept, full, v.echo))
+            conns.append(v.conn)
     failed: Exception | None = None
-    for (full, sent, coarse, echo), group in groups.items():
-        bodies = [b for b, s in zip(snap.bodies, sent, strict=True) if s]
-        message = dataclasses.replace(snap, bodies=bodies, full=full, coarse=coarse, echo=echo)
-        try:
-            broadcast(message, group, avatars)
-        except Exception as e:  # one kind of frame failed: the others still go out
-            failed = e
+    for conn, frame in zip(conns, fanout.encode_views(snap, frames), strict=True):
+        if isinstance(frame, Exception):  # this viewer's frame failed: the others go out
+            failed = frame
+        else:
+            conn.queue_frame(frame)
     if failed is not None:
         raise failed
     return seen

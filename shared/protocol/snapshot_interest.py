@@ -10,7 +10,6 @@ that an avatar walking along an edge does not cost a key frame at every step.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -19,6 +18,7 @@ import numpy.typing as npt
 from pliant.shared.protocol.snapshot_encoding import MAX_COARSE
 
 Array = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
 
 NEAR_M = 2.0
 """[m] avatars nearer than this come with the encoding's full steps."""
@@ -35,9 +35,16 @@ nothing one could see."""
 def band(distance: float, near: float = NEAR_M) -> int:
     """The coarseness for `distance` [m]: 0 nearer than `near`, then one more for every
     doubling, at most MAX_COARSE."""
-    if not distance >= near:  # also NaN: full steps
-        return 0
-    return min(MAX_COARSE, 1 + math.floor(math.log2(distance / near)))
+    # 1 + floor(log2(distance / near)), as comparisons (exact at the edges; NaN: 0)
+    return sum(distance >= near * (1 << k) for k in range(MAX_COARSE))
+
+
+def _bands(distance: Array, near: float) -> IntArray:
+    """`band` of every element."""
+    out = np.zeros(distance.shape, dtype=np.int64)
+    for k in range(MAX_COARSE):
+        out += distance >= near * (1 << k)
+    return out
 
 
 def coarseness(distance: float, previous: int | None = None, near: float = NEAR_M) -> int:
@@ -71,3 +78,39 @@ def view(
         prev = previous if previous is not None and len(previous) == len(d) else None
         bands = [coarseness(x, None if prev is None else prev[i], near) for i, x in enumerate(d)]
     return tuple(c if i == own else max(c, least) for i, c in enumerate(bands))
+
+
+def views(
+    owns: Sequence[int | None],
+    roots: Array,
+    previous: Sequence[Sequence[int | None]],
+    near: float = NEAR_M,
+    *,
+    least: int = 0,
+) -> list[tuple[int, ...]]:
+    """`view` for several viewers at once, in a few array calls for all: viewer i sees
+    from its own avatar's root, roots[owns[i]] (None: a spectator, no eye), and its last
+    view was previous[i]. The same values as `view(roots[o], roots, previous[i],
+    near, own=o, least=least)` viewer by viewer."""
+    a = len(roots)
+    bands = np.zeros((len(owns), a), dtype=np.int64)
+    placed = [i for i, o in enumerate(owns) if o is not None]
+    if placed and a:
+        eyes = [o for o in owns if o is not None]
+        d = np.linalg.norm(roots[None, :, :] - roots[eyes][:, None, :], axis=2)  # (P, A)
+        was = np.array(
+            [
+                [-1 if c is None else c for c in p] if len(p) == a else [-1] * a
+                for p in (previous[i] for i in placed)
+            ],
+            dtype=np.int64,
+        ).reshape(len(placed), a)  # -1: not seen before
+        lo = _bands(d / (1.0 + HYSTERESIS), near)
+        hi = _bands(d * (1.0 + HYSTERESIS), near)
+        keep = (was >= 0) & (lo <= was) & (was <= hi)
+        bands[placed] = np.where(keep, was, _bands(d, near))
+    out = np.maximum(bands, least)
+    for i, o in zip(placed, (owns[i] for i in placed), strict=True):
+        assert o is not None
+        out[i, o] = bands[i, o]
+    return [tuple(row) for row in out.tolist()]

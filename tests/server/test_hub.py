@@ -283,3 +283,86 @@ def test_a_players_own_avatar_comes_in_every_snapshot_the_others_every_other(
         wire.run(scenario())
     finally:
         http.delete("/rooms/turns", headers=admin)
+
+
+def test_every_viewer_decodes_the_snapshot_it_would_get_alone() -> None:
+    """encode_views over the sans-I/O connections of 8 players and 2 spectators: each
+    frame, decoded by that viewer's own client against its own history, is its echo, its
+    own avatar at full steps in every snapshot, exactly the avatars whose turn it is for
+    it (`carried`) at its own coarseness (`view`), every pose within half a step of its
+    grid, and the first frame of a late joiner, or one whose stream started over, full.
+    A frame shared by viewers who see differently would fail here."""
+    from pliant.bench.server_snapshots import open_pair
+    from pliant.server.hub import Seen, Viewer, encode_views
+    from pliant.shared.protocol import AvatarBodies, PlayerId
+    from pliant.shared.protocol.bandwidth import lively_dancers
+    from pliant.shared.protocol.snapshot_interest import OTHERS, view
+    from pliant.shared.protocol.snapshot_rate import carried
+
+    players, spectators, steps = 8, 2, 36
+    pos, quat = lively_dancers(players, seconds=steps / 60)
+    pairs = [open_pair() for _ in range(players + spectators)]
+    own = [PlayerId(v + 1) if v < players else None for v in range(len(pairs))]
+    joins = [0, 0, 3, 0, 7, 0, 0, 12, 0, 5]  # the snapshot each viewer's stream starts at
+    seen = [Seen() for _ in pairs]
+    sent_so_far = [0] * len(pairs)
+    ids = list(range(1, players + 1))
+    for t in range(steps):
+        snap = Snapshot(
+            t,
+            t / 60,
+            [AvatarBodies(PlayerId(a + 1), pos[t, a], quat[t, a]) for a in range(players)],
+        )
+        if t == 20:  # viewer 1 reconnects: a new stream, fresh
+            pairs[1] = open_pair()
+            sent_so_far[1], seen[1] = 0, Seen()
+        behind = {3} if t in (15, 16, 17) else set()  # a slow reader skips three
+        active = [v for v in range(len(pairs)) if t >= joins[v] and v not in behind]
+        viewers = [
+            Viewer(
+                pairs[v][1],
+                own[v],
+                sent_so_far[v] == 0,
+                seen[v],
+                None if own[v] is None else 7000 * v + t,
+            )
+            for v in active
+        ]
+        roots = pos[t, :, 0]
+        want = {}
+        for v, viewer in zip(active, viewers, strict=True):
+            mine = None if own[v] is None else int(own[v]) - 1
+            carry = (
+                (True,) * players if viewer.fresh else carried(t, ids, own[v], seen[v].carried_at)
+            )
+            coarse = view(
+                None if mine is None else roots[mine],
+                roots,
+                [seen[v].coarse.get(p) for p in ids],
+                own=mine,
+                least=OTHERS,
+            )
+            want[v] = {p: c for p, c, s in zip(ids, coarse, carry, strict=True) if s}
+        for v, s in zip(active, encode_views(snap, viewers, t), strict=True):
+            seen[v] = s
+        for v, viewer in zip(active, viewers, strict=True):
+            client, server = pairs[v]
+            for frame in server.data_to_send():
+                client.receive_data(frame)
+            got = client.events_received()
+            assert client.error_count == 0, client.last_error
+            assert len(got) == 1 and isinstance(got[0], Snapshot)
+            msg = got[0]
+            assert msg.echo == viewer.echo, f"viewer {v} at {t}: another's echo"
+            assert msg.full == viewer.fresh
+            coarse = msg.coarse or (0,) * len(msg.bodies)
+            assert {int(b.player_id): c for b, c in zip(msg.bodies, coarse, strict=True)} == want[v]
+            if own[v] is not None:
+                assert want[v][int(own[v])] == 0  # its own: every snapshot, full steps
+            for b, c in zip(msg.bodies, coarse, strict=True):
+                a = int(b.player_id) - 1
+                step = 2.0 ** -(10 - c)
+                assert np.abs(b.positions - pos[t, a]).max() <= step / 2 + 1e-9
+                dots = np.abs((b.quaternions * quat[t, a]).sum(axis=1))
+                assert dots.min() > 1 - 4 * 2.0 ** -(11 - c)
+            sent_so_far[v] += 1
