@@ -158,14 +158,15 @@ def _payloads(z: IntArray, nb: int) -> list[bytes]:
         axis=1,
     )  # (R, 2 nb): the units with a non-zero value
     keep = used[:, units]  # (R, 7 nb)
-    # v >> m for every m up to the largest value's bit length: past it f(m) only grows
+    # sum(v >> m) per group for every m up to the largest value's bit length (past it
+    # f(m) only grows); the same sums serve the masked form: what it leaves out is zeros
     top = min(rice.MAX_PARAM, int(z.max(initial=0)).bit_length())
-    shifted = z[:, :, None] >> _SHIFTS[: top + 1]  # (R, 7 nb, top + 1)
-    starts = [0, 3, 3 * nb]
-    plain_params, plain_bits = _plan(shifted, ones_counts(r, sizes), starts)
-    kept_params, kept_bits = _plan(
-        shifted * keep[:, :, None], keep.astype(np.int64) @ onehot, starts
-    )
+    shifted = z[:, None, :] >> _SHIFTS[: top + 1, None]  # (R, M, 7 nb)
+    sums = np.add.reduceat(shifted, [0, 3, 3 * nb], axis=2)  # (R, M, 3)
+    if nb == 1:  # the second group is empty (reduceat gave the next value)
+        sums[:, :, 1] = 0
+    plain_params, plain_bits = _plan(sums, np.asarray(sizes, dtype=np.int64)[None, :])
+    kept_params, kept_bits = _plan(sums, keep.astype(np.int64) @ onehot)
     plain_len = 3 + (plain_bits + 7) // 8
     kept_len = 3 + (kept_bits + 7) // 8
     mask_bytes = 1 + (2 * nb + 7) // 8
@@ -188,22 +189,13 @@ def _payloads(z: IntArray, nb: int) -> list[bytes]:
     return out
 
 
-def ones_counts(r: int, sizes: tuple[int, ...]) -> IntArray:
-    """(R, 3): every value of each group counted."""
-    return np.broadcast_to(np.asarray(sizes, dtype=np.int64), (r, len(sizes)))
-
-
-def _plan(shifted: IntArray, counts: IntArray, starts: list[int]) -> tuple[IntArray, IntArray]:
+def _plan(sums: IntArray, counts: IntArray) -> tuple[IntArray, IntArray]:
     """Per row and group (R, 3): the smallest m minimising the Rice size of the values
-    coded (shifted (R, 7 nb, M): each value >> m, 0 for one left out; counts (R, 3) the
-    values coded per group; starts: each group's first value), and the bits of all three
-    groups at their m (R,)."""
-    sums = np.add.reduceat(shifted, starts, axis=1)  # (R, 3, M)
-    if starts[1] == starts[2]:  # one body: the second group is empty
-        sums[:, 1] = 0
-    f = sums + counts[:, :, None] * (1 + _SHIFTS[: shifted.shape[2]])
-    m = np.argmin(f, axis=2)  # the first: the smallest minimiser (f is convex)
-    bits = np.take_along_axis(f, m[:, :, None], axis=2)[:, :, 0].sum(axis=1)
+    coded (sums (R, M, 3): the sum of the group's values >> m; counts (R, 3) or (1, 3):
+    how many it codes), and the bits of all three groups at their m (R,)."""
+    f = sums + counts[:, None, :] * (1 + _SHIFTS[: sums.shape[1], None])  # (R, M, 3)
+    m = np.argmin(f, axis=1)  # the first: the smallest minimiser (f is convex)
+    bits = np.take_along_axis(f, m[:, None, :], axis=1)[:, 0, :].sum(axis=1)
     return m, bits
 
 

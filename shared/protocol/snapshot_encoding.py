@@ -107,7 +107,7 @@ class SnapshotHistory:
         self, player_id: int, encoding: SnapshotEncoding, nb: int, coarse: int = 0
     ) -> list[Frame]:
         """The frames a delta may use: 0 to 3, oldest first."""
-        if encoding != self._encoding:
+        if encoding is not self._encoding and encoding != self._encoding:
             return []
         frames = self._frames.get(player_id, [])
         if frames and (frames[-1].positions.shape[0] != nb or frames[-1].coarse != coarse):

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
+from types import SimpleNamespace
 from typing import NamedTuple
 
 import msgpack
@@ -52,6 +53,7 @@ _BODIES = _PACK.pack("bodies")
 _ECHO = _PACK.pack("echo")
 _FULL = _PACK.pack("full") + _PACK.pack(True)
 _SHARED_HEAD = ("t", "v", "tick", "server_time")  # before echo and full, in this order
+_FIELDS = dataclasses.fields(Snapshot)
 
 
 def _pairs(wire: dict[str, object]) -> bytes:
@@ -65,7 +67,9 @@ def encode_views(message: Snapshot, views: Sequence[View]) -> list[bytes | Proto
     history unchanged)."""
     # the fields every viewer shares, as encode_snapshot writes them (no avatars)
     wire: dict[str, object] = {"t": "Snapshot", "v": PROTOCOL_VERSION}
-    encode_snapshot(dataclasses.replace(message, bodies=(), coarse=(), echo=None), wire, None)
+    shared = SimpleNamespace(**{f.name: getattr(message, f.name) for f in _FIELDS})
+    shared.bodies, shared.coarse, shared.echo = (), (), None  # checked already: no replace
+    encode_snapshot(shared, wire, None)
     del wire["bodies"]
     wire.pop("full", None)  # each view says whether it is full
     head = _pairs({k: wire.pop(k) for k in _SHARED_HEAD})

@@ -80,6 +80,10 @@ def view(
     return tuple(c if i == own else max(c, least) for i, c in enumerate(bands))
 
 
+FEW = 16
+"""`views` of at most this many (viewer, avatar) pairs goes viewer by viewer."""
+
+
 def views(
     owns: Sequence[int | None],
     roots: Array,
@@ -93,6 +97,11 @@ def views(
     view was previous[i]. The same values as `view(roots[o], roots, previous[i],
     near, own=o, least=least)` viewer by viewer."""
     a = len(roots)
+    if len(owns) * a <= FEW:  # the arrays' fixed cost is more than the loop's
+        return [
+            view(None if o is None else roots[o], roots, p, near, own=o, least=least)
+            for o, p in zip(owns, previous, strict=True)
+        ]
     bands = np.zeros((len(owns), a), dtype=np.int64)
     placed = [i for i, o in enumerate(owns) if o is not None]
     if placed and a:

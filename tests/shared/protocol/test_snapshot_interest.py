@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from pliant.shared.protocol.snapshot_encoding import MAX_COARSE
-from pliant.shared.protocol.snapshot_interest import NEAR_M, band, coarseness, view
+from pliant.shared.protocol.snapshot_interest import (
+    FEW,
+    NEAR_M,
+    band,
+    coarseness,
+    view,
+    views,
+)
 
 
 @pytest.mark.parametrize(
@@ -50,3 +57,34 @@ def test_view_of_a_spectator_and_of_a_player() -> None:
     assert view(roots[0], roots) == (0, 0, 2, 3)
     assert view(roots[0], roots, previous=(0, 0, 1, 3)) == (0, 0, 1, 3)  # within 10 % of 4 m
     assert view(roots[0], roots, previous=(0, 0)) == (0, 0, 2, 3)  # another room: afresh
+
+
+@pytest.mark.parametrize("viewers", [1, 3, 12])
+def test_views_of_many_viewers_at_once_are_each_viewers_view(viewers: int) -> None:
+    """`views` (the server's, all viewers in a few array calls) gives every viewer what
+    `view` gives it alone: players and spectators, avatars at band edges and within the
+    hysteresis, some seen before and some not, a NaN root."""
+    rng = np.random.default_rng(viewers)
+    checked = 0
+    for trial in range(300):
+        a = int(rng.integers(0, 10))
+        roots = rng.uniform(-10, 10, (a, 3))
+        if a > 2:  # distances right at the edges and 5 % past them
+            roots[1] = roots[0] + [NEAR_M * 2 ** int(rng.integers(0, 3)), 0.0, 0.0]
+            roots[2] = roots[0] + [NEAR_M * 1.05, 0.0, 0.0]
+        if a and trial % 9 == 0:
+            roots[-1] = np.nan
+        owns = [
+            int(rng.integers(0, a)) if a and rng.random() < 0.7 else None for _ in range(viewers)
+        ]
+        previous = [
+            [None if rng.random() < 0.3 else int(rng.integers(0, MAX_COARSE + 1)) for _ in range(a)]
+            for _ in range(viewers)
+        ]
+        want = [
+            view(None if o is None else roots[o], roots, p, own=o, least=1)
+            for o, p in zip(owns, previous, strict=True)
+        ]
+        assert views(owns, roots, previous, least=1) == want
+        checked += viewers * a > FEW  # the array path, not the loop
+    assert viewers == 1 or checked > 100
