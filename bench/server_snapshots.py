@@ -6,7 +6,8 @@
 `viewers` open connections, each the eyes of one avatar (its own coarse view, as a
 player's) or all spectators (full steps, one shared encoding), and times
 `encode_views` per snapshot. `python -m pliant.bench.server_snapshots` prints both for
-the lively dancers and the crowd (`room_streams`).
+the lively dancers and the crowd (`room_streams`), and the encode for 1, 4, 16 and 32
+players (`players_sweep`, plotted in snapshots.png).
 """
 
 from __future__ import annotations
@@ -69,11 +70,14 @@ def open_pair() -> tuple[ClientConnection, ServerConnection]:
     return client, server
 
 
-def encode_cost(pos: Array, quat: Array, viewers: int, players: bool) -> dict[str, Any]:
+def encode_cost(
+    pos: Array, quat: Array, viewers: int, players: bool, echo: bool = True
+) -> dict[str, Any]:
     """Per snapshot after the first SKIP: the median time of `encode_views` for
     `viewers` connections [us] and the bytes a viewer gets per avatar and second
     [kB/s] (the frame's own fields shared). players: viewer v sees from avatar v % A
-    (its coarse view); else all are spectators."""
+    (its coarse view) and, with `echo`, gets its own Snapshot.echo as the server sends
+    it (a step of its own each snapshot); else all are spectators."""
     steps, avatars = pos.shape[:2]
     conns = [open_connection() for _ in range(viewers)]
     last: list[Seen] = [Seen() for _ in range(viewers)]
@@ -86,7 +90,13 @@ def encode_cost(pos: Array, quat: Array, viewers: int, players: bool) -> dict[st
             [AvatarBodies(PlayerId(a + 1), pos[i, a], quat[i, a]) for a in range(avatars)],
         )
         vs = [
-            Viewer(c, (v % avatars) + 1 if players else None, i == 0, last[v])
+            Viewer(
+                c,
+                (v % avatars) + 1 if players else None,
+                i == 0,
+                last[v],
+                1000 * v + i if players and echo else None,
+            )
             for v, c in enumerate(conns)
         ]
         t0 = time.perf_counter()
@@ -106,6 +116,41 @@ def encode_cost(pos: Array, quat: Array, viewers: int, players: bool) -> dict[st
         "encode_us_per_viewer": 1e6 * float(np.median(times)) / viewers,
         "kBps_per_avatar": nbytes / viewers / avatars / seconds / 1e3,
     }
+
+
+PLAYERS = (1, 4, 16, 32)
+
+
+def players_sweep(counts: tuple[int, ...] = PLAYERS) -> list[dict[str, Any]]:
+    """`encode_cost` of a room of n lively dancers, each a player with its echo, for each
+    n of `counts`: what a snapshot costs the server's asyncio thread as the room fills."""
+    from pliant.shared.protocol.bandwidth import lively_dancers
+
+    out = []
+    for n in counts:
+        pos, quat = lively_dancers(n)
+        out.append({"players": n, **encode_cost(pos, quat, n, True)})
+    return out
+
+
+def plot(sweep: list[dict[str, Any]], path: Path) -> None:
+    """The sweep's encode cost per snapshot against the players (snapshots.png)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = [r["players"] for r in sweep]
+    ms = [r["encode_us"] / 1e3 for r in sweep]
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    ax.plot(n, ms, "o-")
+    ax.axhline(1e3 / RATE, color="grey", ls=":", label="1/60 s")
+    ax.set(xlabel="players (lively dancers, each its own view)", ylabel="encode_views [ms]")
+    ax.set_title("One snapshot for every viewer", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def build_cost(scenario: str, n: int, snapshots: int = 60) -> dict[str, Any]:
@@ -145,6 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("out/server"))
     ap.add_argument("--load", type=Path, help="the streams of `room_streams --save`")
     ap.add_argument("--viewers", type=int, default=16)
+    ap.add_argument("--encode-only", action="store_true", help="skip the build's rooms")
     args = ap.parse_args(argv)
     if args.load:
         data = np.load(args.load)
@@ -152,11 +198,15 @@ def main(argv: list[str] | None = None) -> int:
     else:
         streams = {"lively": lively_dancers(16), "crowd": crowd()}
     rooms = (("pairs", 16), ("crowd", 16), ("crowd", 32))
-    report: dict[str, Any] = {"build": [build_cost(s, n) for s, n in rooms]}
+    report: dict[str, Any] = {}
+    if not args.encode_only:
+        report["build"] = [build_cost(s, n) for s, n in rooms]
     for name, (pos, quat) in streams.items():
         report[name] = [encode_cost(pos, quat, args.viewers, p) for p in (False, True)]
+    report["players"] = players_sweep()
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "snapshots.json").write_text(json.dumps(report, indent=2))
+    plot(report["players"], args.out / "snapshots.png")
     print(json.dumps(report, indent=2))
     return 0
 

@@ -25,7 +25,6 @@ import numpy.typing as npt
 
 from pliant.shared.protocol import masked, rice
 from pliant.shared.protocol.snapshot_encoding import (
-    _WEIGHTS,
     _WILD,
     KEY,
     MAX_MODE,
@@ -122,7 +121,8 @@ def _batch(jobs: list[AvatarJob], nb: int, encoding: SnapshotEncoding) -> list[C
         return None
     values = np.concatenate([p.reshape(r, 3 * nb), q.reshape(r, 4 * nb)], axis=1)  # (R, 7 nb)
     # every delta mode the history allows, at once: (R, 3, 7 nb) residuals
-    candidates = values[:, None, :] - _WEIGHTS @ history
+    f1, f2, f3 = history[:, 0], history[:, 1], history[:, 2]  # _WEIGHTS' rows, spelt out
+    candidates = values[:, None, :] - np.stack([f1, 2 * f1 - f2, 3 * (f1 - f2) + f3], axis=1)
     size = np.abs(candidates)
     allowed = (size.max(axis=2) < _WILD) & (np.arange(MAX_MODE) < depth[:, None])  # (R, 3)
     cost = np.where(allowed, size.sum(axis=2), np.iinfo(np.int64).max)
@@ -136,8 +136,10 @@ def _batch(jobs: list[AvatarJob], nb: int, encoding: SnapshotEncoding) -> list[C
     if int(z.max(initial=0)) > rice.MAX_VALUE or int(z.min(initial=0)) < 0:
         return None
     payloads = _payloads(z, nb)
+    keys = values.tobytes()  # each row's Frame.key is its coarseness, then these bytes
+    row = values.itemsize * 7 * nb
     return [
-        (int(m), payload, Frame(p[i], q[i], int(c)))
+        (m, payload, Frame.of_values(values[i], nb, c, keys[i * row : (i + 1) * row]))
         for i, (m, payload, c) in enumerate(
             zip(mode.tolist(), payloads, coarse.tolist(), strict=True)
         )

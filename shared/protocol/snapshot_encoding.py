@@ -90,6 +90,21 @@ class Frame:
         object.__setattr__(self, "values", values)
         object.__setattr__(self, "key", bytes([self.coarse]) + values.tobytes())
 
+    @classmethod
+    def of_values(cls, values: IntArray, nb: int, coarse: int, raw: bytes) -> Frame:
+        """The frame whose `values` (7 nb,) are these (int64, C-contiguous; kept, not
+        copied), `raw` their bytes: without the copies of __init__ (snapshot_batch)."""
+        frame = cls.__new__(cls)
+        for name, value in (
+            ("positions", values[: 3 * nb].reshape(nb, 3)),
+            ("quaternions", values[3 * nb :].reshape(nb, 4)),
+            ("coarse", coarse),
+            ("values", values),
+            ("key", bytes([coarse]) + raw),
+        ):
+            object.__setattr__(frame, name, value)
+        return frame
+
 
 class SnapshotHistory:
     """The last three quantised frames of each player, as one end of a snapshot stream holds

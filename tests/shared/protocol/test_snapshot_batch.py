@@ -38,6 +38,9 @@ def _same(jobs: list[AvatarJob], enc: SnapshotEncoding = ENC) -> list[tuple[int,
     for i, ((wm, wp, wf), (gm, gp, gf)) in enumerate(zip(want, got, strict=True)):
         assert (gm, gp) == (wm, wp), f"job {i}: mode {gm} vs {wm}, {len(gp)} vs {len(wp)} bytes"
         assert gf.key == wf.key and gf.coarse == wf.coarse, f"job {i}: another frame"
+        for name in ("positions", "quaternions", "values"):
+            assert np.array_equal(getattr(gf, name), getattr(wf, name)), f"job {i}: {name}"
+            assert getattr(gf, name).shape == getattr(wf, name).shape
     return got
 
 
