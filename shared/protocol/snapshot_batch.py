@@ -1,17 +1,18 @@
 """`encode_avatar` for all the avatars one snapshot needs coded, in one pass of array
-calls instead of some seventy small ones each (docs/architecture.md, "What the codec
+calls instead of dozens of small ones each (docs/architecture.md, "What the codec
 pays").
 
 The server codes each avatar of a snapshot once per coarseness and history
-(`snapshot_fields.AvatarCache`): for 16 players about 40 codings a snapshot, each a
-block of 154 values. numpy's per-call overhead, not the arithmetic, made their cost:
+(`snapshot_fanout`): for 16 players about 40 codings a snapshot, each a block of 154
+values. numpy's per-call overhead, not the arithmetic, made their cost:
 `encode_avatars` quantises, predicts, picks the modes, plans the Rice parameters and
 writes the bits of all of them together, and gives the same bytes as `encode_avatar`
 one by one (tests/shared/protocol/test_snapshot_batch.py checks it on every branch).
 
 The plan: a Rice block's size f(m) = sum(v >> m) + n (1 + m) is convex in m (`rice._plan`),
-so its smallest minimiser is the first argmin of f over all m = 0..MAX_PARAM, which is
-computed for every group of every avatar at once.
+so its smallest minimiser is the first argmin of f over m = 0..MAX_PARAM (in fact up to
+the largest value's bit length, past which f only grows), computed for every group of
+every avatar at once, for the plain and the masked form from the same sums.
 """
 
 from __future__ import annotations
