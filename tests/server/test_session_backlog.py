@@ -168,13 +168,17 @@ def test_a_performers_link_skips_the_batches_its_socket_cannot_take_and_resumes_
 
         reader = asyncio.create_task(read())
         k = 0
+        t0 = time.monotonic()
 
         async def send_until(done: Any) -> None:
+            # the performer's own schedule: batch k is due at t0 + k n h (a client that
+            # falls behind its step clock has its records dropped beyond the jitter
+            # buffer's lag cap, as it should)
             nonlocal k
             while not done():
                 await link.send(batch(k))
                 k += 1
-                await asyncio.sleep(n * welcome.timestep)  # the performer's own schedule
+                await asyncio.sleep(max(0.0, t0 + k * n * welcome.timestep - time.monotonic()))
 
         try:
             await send_until(lambda: bool(echoes))  # playing: its steps show
