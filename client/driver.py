@@ -93,10 +93,13 @@ def on_grid(x: Array, bits: Bits, field: str) -> Array:
 #: 6.2 and 5.6 kB/s of torques (the uniform 2^-4 N m: 5.3e-5 rad, 24 kB/s); the budget
 #: over the network is 2e-3.
 TORQUE_STEP_PER_KV = 0.5
-#: The targets of a tracked avatar: 2^-6 rad for the joints and 2^-8 for the root's six
+#: The targets of a tracked avatar: 2^-6 rad for the joints and 2^-10 for the root's six
 #: (m and rad). The main servos' stairs on that grid (kp times a step: 0.16 N m at kp 10,
-#: 20 N at the root's 5000) are within the torque's steps, and the torque cancels them.
-TRACKED_TARGET_BITS, ROOT_TARGET_BITS, ROOT_DOFS = 6, 8, 6
+#: 4.9 N at the root's 5000) are within the torque's steps, and the torque cancels them.
+#: The root at 2^-8 (3.9 mm) cost the punch 0.13 kB/s less for the same fidelity in
+#: `bench motion` (7.1e-4 rad), but 3e-4 rad more through the room's records path
+#: (tests/client/test_upstream_budget.py).
+TRACKED_TARGET_BITS, ROOT_TARGET_BITS, ROOT_DOFS = 6, 10, 6
 #: The target velocities of a tracked avatar (the main simulation uses them only to
 #: resynchronise after a stall, `server/records.py`): 1 rad/s, 0.5 at most off.
 TRACKED_VELOCITY_BITS = 0

@@ -91,7 +91,7 @@ def test_two_bots_play_the_scene_and_a_third_is_unaffected(
     # the bystander is unaffected: from the snapshot that first shows it standing on its
     # own target (its first record placed it, however late that came), it stays put
     stance = bots[2].stats.tracking_q[0]
-    mine = _bodies(bots[0], third)
+    mine = _bodies(bots[2], third)  # as it sees itself: every snapshot, full steps
     on_target = [
         i
         for i, (_, pos, quat) in enumerate(mine)
@@ -100,7 +100,7 @@ def test_two_bots_play_the_scene_and_a_third_is_unaffected(
     assert on_target, "the bystander never stood on its target"
     settled = [p for _, p, _ in mine[on_target[0] :]]
     drift = max(np.linalg.norm(p - settled[0], axis=1).max() for p in settled)
-    assert drift < 0.005
+    assert drift < 0.005, f"the bystander moved {drift * 1e3:.2f} mm"
     assert all(not b.stats.errors for b in bots)
 
 

@@ -79,9 +79,9 @@ def test_a_version_mismatch_is_refused_clearly(server, new_room, hello, wire) ->
     new_room("ver")
 
     async def scenario() -> tuple[Refuse, int | None, Refuse]:
-        # a Hello of protocol 3 inside a version-2 frame
+        # a Hello of the next protocol inside a frame of this one
         a = await wire.Peer.open(server.ws_url("ver"))
-        await a.send(hello("ada", protocol_version=3))
+        await a.send(hello("ada", protocol_version=PROTOCOL_VERSION + 1))
         refused = await a.next(Refuse)
         code = await a.closed()
         # a frame of another version altogether
@@ -95,7 +95,8 @@ def test_a_version_mismatch_is_refused_clearly(server, new_room, hello, wire) ->
 
     refused, code, other = wire.run(scenario())
     assert refused.code == other.code == "version_mismatch"
-    assert "3" in refused.message and str(PROTOCOL_VERSION) in refused.message
+    assert str(PROTOCOL_VERSION + 1) in refused.message
+    assert str(PROTOCOL_VERSION) in refused.message
     assert "version" in other.message
     assert code == 1000
 
